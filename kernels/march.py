@@ -1,0 +1,410 @@
+"""The ray-march kernel family: render, 1D/2D visibility histograms, per-ray transmittance.
+
+`march_kernel(flags)` builds one kernel per `MarchFlags` (cached), so a scene compiles only what it uses: no
+gradient fetch without a 2D histogram, shading or gradient-modulated TF, no image without a render, no bins
+without a histogram, no brick test without empty-space skipping.
+
+Ray r of a launch is global ray ``r + ray_offset``; view ``ray // (width * height)``, pixel ``ray % (...)``.
+Each ray is split into ``ceil(L / ds)`` segments over its chord of length L through the box (the last one
+shorter), sampled at segment midpoints, each segment's opacity corrected for its own length: a homogeneous
+slab gives exactly ``1 - (1 - a)^(L / unit)``.
+"""
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import warp as wp
+
+from .numerics import expm1_stable, log_transparency, value_bin
+from .sampling import nearest, texture_value, trilinear, trilinear_vec3
+
+OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE = 0, 1, 2
+MOD_NONE, MOD_GLOBAL, MOD_TABLE = 0, 1, 2
+HIST_POST, HIST_FRACTIONAL, HIST_NEAREST = 0, 1, 2
+RAY_MISSED, RAY_EXITED, RAY_TERMINATED = 0, 1, 2
+#: Direction components smaller than this are treated as parallel to the slab.
+PARALLEL_EPS = wp.constant(1e-12)
+#: Gradient lengths below this give unshaded (ambient + diffuse = 1) samples.
+NORMAL_EPS = wp.constant(1e-12)
+#: Accumulated opacity at which the depth channel records a surface.
+DEPTH_OPACITY = wp.constant(0.5)
+
+
+@dataclass(frozen=True)
+class MarchFlags:
+    """Compile-time switches of the march kernel."""
+
+    vol_dtype: type = wp.float32
+    texture: bool = False  # sample value (and gradient magnitude) through wp.Texture3D
+    opacity: int = OPACITY_TABLE
+    modulation: int = MOD_NONE
+    tf_2d: bool = False
+    hist_1d: bool = True
+    hist_2d: bool = False
+    hist_mode: int = HIST_POST
+    render: bool = False
+    shading: bool = False
+    skip: bool = False
+    deterministic: bool = False  # CUDA: Warp's run-to-run deterministic atomics
+
+    @property
+    def needs_gmag(self) -> bool:
+        return self.hist_2d or self.modulation != MOD_NONE or self.tf_2d
+
+    @property
+    def needs_grad(self) -> bool:
+        return self.render and self.shading
+
+
+@wp.struct
+class ViewParams:
+    eye: wp.vec3
+    forward: wp.vec3
+    right: wp.vec3
+    up: wp.vec3
+    half_width: float
+    half_height: float
+    orthographic: int
+
+
+@wp.struct
+class MarchParams:
+    origin: wp.vec3  # world position of voxel [0, 0, 0]
+    inv_spacing: wp.vec3
+    box_lo: wp.vec3
+    box_hi: wp.vec3
+    value_lo: float  # x = clamp((v - value_lo) * value_scale, 0, 1)
+    value_scale: float
+    tex_scale: float  # texture sample -> data units
+    gmag_scale: float  # gradient magnitude -> g / g_max
+    ds: float  # step in world units
+    inv_unit: float  # 1 / opacity unit distance
+    ert: float  # early ray termination threshold on T (0 disables)
+    max_steps: int
+    width: int
+    height: int
+    ray_offset: int
+    nbins: int
+    gbins: int
+    n_rep: int  # histogram replicas: ray r adds to replica rep_base + r % n_rep
+    rep_base: int
+    k_global: float
+    brick: int  # brick edge in cells
+    ambient: float
+    diffuse: float
+    specular: float
+    shininess: float
+
+
+@wp.func
+def slab(o: float, d: float, lo: float, hi: float, t: wp.vec2) -> wp.vec2:
+    """Intersect the running interval t = (t_near, t_far) with one slab; empty stays t_near > t_far."""
+    if wp.abs(d) < PARALLEL_EPS:
+        if o < lo or o > hi:
+            return wp.vec2(1.0, -1.0)
+        return t
+    inv = 1.0 / d
+    ta = (lo - o) * inv
+    tb = (hi - o) * inv
+    return wp.vec2(wp.max(t[0], wp.min(ta, tb)), wp.min(t[1], wp.max(ta, tb)))
+
+
+@wp.func
+def box_interval(o: wp.vec3, d: wp.vec3, lo: wp.vec3, hi: wp.vec3) -> wp.vec2:
+    """Parametric interval of the ray o + t d inside the box, clipped to t >= 0."""
+    t = wp.vec2(0.0, 3.4e38)
+    t = slab(o[0], d[0], lo[0], hi[0], t)
+    t = slab(o[1], d[1], lo[1], hi[1], t)
+    t = slab(o[2], d[2], lo[2], hi[2], t)
+    return t
+
+
+@wp.func
+def table_lookup(table: wp.array(dtype=float), x: float) -> float:
+    """Linear interpolation of a table sampled at x = i / (n - 1)."""
+    n = table.shape[0]
+    u = wp.clamp(x, 0.0, 1.0) * float(n - 1)
+    i = wp.min(int(u), n - 2)
+    return wp.lerp(table[i], table[i + 1], u - float(i))
+
+
+@wp.func
+def table2d_lookup(table: wp.array2d(dtype=float), x: float, y: float) -> float:
+    n = table.shape[0]
+    m = table.shape[1]
+    u = wp.clamp(x, 0.0, 1.0) * float(n - 1)
+    v = wp.clamp(y, 0.0, 1.0) * float(m - 1)
+    i = wp.min(int(u), n - 2)
+    j = wp.min(int(v), m - 2)
+    fu = u - float(i)
+    fv = v - float(j)
+    a = wp.lerp(table[i, j], table[i + 1, j], fu)
+    b = wp.lerp(table[i, j + 1], table[i + 1, j + 1], fu)
+    return wp.lerp(a, b, fv)
+
+
+@wp.func
+def color_lookup(table: wp.array(dtype=wp.vec3), x: float) -> wp.vec3:
+    n = table.shape[0]
+    u = wp.clamp(x, 0.0, 1.0) * float(n - 1)
+    i = wp.min(int(u), n - 2)
+    return wp.lerp(table[i], table[i + 1], u - float(i))
+
+
+@wp.func
+def gaussian_mixture(g: wp.array(dtype=wp.vec3), x: float) -> float:
+    """Sum of a exp(-(x - mu)^2 / (2 sigma^2)) over g = (a, mu, sigma), each cut at 6 sigma, clipped to 1."""
+    s = float(0.0)
+    for i in range(g.shape[0]):
+        z = (x - g[i][1]) / g[i][2]
+        if wp.abs(z) <= 6.0:
+            s += g[i][0] * wp.exp(-0.5 * z * z)
+    return wp.min(s, 1.0)
+
+
+@wp.func
+def piecewise_linear(px: wp.array(dtype=float), py: wp.array(dtype=float), x: float) -> float:
+    n = px.shape[0]
+    if x <= px[0]:
+        return py[0]
+    for i in range(1, n):
+        if x < px[i]:
+            w = (x - px[i - 1]) / (px[i] - px[i - 1])
+            return wp.lerp(py[i - 1], py[i], w)
+    return py[n - 1]
+
+
+@wp.func
+def modulation_factor(g: float, k: float) -> float:
+    """(g / g_max) ** k with 0 ** 0 = 1; g already normalised and clamped to [0, 1]."""
+    if k == 0.0:
+        return 1.0
+    if g <= 0.0:
+        return 0.0
+    return wp.exp(k * wp.log(g))
+
+
+@wp.func
+def flush(hist: wp.array2d(dtype=float), rep: int, b: int, v: float):
+    if v > 0.0:
+        wp.atomic_add(hist, rep, b, v)
+
+
+@lru_cache(maxsize=None)
+def march_kernel(flags: MarchFlags):
+    """The march kernel specialised for ``flags``. One thread marches one ray."""
+    VOL_T = wp.Texture3D if flags.texture else wp.array3d(dtype=flags.vol_dtype)
+    GMAG_T = wp.Texture3D if flags.texture else wp.array3d(dtype=float)
+    TEX = flags.texture
+    OPACITY = flags.opacity
+    MOD = flags.modulation
+    TF2D = flags.tf_2d
+    H1 = flags.hist_1d
+    H2 = flags.hist_2d
+    MODE = flags.hist_mode
+    RENDER = flags.render
+    SHADE = flags.shading
+    SKIP = flags.skip
+    NEED_GMAG_VALUE = MOD != MOD_NONE or TF2D or (H2 and MODE != HIST_FRACTIONAL)
+    HIST = H1 or H2
+
+    def march(
+        views: wp.array(dtype=ViewParams),
+        p: MarchParams,
+        vol: VOL_T,
+        vol_array: wp.array3d(dtype=flags.vol_dtype),
+        gmag: GMAG_T,
+        gmag_array: wp.array3d(dtype=float),
+        grad: wp.array3d(dtype=wp.vec3),
+        bricks: wp.array3d(dtype=wp.uint8),
+        opacity_table: wp.array(dtype=float),
+        gauss: wp.array(dtype=wp.vec3),
+        pw_x: wp.array(dtype=float),
+        pw_y: wp.array(dtype=float),
+        k_table: wp.array(dtype=float),
+        tf2d: wp.array2d(dtype=float),
+        color_table: wp.array(dtype=wp.vec3),
+        out_hist: wp.array2d(dtype=float),
+        out_hist2d: wp.array2d(dtype=float),
+        out_rgba: wp.array(dtype=wp.vec4),
+        out_depth: wp.array(dtype=float),
+        out_transmittance: wp.array(dtype=float),
+        out_state: wp.array(dtype=wp.uint8),
+    ):
+        tid = wp.tid()
+        ray = tid + p.ray_offset
+        npix = p.width * p.height
+        view = views[ray // npix]
+        pix = ray - (ray // npix) * npix
+        py = pix // p.width
+        px = pix - py * p.width
+        u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
+        v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
+        offs = view.right * (u * view.half_width) + view.up * (v * view.half_height)
+        o = view.eye
+        d = view.forward
+        if view.orthographic != 0:
+            o = view.eye + offs
+        else:
+            d = wp.normalize(view.forward + offs)
+
+        t = box_interval(o, d, p.box_lo, p.box_hi)
+        length = t[1] - t[0]
+        if not (length > 0.0):
+            out_transmittance[ray] = 1.0
+            out_state[ray] = wp.uint8(RAY_MISSED)
+            if wp.static(RENDER):
+                out_rgba[ray] = wp.vec4(0.0)
+                out_depth[ray] = 0.0
+            return
+
+        n = wp.min(int(wp.ceil(length / p.ds)), p.max_steps)
+        ds = wp.where(n == p.max_steps, length / float(n), p.ds)  # capped: stretch the steps to cover L
+        rep = p.rep_base + tid % p.n_rep
+        T = float(1.0)
+        state = int(RAY_EXITED)
+        rgb = wp.vec3(0.0)
+        depth = float(0.0)
+        run_bin = int(-1)
+        run_val = float(0.0)
+        run_bin2 = int(-1)
+        run_val2 = float(0.0)
+        # voxel-index position along the ray: f(t) = (o + t d - origin) * inv_spacing
+        f0 = wp.cw_mul(o - p.origin, p.inv_spacing)
+        df = wp.cw_mul(d, p.inv_spacing)
+        i = int(0)
+        while i < n:
+            ta = t[0] + float(i) * ds
+            seg = wp.min(ds, t[1] - ta)
+            tm = ta + 0.5 * seg
+            f = f0 + df * tm
+            if wp.static(SKIP):
+                cb = wp.vec3i(
+                    wp.clamp(int(f[0]) // p.brick, 0, bricks.shape[2] - 1),
+                    wp.clamp(int(f[1]) // p.brick, 0, bricks.shape[1] - 1),
+                    wp.clamp(int(f[2]) // p.brick, 0, bricks.shape[0] - 1),
+                )
+                if bricks[cb[2], cb[1], cb[0]] == wp.uint8(0):
+                    # jump to the first sample beyond this brick (same sample positions as without skipping)
+                    bcorner = wp.vec3(float(cb[0]), float(cb[1]), float(cb[2])) * float(p.brick)
+                    blo = p.origin + wp.cw_div(bcorner, p.inv_spacing)
+                    bhi = blo + wp.cw_div(wp.vec3(float(p.brick)), p.inv_spacing)
+                    tb = wp.vec2(-3.4e38, 3.4e38)
+                    tb = slab(o[0], d[0], blo[0], bhi[0], tb)
+                    tb = slab(o[1], d[1], blo[1], bhi[1], tb)
+                    tb = slab(o[2], d[2], blo[2], bhi[2], tb)
+                    i = wp.max(i + 1, int(wp.floor((tb[1] - t[0]) / ds + 0.5)))
+                    continue
+            # classification value
+            if wp.static(MODE == HIST_NEAREST):
+                val = nearest(vol_array, f)
+            elif wp.static(TEX):
+                val = texture_value(vol, f, p.tex_scale)
+            else:
+                val = trilinear(vol_array, f)
+            x = wp.clamp((val - p.value_lo) * p.value_scale, 0.0, 1.0)
+            g = float(0.0)
+            if wp.static(NEED_GMAG_VALUE):
+                if wp.static(MODE == HIST_NEAREST):
+                    g = nearest(gmag_array, f)
+                elif wp.static(TEX):
+                    g = texture_value(gmag, f, 1.0)
+                else:
+                    g = trilinear(gmag_array, f)
+            gn = wp.clamp(g * p.gmag_scale, 0.0, 1.0)
+            # opacity per unit distance
+            if wp.static(OPACITY == OPACITY_GAUSSIANS):
+                a = gaussian_mixture(gauss, x)
+            elif wp.static(OPACITY == OPACITY_PIECEWISE):
+                a = piecewise_linear(pw_x, pw_y, x)
+            else:
+                a = table_lookup(opacity_table, x)
+            if wp.static(TF2D):
+                a = a * table2d_lookup(tf2d, x, gn)
+            if wp.static(MOD == MOD_GLOBAL):
+                a = a * modulation_factor(gn, p.k_global)
+            if wp.static(MOD == MOD_TABLE):
+                a = a * modulation_factor(gn, table_lookup(k_table, x))
+            i += 1
+            if a <= 0.0:
+                continue
+            # segment opacity 1 - (1 - a)^(seg / unit), and its transparency, both without cancellation
+            lt = log_transparency(a) * (seg * p.inv_unit)
+            alpha = -expm1_stable(lt)
+            vis = T * alpha
+            if wp.static(HIST):
+                if wp.static(MODE == HIST_FRACTIONAL):
+                    # split vis over the 8 voxels of the cell by their trilinear weights (pre-interpolation)
+                    gf = wp.vec3(
+                        wp.clamp(f[0], 0.0, float(vol_array.shape[2] - 1)),
+                        wp.clamp(f[1], 0.0, float(vol_array.shape[1] - 1)),
+                        wp.clamp(f[2], 0.0, float(vol_array.shape[0] - 1)),
+                    )
+                    ci = wp.min(int(gf[0]), vol_array.shape[2] - 2)
+                    cj = wp.min(int(gf[1]), vol_array.shape[1] - 2)
+                    ck = wp.min(int(gf[2]), vol_array.shape[0] - 2)
+                    w = wp.vec3(gf[0] - float(ci), gf[1] - float(cj), gf[2] - float(ck))
+                    for corner in range(8):
+                        ox = corner & 1
+                        oy = (corner >> 1) & 1
+                        oz = (corner >> 2) & 1
+                        wx = wp.where(ox == 1, w[0], 1.0 - w[0])
+                        wy = wp.where(oy == 1, w[1], 1.0 - w[1])
+                        wz = wp.where(oz == 1, w[2], 1.0 - w[2])
+                        wc = wx * wy * wz * vis
+                        if wc > 0.0:
+                            vv = float(vol_array[ck + oz, cj + oy, ci + ox])
+                            xb = value_bin(wp.clamp((vv - p.value_lo) * p.value_scale, 0.0, 1.0), p.nbins)
+                            if wp.static(H1):
+                                wp.atomic_add(out_hist, rep, xb, wc)
+                            if wp.static(H2):
+                                gv = wp.clamp(gmag_array[ck + oz, cj + oy, ci + ox] * p.gmag_scale, 0.0, 1.0)
+                                wp.atomic_add(out_hist2d, rep, xb * p.gbins + value_bin(gv, p.gbins), wc)
+                else:
+                    xb = value_bin(x, p.nbins)
+                    if wp.static(H1):
+                        # aggregate runs of samples in the same bin before touching memory
+                        if xb != run_bin:
+                            flush(out_hist, rep, run_bin, run_val)
+                            run_bin = xb
+                            run_val = float(0.0)
+                        run_val += vis
+                    if wp.static(H2):
+                        b2 = xb * p.gbins + value_bin(gn, p.gbins)
+                        if b2 != run_bin2:
+                            flush(out_hist2d, rep, run_bin2, run_val2)
+                            run_bin2 = b2
+                            run_val2 = float(0.0)
+                        run_val2 += vis
+            if wp.static(RENDER):
+                c = color_lookup(color_table, x)
+                if wp.static(SHADE):
+                    gv3 = trilinear_vec3(grad, f)
+                    gl = wp.length(gv3)
+                    lit = float(1.0)
+                    spec = float(0.0)
+                    if gl > NORMAL_EPS:
+                        ndl = wp.abs(wp.dot(gv3, d)) / gl  # headlight: light and viewer along -d
+                        lit = p.ambient + p.diffuse * ndl
+                        spec = p.specular * wp.pow(ndl, p.shininess)
+                    c = c * lit + wp.vec3(spec)
+                rgb = rgb + c * vis
+                if depth == 0.0 and 1.0 - T * wp.exp(lt) >= DEPTH_OPACITY:
+                    depth = tm
+            T = T * wp.exp(lt)
+            if T < p.ert:
+                state = RAY_TERMINATED
+                break
+
+        if wp.static(H1):
+            flush(out_hist, rep, run_bin, run_val)
+        if wp.static(H2):
+            flush(out_hist2d, rep, run_bin2, run_val2)
+        out_transmittance[ray] = T
+        out_state[ray] = wp.uint8(state)
+        if wp.static(RENDER):
+            out_rgba[ray] = wp.vec4(rgb[0], rgb[1], rgb[2], 1.0 - T)
+            out_depth[ray] = depth
+
+    options = {"deterministic": wp.DeterministicMode.RUN_TO_RUN} if flags.deterministic else None
+    return wp.kernel(enable_backward=False, module="unique", module_options=options)(march)

@@ -1,0 +1,61 @@
+"""Per-volume device resources: gradients, brick value ranges, and the reduction of replicated bins."""
+
+from typing import Any
+
+import warp as wp
+
+
+@wp.func
+def central_difference(vol: Any, k: int, j: int, i: int, axis: int) -> float:
+    """Derivative along one axis in data units per voxel: central inside, one-sided at the border."""
+    n = vol.shape[2 - axis]
+    c = wp.vec3i(i, j, k)
+    lo = c
+    hi = c
+    lo[axis] = wp.max(c[axis] - 1, 0)
+    hi[axis] = wp.min(c[axis] + 1, n - 1)
+    return (float(vol[hi[2], hi[1], hi[0]]) - float(vol[lo[2], lo[1], lo[0]])) / float(hi[axis] - lo[axis])
+
+
+@wp.kernel(enable_backward=False)
+def gradient_kernel(
+    vol: wp.array3d(dtype=Any),
+    inv_spacing: wp.vec3,
+    out_grad: wp.array3d(dtype=wp.vec3),
+    out_gmag: wp.array3d(dtype=float),
+):
+    """One thread: the world-space gradient (data units per world unit) and its length at voxel [k, j, i]."""
+    k, j, i = wp.tid()
+    g = wp.vec3(
+        central_difference(vol, k, j, i, 0) * inv_spacing[0],
+        central_difference(vol, k, j, i, 1) * inv_spacing[1],
+        central_difference(vol, k, j, i, 2) * inv_spacing[2],
+    )
+    out_grad[k, j, i] = g
+    out_gmag[k, j, i] = wp.length(g)
+
+
+@wp.kernel(enable_backward=False)
+def brick_range_kernel(vol: wp.array3d(dtype=Any), brick: int, out_range: wp.array4d(dtype=float)):
+    """One thread: min and max over the voxels that trilinear samples in brick [bk, bj, bi] can touch."""
+    bk, bj, bi = wp.tid()
+    lo = float(3.4e38)
+    hi = float(-3.4e38)
+    for k in range(bk * brick, wp.min((bk + 1) * brick + 1, vol.shape[0])):
+        for j in range(bj * brick, wp.min((bj + 1) * brick + 1, vol.shape[1])):
+            for i in range(bi * brick, wp.min((bi + 1) * brick + 1, vol.shape[2])):
+                v = float(vol[k, j, i])
+                lo = wp.min(lo, v)
+                hi = wp.max(hi, v)
+    out_range[bk, bj, bi, 0] = lo
+    out_range[bk, bj, bi, 1] = hi
+
+
+@wp.kernel(enable_backward=False)
+def sum_replicas_kernel(reps: wp.array2d(dtype=float), out: wp.array(dtype=wp.float64)):
+    """One thread: the float64 sum of bin b over all replicas, added onto out[b]."""
+    b = wp.tid()
+    s = wp.float64(0.0)
+    for r in range(reps.shape[0]):
+        s += wp.float64(reps[r, b])
+    out[b] = out[b] + s

@@ -1,0 +1,160 @@
+"""The march: hand-computable cases, per-ray invariants, and agreement with the float64 reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import l1, scene_tf
+
+import warpvh as vh
+from warpvh import reference
+from warpvh.data_gen import make
+
+SHELLS = vh.Volume(make("nested_shells", 20), spacing=(1.0, 1.2, 0.8), origin=(-3.0, 2.0, 0.5))
+SHELLS_TF = scene_tf("nested_shells")
+
+
+def conserved(h: vh.VisibilityHistogram, rtol=2e-5) -> bool:
+    total = h.vh.sum() + h.exit_transmittance + h.dropped_visibility
+    return bool(np.isclose(total, h.rays_hit, rtol=rtol, atol=1e-4))
+
+
+def test_transparent_tf_gives_empty_histogram(device):
+    tf = vh.piecewise([(0.0, 0.0), (1.0, 0.0)])
+    h = vh.visibility_histogram(SHELLS, tf, rays=12, device=device)
+    assert h.vh.sum() == 0.0 and h.vh2d.sum() == 0.0
+    assert h.rays_hit > 0 and h.exit_transmittance == h.rays_hit and h.dropped_visibility == 0.0
+
+
+def test_constant_volume_fills_one_bin(device):
+    vol = vh.Volume(np.full((6, 7, 8), 42, np.uint8))
+    h = vh.visibility_histogram(vol, vh.piecewise([(0.0, 0.2), (1.0, 0.2)]), rays=10, gradient_bins=None, device=device)
+    assert np.count_nonzero(h.vh) == 1 and h.vh[0] > 0 and h.vh2d is None
+    assert conserved(h)
+
+
+@pytest.mark.parametrize("a", [1e-9, 0.05, 0.5, 1.0 - 1e-7])
+def test_homogeneous_slab_closed_form(device, a):
+    vol = vh.Volume(np.ones((5, 6, 9), np.float32), spacing=(0.5, 1.0, 1.0))
+    tf = vh.piecewise([(0.0, a), (1.0, a)], unit_distance=0.7)
+    cam = vh.Camera(view="+x", orthographic=True)
+    h = vh.visibility_histogram(vol, tf, cam, rays=16, early_termination=0.0, step=0.37, device=device)
+    length = 8 * 0.5
+    expected = -np.expm1(length / 0.7 * np.log1p(-min(a, 1 - 2**-24)))
+    opacity_per_ray = h.vh.sum() / h.rays_hit
+    assert h.rays_hit > 0
+    np.testing.assert_allclose(opacity_per_ray, expected, rtol=1e-5, atol=1e-12)
+    assert conserved(h)
+
+
+@pytest.mark.parametrize("mode", ["post", "fractional", "nearest"])
+@pytest.mark.parametrize(
+    "camera",
+    [
+        vh.Camera(azimuth=30, elevation=25),
+        vh.Camera(view="-y", orthographic=True),
+        vh.Camera(view="+z", fov=50),
+        vh.Camera(azimuth=7.0, elevation=90.0, orthographic=True),
+    ],
+    ids=["orbit", "axis-ortho", "axis-persp", "polar"],
+)
+def test_matches_float64_reference(device, mode, camera):
+    w, hgt = 18, 14
+    h = vh.visibility_histogram(
+        SHELLS, SHELLS_TF, camera, rays=(w, hgt), bins=64, gradient_bins=16, mode=mode, step=0.5731, device=device
+    )
+    view = camera.place(SHELLS, w, hgt)
+    ref = reference.march(
+        SHELLS,
+        SHELLS_TF,
+        view,
+        w,
+        hgt,
+        step=0.5731,
+        bins=64,
+        gradient_bins=16,
+        gradient_max=h.settings["gradient_max"],
+        mode=mode,
+    )
+    assert ref["vh"].sum() > 1.0
+    assert l1(h.vh, ref["vh"]) < 2e-3
+    assert l1(h.vh2d, ref["vh2d"]) < 5e-3
+    assert conserved(h)
+
+
+def test_render_matches_reference(device):
+    tf = vh.TransferFunction(SHELLS_TF.opacity, color=vh.ColorMap([0, 0.5, 1], [[1, 0, 0], [0, 1, 0], [0, 0, 1]]))
+    cam = vh.Camera(azimuth=-40, elevation=10)
+    img = vh.render(SHELLS, tf, cam, size=(16, 12), shading=True, step=0.5, device=device)
+    ref = reference.march(SHELLS, tf, cam.place(SHELLS, 16, 12), 16, 12, step=0.5, render=True, shading=True)
+    np.testing.assert_allclose(img.rgba, ref["rgba"], atol=2e-3)
+    assert np.isfinite(img.depth).all() and img.depth.max() > 0
+
+
+def test_gradient_modulation_and_2d_tf_match_reference(device):
+    k_points = vh.PiecewiseLinear([0.0, 0.5, 1.0], [0.5, 2.0, 1.0], name="k", hi=100)
+    table = np.outer(np.linspace(1, 0.2, 5), np.linspace(0.3, 1, 4))
+    for tf in (
+        vh.TransferFunction(SHELLS_TF.opacity, gradient_exponent=1.5),
+        vh.TransferFunction(SHELLS_TF.opacity, gradient_exponent=k_points),
+        vh.TransferFunction(SHELLS_TF.opacity, opacity_2d=table),
+    ):
+        h = vh.visibility_histogram(SHELLS, tf, rays=14, bins=32, gradient_bins=8, device=device)
+        ref = reference.march(
+            SHELLS,
+            tf,
+            vh.Camera().place(SHELLS, 14, 14),
+            14,
+            14,
+            bins=32,
+            gradient_bins=8,
+            gradient_max=h.settings["gradient_max"],
+        )
+        assert ref["vh"].sum() > 0.5
+        assert l1(h.vh, ref["vh"]) < 2e-3 and l1(h.vh2d, ref["vh2d"]) < 5e-3
+
+
+def test_fractional_histogram_only_holds_voxel_values(device):
+    """Fig. 5: pre-interpolation gives no visibility to values absent from the data; post-interpolation does."""
+    data = np.zeros((16, 16, 16), np.uint8)
+    data[4:12, 4:12, 4:12] = 200  # two values only: 0 and 200
+    vol = vh.Volume(data)
+    tf = vh.piecewise([(0.0, 0.0), (0.1, 0.3), (1.0, 0.3)])
+    post = vh.visibility_histogram(vol, tf, rays=16, bins=32, gradient_bins=None, mode="post", device=device)
+    pre = vh.visibility_histogram(vol, tf, rays=16, bins=32, gradient_bins=None, mode="fractional", device=device)
+    present = {0, 31}
+    assert set(np.nonzero(pre.vh)[0]) <= present
+    assert np.count_nonzero(post.vh[1:31]) > 10
+    assert conserved(post) and conserved(pre)
+
+
+def test_empty_space_skipping_is_exact(device):
+    vol = vh.Volume(make("eccentric_blob", 40))
+    tf = scene_tf("eccentric_blob")
+    on = vh.visibility_histogram(vol, tf, rays=24, skip_empty=True, device=device)
+    off = vh.visibility_histogram(vol, tf, rays=24, skip_empty=False, device=device)
+    np.testing.assert_allclose(on.vh, off.vh, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(on.vh2d, off.vh2d, rtol=1e-6, atol=1e-9)
+    tab_on = vh.visibility_histogram(vol, tf, rays=24, tf_eval="table", device=device)
+    np.testing.assert_allclose(
+        tab_on.vh,
+        vh.visibility_histogram(vol, tf, rays=24, tf_eval="table", skip_empty=False, device=device).vh,
+        rtol=1e-6,
+    )
+
+
+def test_table_and_texture_paths_are_close(device):
+    analytic = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, device=device)
+    table = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, tf_eval="table", device=device)
+    texture = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, sampling="texture", device=device)
+    assert l1(table.vh, analytic.vh) < 5e-3
+    assert l1(texture.vh, analytic.vh) < 5e-2  # 8-bit filter weights on CUDA
+    assert conserved(texture)
+
+
+def test_early_termination_is_accounted(device):
+    tf = vh.piecewise([(0.0, 0.0), (0.2, 0.9), (1.0, 0.9)])
+    h = vh.visibility_histogram(SHELLS, tf, rays=16, early_termination=0.05, device=device)
+    assert h.dropped_visibility > 0 and conserved(h)
+    full = vh.visibility_histogram(SHELLS, tf, rays=16, early_termination=0.0, device=device)
+    assert 0 < full.vh.sum() - h.vh.sum() <= h.dropped_visibility * (1 + 1e-5)

@@ -1,0 +1,46 @@
+"""warpvh: visibility histograms and visibility-driven transfer functions in NVIDIA Warp kernels.
+
+Conventions (followed everywhere):
+
+- Arrays are C-order and indexed ``[z, y, x]``; spacing, origin, positions and dims are given as (x, y, z).
+- Voxel ``[k, j, i]`` sits at ``origin + (i, j, k) * spacing``; the sampled box is the hull of the centres;
+  sampling is trilinear (or nearest / pre-interpolated, see ``mode``).
+- Values map to x in [0, 1] by the value range (the TF's if it has one, else the volume's; default data
+  min/max); ``bin(x) = min(floor(x * nbins), nbins - 1)``.
+- Opacity is per unit distance (default: the smallest voxel spacing) and corrected for a segment of length
+  ``ds`` as ``1 - (1 - a)^(ds / unit)``, computed as ``-expm1(ds / unit * log1p(-a))``.
+- Front to back: ``VH[bin(x)] += T * alpha; T *= 1 - alpha``. The 2D VH is indexed
+  ``[value_bin, gradient_bin]`` with gradient magnitude in data units per world unit, binned over
+  ``[0, g_max]`` (default a robust maximum, reported).
+- Per view, ``vh.sum() + exit_transmittance + dropped_visibility == rays_hit`` (early ray termination drops at
+  most the final transmittance of the rays it stops).
+- Named views give the viewing direction (ParaView's convention: "+z" looks along +z).
+- ``device=None`` picks CUDA when present, else the CPU.
+"""
+
+__version__ = "0.1.0"
+
+from warpvh.camera import AXIS_VIEWS, Camera, View
+from warpvh.engine import Image, MarchSettings, VisibilityHistogram
+from warpvh.histogram import visibility_histogram
+from warpvh.render import render
+from warpvh.tf import ColorMap, GaussianMixture, PiecewiseLinear, TransferFunction, gaussians, piecewise
+from warpvh.volume import Volume
+
+__all__ = [
+    "AXIS_VIEWS",
+    "Camera",
+    "ColorMap",
+    "GaussianMixture",
+    "Image",
+    "MarchSettings",
+    "PiecewiseLinear",
+    "TransferFunction",
+    "View",
+    "VisibilityHistogram",
+    "Volume",
+    "gaussians",
+    "piecewise",
+    "render",
+    "visibility_histogram",
+]

@@ -1,0 +1,141 @@
+"""Device resources of a volume and a TF, made once per device and only when a scene needs them."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from warpvh.kernels.prep import brick_range_kernel, gradient_kernel
+
+#: Percentile of the voxel gradient magnitudes used as the default top of the gradient bins.
+GRADIENT_PERCENTILE = 99.5
+#: Edge of an empty-space-skipping brick, in cells.
+BRICK = 8
+
+_WP_DTYPES = {np.dtype(np.uint8): wp.uint8, np.dtype(np.uint16): wp.uint16, np.dtype(np.int16): wp.int16,
+              np.dtype(np.float32): wp.float32}
+#: Texture reads of integer data come back normalised; this undoes it (data units = sample * scale).
+TEXTURE_SCALE = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0, np.dtype(np.int16): 32767.0,
+                 np.dtype(np.float32): 1.0}
+
+
+def resolve_device(device) -> wp.context.Device:
+    """``None``/"auto" -> the first CUDA device if present, else CPU; otherwise Warp's device lookup."""
+    wp.init()
+    if device is None or device == "auto":
+        return wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
+    try:
+        return wp.get_device(device)
+    except (RuntimeError, ValueError) as e:
+        raise ValueError(f"device {device!r} is not available ({e})") from None
+
+
+def wp_dtype(volume) -> type:
+    return _WP_DTYPES[volume.data.dtype]
+
+
+class VolumeResources:
+    """Lazily built device copies of one volume on one device (cached on the `Volume`)."""
+
+    def __init__(self, volume, device):
+        self.volume = volume
+        self.device = device
+        self._cache: dict = {}
+
+    def _get(self, key, make):
+        if key not in self._cache:
+            self._cache[key] = make()
+        return self._cache[key]
+
+    @property
+    def array(self) -> wp.array:
+        return self._get("array", lambda: wp.array(self.volume.data, dtype=wp_dtype(self.volume), device=self.device))
+
+    @property
+    def texture(self) -> wp.Texture3D:
+        return self._get("texture", lambda: _texture(self.volume.data, self.device))
+
+    def _gradients(self):
+        def make():
+            shape = self.volume.shape
+            grad = wp.empty(shape, dtype=wp.vec3, device=self.device)
+            gmag = wp.empty(shape, dtype=float, device=self.device)
+            inv = wp.vec3(*(1.0 / s for s in self.volume.spacing))
+            wp.launch(gradient_kernel, dim=shape, inputs=[self.array, inv], outputs=[grad, gmag], device=self.device)
+            return grad, gmag
+
+        return self._get("gradients", make)
+
+    @property
+    def gradient(self) -> wp.array:
+        """World-space gradient vectors (data units per world unit), shape [z, y, x]."""
+        return self._gradients()[0]
+
+    @property
+    def gradient_magnitude(self) -> wp.array:
+        return self._gradients()[1]
+
+    @property
+    def gradient_magnitude_texture(self) -> wp.Texture3D:
+        return self._get("gmag_texture", lambda: _texture(self.gradient_magnitude_host, self.device))
+
+    @property
+    def gradient_magnitude_host(self) -> np.ndarray:
+        return self._get("gmag_host", lambda: self.gradient_magnitude.numpy())  # sync point, once per volume
+
+    @property
+    def gradient_max(self) -> float:
+        """Default top of the gradient-magnitude bins: a robust maximum (percentile), > 0."""
+
+        def make():
+            g = float(np.percentile(self.gradient_magnitude_host, GRADIENT_PERCENTILE))
+            return g if g > 0 else max(float(self.gradient_magnitude_host.max()), 1.0)
+
+        return self._get("gmax", make)
+
+    @property
+    def brick_ranges(self) -> np.ndarray:
+        """(min, max) data value per brick, shape (nbz, nby, nbx, 2), host copy."""
+
+        def make():
+            nb = tuple(max(1, -(-(n - 1) // BRICK)) for n in self.volume.shape)
+            out = wp.empty((*nb, 2), dtype=float, device=self.device)
+            wp.launch(brick_range_kernel, dim=nb, inputs=[self.array, BRICK], outputs=[out], device=self.device)
+            return out.numpy()  # sync point, once per volume
+
+        return self._get("brick_ranges", make)
+
+
+def _texture(data: np.ndarray, device) -> wp.Texture3D:
+    return wp.Texture3D(
+        np.ascontiguousarray(data),
+        filter_mode=wp.TextureFilterMode.LINEAR,
+        address_mode=wp.TextureAddressMode.CLAMP,
+        normalized_coords=False,
+        device=device,
+    )
+
+
+def volume_resources(volume, device) -> VolumeResources:
+    key = str(device)
+    if key not in volume._device_cache:
+        volume._device_cache[key] = VolumeResources(volume, device)
+    return volume._device_cache[key]
+
+
+_DUMMIES: dict = {}
+
+
+def dummy(device, dtype, ndim: int = 1) -> wp.array:
+    """A tiny placeholder for a kernel argument that the compiled variant never reads."""
+    key = (str(device), dtype, ndim)
+    if key not in _DUMMIES:
+        _DUMMIES[key] = wp.zeros((2,) * ndim, dtype=dtype, device=device)
+    return _DUMMIES[key]
+
+
+def dummy_texture(device) -> wp.Texture3D:
+    key = (str(device), "texture")
+    if key not in _DUMMIES:
+        _DUMMIES[key] = _texture(np.zeros((2, 2, 2), np.float32), device)
+    return _DUMMIES[key]

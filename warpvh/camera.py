@@ -1,0 +1,140 @@
+"""Orbit camera around a volume: perspective or orthographic, named axis views."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Named views give the viewing direction (ParaView's convention: "+z" looks along +z) and the view-up.
+AXIS_VIEWS = {
+    "+x": ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+    "-x": ((-1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+    "+y": ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+    "-y": ((0.0, -1.0, 0.0), (0.0, 0.0, 1.0)),
+    "+z": ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)),
+    "-z": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
+}
+#: |forward x up| below this counts as a polar view: the up vector is replaced (see `Camera.basis`).
+POLAR_EPS = 1e-6
+
+
+def _unit(v, name: str) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    n = np.linalg.norm(v)
+    if v.shape != (3,) or not np.isfinite(n) or n == 0:
+        raise ValueError(f"{name} must be a non-zero finite 3-vector, got {v!r}")
+    return v / n
+
+
+@dataclass(frozen=True)
+class View:
+    """One camera placed for one volume, float64: what the kernels and the references consume."""
+
+    eye: np.ndarray
+    forward: np.ndarray
+    right: np.ndarray
+    up: np.ndarray
+    half_width: float  # tan(fov_x / 2) for perspective, world half-width for orthographic
+    half_height: float
+    orthographic: bool
+
+    def rays(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+        """Ray origins and unit directions, shape (height * width, 3), row 0 at the top."""
+        u = (np.arange(width) + 0.5) / width * 2.0 - 1.0
+        v = 1.0 - (np.arange(height) + 0.5) / height * 2.0
+        uu, vv = np.meshgrid(u * self.half_width, v * self.half_height)
+        offs = uu.reshape(-1, 1) * self.right + vv.reshape(-1, 1) * self.up
+        if self.orthographic:
+            return self.eye + offs, np.broadcast_to(self.forward, offs.shape).copy()
+        d = self.forward + offs
+        return np.broadcast_to(self.eye, d.shape).copy(), d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Orbit camera looking at a centre (default: the volume centre).
+
+    The eye sits at ``distance`` from the centre in direction
+    ``(cos(el) cos(az), cos(el) sin(az), sin(el))`` of the frame whose third axis is ``up``, i.e. azimuth turns
+    about ``up`` and elevation lifts towards it. A named ``view`` ("+x", ... "-z") sets the viewing direction
+    and up instead, then azimuth and elevation orbit from there.
+
+    Args:
+        azimuth, elevation: degrees.
+        distance: eye to centre in world units; None fits the bounding sphere (perspective) or puts the eye
+            just outside it (orthographic).
+        up: world up vector.
+        fov: vertical field of view in degrees (perspective).
+        orthographic: parallel rays covering the bounding sphere uniformly.
+        view: named axis view or None.
+        center: look-at point (x, y, z) or None for the volume centre.
+        zoom: scales the image plane (2 shows half the extent).
+    """
+
+    azimuth: float = 0.0
+    elevation: float = 0.0
+    distance: float | None = None
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    fov: float = 30.0
+    orthographic: bool = False
+    view: str | None = None
+    center: tuple[float, float, float] | None = None
+    zoom: float = 1.0
+
+    def __post_init__(self):
+        for name in ("azimuth", "elevation", "fov", "zoom"):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
+        if not 0.0 < self.fov < 180.0:
+            raise ValueError(f"fov must be in (0, 180) degrees, got {self.fov}")
+        if self.zoom <= 0:
+            raise ValueError(f"zoom must be positive, got {self.zoom}")
+        if self.distance is not None and not (np.isfinite(self.distance) and self.distance > 0):
+            raise ValueError(f"distance must be a positive number, got {self.distance!r}")
+        if self.view is not None and self.view not in AXIS_VIEWS:
+            raise ValueError(f"view must be one of {sorted(AXIS_VIEWS)}, got {self.view!r}")
+        _unit(self.up, "up")
+
+    def place(self, volume, width: int, height: int) -> View:
+        """The `View` of this camera for ``volume`` and an image of ``width`` x ``height`` rays."""
+        center = volume.center if self.center is None else np.asarray(self.center, dtype=np.float64)
+        radius = volume.radius
+        if self.view is not None:
+            direction, up = (np.asarray(v) for v in AXIS_VIEWS[self.view])
+            back = -direction
+        else:
+            up = _unit(self.up, "up")
+            back = np.array([1.0, 0.0, 0.0])
+        forward, up = self._orbit(back, up)
+        aspect = width / height
+        if self.orthographic:
+            distance = self.distance if self.distance is not None else 1.5 * radius
+            hh = radius / self.zoom * (1.0 if aspect >= 1 else 1.0 / aspect)
+        else:
+            t = np.tan(np.radians(self.fov) / 2)
+            distance = self.distance if self.distance is not None else 1.05 * radius / np.sin(np.radians(self.fov) / 2)
+            hh = t / self.zoom * (1.0 if aspect >= 1 else 1.0 / aspect)
+        eye = center - distance * forward
+        right = np.cross(forward, up)
+        right /= np.linalg.norm(right)
+        true_up = np.cross(right, forward)
+        return View(eye, forward, right, true_up, hh * aspect, hh, self.orthographic)
+
+    def _orbit(self, back: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Forward direction after orbiting the eye direction ``back`` by azimuth/elevation, and a usable up."""
+        side = np.cross(up, back)
+        if np.linalg.norm(side) < POLAR_EPS:  # named view along up is impossible; axis views never are
+            side = np.cross(up, [1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.cross(up, [0.0, 1.0, 0.0])
+        side /= np.linalg.norm(side)
+        base = np.cross(side, up)  # horizontal part of back, unit
+        h = back - up * np.dot(back, up)
+        el0 = np.arctan2(np.dot(back, up), np.linalg.norm(h))
+        az, el = np.radians(self.azimuth), np.radians(self.elevation) + el0
+        eye_dir = np.cos(el) * (np.cos(az) * base + np.sin(az) * side) + np.sin(el) * up
+        forward = -eye_dir / np.linalg.norm(eye_dir)
+        if np.linalg.norm(np.cross(forward, up)) < POLAR_EPS:
+            # polar view: use the horizontal direction the orbit came from as up, so the image keeps turning
+            up = np.cos(az) * base + np.sin(az) * side
+            up = -up if np.sin(el) > 0 else up
+        return forward, up

@@ -1,0 +1,355 @@
+"""Rendering and visibility histograms: validation, device set-up and the launch of one march kernel."""
+
+from __future__ import annotations
+
+import os
+import threading
+from dataclasses import asdict, dataclass, field
+from typing import Literal
+
+import numpy as np
+import warp as wp
+
+from warpvh import __version__
+from warpvh._resources import BRICK, TEXTURE_SCALE, dummy, dummy_texture, resolve_device, volume_resources
+from warpvh.camera import Camera, View
+from warpvh.kernels import march as mk
+from warpvh.tf import TABLE_SIZE, GaussianMixture, PiecewiseLinear, TransferFunction
+from warpvh.volume import Volume
+
+Mode = Literal["post", "fractional", "nearest"]
+MODES = {"post": mk.HIST_POST, "fractional": mk.HIST_FRACTIONAL, "nearest": mk.HIST_NEAREST}
+SAMPLING = ("auto", "array", "texture")
+TF_EVAL = ("analytic", "table")
+#: Default early-ray-termination threshold on the transmittance; what it drops is reported.
+EARLY_TERMINATION = 1e-4
+#: Upper bound on samples per ray (steps are stretched beyond it, and the result says so).
+MAX_STEPS = 1 << 20
+#: Histogram replicas on CUDA (a ray adds to replica ray % n), chosen so that hot bins do not serialise.
+CUDA_REPLICAS_1D = 1024
+CUDA_REPLICAS_2D = 32
+MAX_BINS = 1 << 16
+MAX_BINS_2D = 1 << 22
+
+
+@dataclass(frozen=True)
+class MarchSettings:
+    """Everything that decides the samples of a march (reported with each result).
+
+    Args:
+        step: sample spacing in units of the smallest voxel spacing.
+        early_termination: stop a ray once its transmittance falls below this (0 disables).
+        sampling: "array" (hand-written trilinear, float32, same on every device), "texture" (hardware
+            filtering on CUDA with 8-bit fractional weights) or "auto" (array: see benchmarks/RESULTS.md).
+        tf_eval: "analytic" evaluates the TF exactly per sample; "table" looks it up in ``table_size`` entries.
+        skip_empty: skip bricks the TF maps to zero opacity (exact: the same samples are taken).
+        deterministic: bit-reproducible histograms run to run on CUDA (always true on CPU).
+    """
+
+    step: float = 0.5
+    early_termination: float = EARLY_TERMINATION
+    sampling: str = "auto"
+    tf_eval: str = "analytic"
+    table_size: int = TABLE_SIZE
+    skip_empty: bool = True
+    deterministic: bool = False
+
+    def __post_init__(self):
+        if not (isinstance(self.step, int | float) and np.isfinite(self.step) and self.step > 0):
+            raise ValueError(f"step must be a positive number of voxels, got {self.step!r}")
+        if not (0.0 <= self.early_termination < 1.0):
+            raise ValueError(f"early_termination must be in [0, 1), got {self.early_termination!r}")
+        if self.sampling not in SAMPLING:
+            raise ValueError(f"sampling must be one of {SAMPLING}, got {self.sampling!r}")
+        if self.tf_eval not in TF_EVAL:
+            raise ValueError(f"tf_eval must be one of {TF_EVAL}, got {self.tf_eval!r}")
+        if not (isinstance(self.table_size, int) and 2 <= self.table_size <= 1 << 20):
+            raise ValueError(f"table_size must be an integer in [2, 2^20], got {self.table_size!r}")
+
+
+@dataclass
+class MarchResult:
+    """Raw outputs of one march over ``n_views`` views of ``height`` x ``width`` rays (numpy, host)."""
+
+    settings: dict
+    width: int
+    height: int
+    n_views: int
+    transmittance: np.ndarray  # (n_views, height, width) float32, final T per ray (1 for misses)
+    state: np.ndarray  # (n_views, height, width) uint8: 0 missed, 1 left the box, 2 terminated early
+    vh: np.ndarray | None = None  # (nbins,) float64
+    vh2d: np.ndarray | None = None  # (nbins, gbins) float64
+    rgba: np.ndarray | None = None  # (n_views, height, width, 4) float32, premultiplied
+    depth: np.ndarray | None = None  # (n_views, height, width) float32, 0 where no surface
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class VisibilityHistogram:
+    """A visibility histogram and what it was computed from.
+
+    Attributes:
+        vh: (nbins,) float64, visibility per value bin (sum of T * alpha).
+        vh2d: (nbins, gbins) float64 indexed [value_bin, gradient_bin], or None.
+        data_hist: (nbins,) float64 voxel counts over the same value bins.
+        data_hist2d: (nbins, gbins) float64 voxel counts over value x gradient magnitude, or None.
+        value_edges: (nbins + 1,) bin edges in data units.
+        gradient_edges: (gbins + 1,) gradient-magnitude edges (data units per world unit), or None.
+        rays_hit: rays that entered the box.
+        exit_transmittance: sum of the final T of rays that left the box.
+        dropped_visibility: sum of the final T of rays stopped by early termination (an upper bound of the
+            visibility not counted). ``vh.sum() + exit_transmittance + dropped_visibility == rays_hit``.
+        settings: every setting used (JSON-serialisable).
+    """
+
+    vh: np.ndarray
+    vh2d: np.ndarray | None
+    data_hist: np.ndarray
+    data_hist2d: np.ndarray | None
+    value_edges: np.ndarray
+    gradient_edges: np.ndarray | None
+    rays_hit: int
+    exit_transmittance: float
+    dropped_visibility: float
+    settings: dict
+
+    def normalized(self) -> np.ndarray:
+        """The 1D VH divided by its sum (zeros if empty)."""
+        s = self.vh.sum()
+        return self.vh / s if s > 0 else np.zeros_like(self.vh)
+
+
+@dataclass
+class Image:
+    """A rendered image: premultiplied float RGBA over the background, depth and final transmittance."""
+
+    rgba: np.ndarray  # (height, width, 4) float32
+    depth: np.ndarray  # (height, width) float32, distance along the ray where opacity reaches 0.5; 0 if never
+    transmittance: np.ndarray  # (height, width) float32
+    settings: dict
+
+
+def _check_size(size, name: str) -> tuple[int, int]:
+    try:
+        w, h = (size, size) if isinstance(size, int | np.integer) else tuple(int(s) for s in size)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be an int or (width, height), got {size!r}") from None
+    if not (1 <= w <= 1 << 15 and 1 <= h <= 1 << 15):
+        raise ValueError(f"{name} must be between 1 and 32768 per side, got {(w, h)}")
+    return int(w), int(h)
+
+
+def _check_inputs(volume, tf, cameras):
+    if not isinstance(volume, Volume):
+        raise TypeError(f"volume must be a warpvh.Volume, got {type(volume).__name__}")
+    if not isinstance(tf, TransferFunction):
+        raise TypeError(f"tf must be a warpvh.TransferFunction, got {type(tf).__name__}")
+    for c in cameras:
+        if not isinstance(c, Camera | View):
+            raise TypeError(f"camera must be a warpvh.Camera, got {type(c).__name__}")
+
+
+def classified(volume: Volume, tf: TransferFunction) -> Volume:
+    """The volume as the TF classifies it (the TF's value range, if it has one, wins)."""
+    return volume.with_value_range(tf.value_range) if tf.value_range is not None else volume
+
+
+def march(
+    volume: Volume,
+    tf: TransferFunction,
+    views: list[View],
+    width: int,
+    height: int,
+    *,
+    settings: MarchSettings,
+    bins: int = 0,
+    gradient_bins: int = 0,
+    mode: str = "post",
+    gradient_range: tuple[float, float] | None = None,
+    render: bool = False,
+    shading: bool = False,
+    device=None,
+) -> MarchResult:
+    """Core: march ``views`` (placed `View`s) once with one specialised kernel; inputs are trusted."""
+    dev = resolve_device(device)
+    vol = classified(volume, tf)
+    res = volume_resources(volume, dev)
+    texture = settings.sampling == "texture"
+    opacity = (
+        mk.OPACITY_TABLE
+        if settings.tf_eval == "table"
+        else mk.OPACITY_GAUSSIANS
+        if isinstance(tf.opacity, GaussianMixture)
+        else mk.OPACITY_PIECEWISE
+    )
+    k = tf.gradient_exponent
+    modulation = mk.MOD_NONE if k is None else mk.MOD_TABLE if isinstance(k, PiecewiseLinear) else mk.MOD_GLOBAL
+    if modulation == mk.MOD_GLOBAL and float(k) == 0.0:
+        modulation = mk.MOD_NONE
+    flags = mk.MarchFlags(
+        vol_dtype=res.array.dtype,
+        texture=texture,
+        opacity=opacity,
+        modulation=modulation,
+        tf_2d=tf.opacity_2d is not None,
+        hist_1d=bins > 0,
+        hist_2d=gradient_bins > 0,
+        hist_mode=MODES[mode],
+        render=render,
+        shading=render and shading,
+        skip=settings.skip_empty,
+        deterministic=settings.deterministic and dev.is_cuda,
+    )
+    kernel = mk.march_kernel(flags)
+
+    spacing = np.asarray(volume.spacing)
+    unit = tf.unit_distance if tf.unit_distance is not None else float(spacing.min())
+    ds = settings.step * float(spacing.min())
+    lo, hi = volume.box
+    gmax = (gradient_range[1] if gradient_range is not None else res.gradient_max) if flags.needs_gmag else 1.0
+    n_rays = len(views) * width * height
+    workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_rays))
+    n_rep = (CUDA_REPLICAS_2D if flags.hist_2d else CUDA_REPLICAS_1D) if dev.is_cuda else 1
+    n_rep = 1 if flags.deterministic else n_rep
+    rep_rows = n_rep if dev.is_cuda else workers
+
+    p = mk.MarchParams()
+    p.origin = wp.vec3(*volume.origin)
+    p.inv_spacing = wp.vec3(*(1.0 / spacing))
+    p.box_lo, p.box_hi = wp.vec3(*lo), wp.vec3(*hi)
+    p.value_lo = vol.value_range[0]
+    p.value_scale = vol.value_scale
+    p.tex_scale = TEXTURE_SCALE[volume.data.dtype]
+    p.gmag_scale = 1.0 / gmax
+    p.ds = ds
+    p.inv_unit = 1.0 / unit
+    p.ert = settings.early_termination
+    p.max_steps = MAX_STEPS
+    p.width, p.height = width, height
+    p.nbins, p.gbins = max(bins, 1), max(gradient_bins, 1)
+    p.n_rep = n_rep
+    p.k_global = float(k) if modulation == mk.MOD_GLOBAL else 0.0
+    p.brick = BRICK
+    p.ambient, p.diffuse, p.specular, p.shininess = 0.25, 0.75, 0.35, 24.0
+
+    vp = np.zeros(len(views), dtype=mk.ViewParams.numpy_dtype())
+    for i, v in enumerate(views):
+        vp[i] = (v.eye, v.forward, v.right, v.up, v.half_width, v.half_height, int(v.orthographic))
+    views_wp = wp.array(vp, dtype=mk.ViewParams, device=dev)
+
+    f32, vec3 = wp.float32, wp.vec3
+    tf_args = _tf_arrays(tf, flags, settings, dev)
+    out_hist = wp.zeros((rep_rows, p.nbins), dtype=f32, device=dev) if flags.hist_1d else dummy(dev, f32, 2)
+    out_hist2d = (
+        wp.zeros((rep_rows, p.nbins * p.gbins), dtype=f32, device=dev) if flags.hist_2d else dummy(dev, f32, 2)
+    )
+    out_rgba = wp.empty(n_rays, dtype=wp.vec4, device=dev) if render else dummy(dev, wp.vec4)
+    out_depth = wp.empty(n_rays, dtype=f32, device=dev) if render else dummy(dev, f32)
+    out_t = wp.empty(n_rays, dtype=f32, device=dev)
+    out_state = wp.empty(n_rays, dtype=wp.uint8, device=dev)
+    bricks = (
+        _brick_mask(res, vol, tf, dev, settings.table_size if opacity == mk.OPACITY_TABLE else 0)
+        if flags.skip
+        else dummy(dev, wp.uint8, 3)
+    )
+
+    gmag = res.gradient_magnitude if flags.needs_gmag else dummy(dev, f32, 3)
+    inputs = [
+        views_wp, p,
+        res.texture if texture else res.array, res.array,
+        (res.gradient_magnitude_texture if flags.needs_gmag else dummy_texture(dev)) if texture else gmag, gmag,
+        res.gradient if flags.needs_grad else dummy(dev, vec3, 3),
+        bricks, *tf_args,
+    ]  # fmt: skip
+    outputs = [out_hist, out_hist2d, out_rgba, out_depth, out_t, out_state]
+
+    def launch(w: int):
+        start, stop = n_rays * w // workers, n_rays * (w + 1) // workers
+        pw = mk.MarchParams()
+        for name in mk.MarchParams.vars:
+            setattr(pw, name, getattr(p, name))
+        pw.ray_offset, pw.rep_base = start, (0 if dev.is_cuda else w)
+        inputs[1] = pw
+        wp.launch(kernel, dim=stop - start, inputs=list(inputs), outputs=outputs, device=dev)
+
+    if workers == 1:
+        launch(0)
+    else:  # Warp's CPU launch is single-threaded and releases the GIL: one launch per core
+        wp.load_module(kernel.module, device=dev)
+        errors: list[BaseException] = []
+
+        def run(w: int):
+            try:
+                launch(w)
+            except BaseException as e:  # re-raised in the caller's thread
+                errors.append(e)
+
+        threads = [threading.Thread(target=run, args=(w,)) for w in range(workers)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        if errors:
+            raise errors[0]
+
+    result = MarchResult(
+        settings={**asdict(settings), "unit_distance": unit, "step_world": ds, "gradient_max": gmax,
+                  "device": str(dev), "warpvh": __version__},
+        width=width, height=height, n_views=len(views),
+        transmittance=out_t.numpy().reshape(len(views), height, width),  # sync point
+        state=out_state.numpy().reshape(len(views), height, width),
+    )  # fmt: skip
+    if flags.hist_1d:
+        result.vh = _sum_replicas(out_hist, dev)
+    if flags.hist_2d:
+        result.vh2d = _sum_replicas(out_hist2d, dev).reshape(p.nbins, p.gbins)
+    if render:
+        result.rgba = out_rgba.numpy().reshape(len(views), height, width, 4)
+        result.depth = out_depth.numpy().reshape(len(views), height, width)
+    return result
+
+
+def _sum_replicas(reps: wp.array, dev) -> np.ndarray:
+    out = wp.zeros(reps.shape[1], dtype=wp.float64, device=dev)
+    from warpvh.kernels.prep import sum_replicas_kernel
+
+    wp.launch(sum_replicas_kernel, dim=reps.shape[1], inputs=[reps], outputs=[out], device=dev)
+    return out.numpy()  # sync point
+
+
+def _tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettings, dev) -> list:
+    """Device arrays of the TF for the kernel variant (dummies for what it does not read)."""
+    f32 = wp.float32
+    table = (
+        wp.array(tf.table(settings.table_size), dtype=f32, device=dev)
+        if flags.opacity == mk.OPACITY_TABLE
+        else dummy(dev, f32)
+    )
+    if flags.opacity == mk.OPACITY_GAUSSIANS:
+        o = tf.opacity
+        gauss = wp.array(np.stack([o.a, o.mu, o.sigma], axis=1).astype(np.float32), dtype=wp.vec3, device=dev)
+    else:
+        gauss = dummy(dev, wp.vec3)
+    if flags.opacity == mk.OPACITY_PIECEWISE:
+        pw_x = wp.array(tf.opacity.xs.astype(np.float32), dtype=f32, device=dev)
+        pw_y = wp.array(tf.opacity.ys.astype(np.float32), dtype=f32, device=dev)
+    else:
+        pw_x = pw_y = dummy(dev, f32)
+    k_table = (
+        wp.array(tf.gradient_exponent(np.linspace(0, 1, settings.table_size)).astype(np.float32), dtype=f32, device=dev)
+        if flags.modulation == mk.MOD_TABLE
+        else dummy(dev, f32)
+    )
+    tf2d = wp.array(tf.opacity_2d.astype(np.float32), dtype=f32, device=dev) if flags.tf_2d else dummy(dev, f32, 2)
+    colors = wp.array(tf.color_table(), dtype=wp.vec3, device=dev) if flags.render else dummy(dev, wp.vec3)
+    return [table, gauss, pw_x, pw_y, k_table, tf2d, colors]
+
+
+def _brick_mask(res, vol: Volume, tf: TransferFunction, dev, table_size: int = 0) -> wp.array:
+    """uint8 per brick: 1 where the TF gives some value in the brick's range a non-zero opacity."""
+    rng = res.brick_ranges
+    pad = 1.0 / (table_size - 1) if table_size else 0.0  # a table spreads non-zero entries by one cell
+    lo = np.clip((rng[..., 0] - vol.value_range[0]) * vol.value_scale - pad, 0.0, 1.0)
+    hi = np.clip((rng[..., 1] - vol.value_range[0]) * vol.value_scale + pad, 0.0, 1.0)
+    visible = tf.opacity.interval_max(lo, hi) > 0.0
+    return wp.array(visible.astype(np.uint8), dtype=wp.uint8, device=dev)

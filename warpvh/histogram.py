@@ -1,0 +1,128 @@
+"""View-dependent visibility histograms (paper sections 3, 3.1, 3.2)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from warpvh._resources import resolve_device, volume_resources
+from warpvh.camera import Camera, View
+from warpvh.engine import (
+    MAX_BINS,
+    MAX_BINS_2D,
+    MODES,
+    MarchResult,
+    MarchSettings,
+    VisibilityHistogram,
+    _check_inputs,
+    _check_size,
+    classified,
+    march,
+)
+from warpvh.tf import TransferFunction
+from warpvh.volume import Volume
+
+
+def check_bins(bins: int, gradient_bins: int | None, mode: str, gradient_range) -> None:
+    """Validate histogram options (shared with the view-independent histograms and the CLI)."""
+    if not (isinstance(bins, int | np.integer) and 1 <= bins <= MAX_BINS):
+        raise ValueError(f"bins must be an integer in [1, {MAX_BINS}], got {bins!r}")
+    if gradient_bins is not None and not (
+        isinstance(gradient_bins, int | np.integer) and 1 <= gradient_bins and bins * gradient_bins <= MAX_BINS_2D
+    ):
+        raise ValueError(f"gradient_bins must be a positive integer with bins * gradient_bins <= {MAX_BINS_2D}, "
+                         f"got {gradient_bins!r}")
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {tuple(MODES)}, got {mode!r}")
+    if gradient_range is not None:
+        lo, hi = gradient_range
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo == 0 and hi > 0):
+            raise ValueError(f"gradient_range must be (0, g_max) with g_max > 0, got {gradient_range!r}")
+
+
+def visibility_histogram(
+    volume: Volume,
+    tf: TransferFunction,
+    camera: Camera | View | None = None,
+    *,
+    rays: int | tuple[int, int] = 256,
+    bins: int = 256,
+    gradient_bins: int | None = 64,
+    mode: str = "post",
+    gradient_range: tuple[float, float] | None = None,
+    settings: MarchSettings | None = None,
+    device=None,
+    **setting_overrides,
+) -> VisibilityHistogram:
+    """The 1D (and 2D) visibility histogram of ``volume`` under ``tf`` seen by ``camera``.
+
+    Args:
+        volume: the volume.
+        tf: the transfer function.
+        camera: a `Camera` (default: ``Camera()``) or an already placed `View`.
+        rays: ray grid, an int (square) or (width, height).
+        bins: value bins over the classification range.
+        gradient_bins: gradient-magnitude bins of the 2D histogram; None for no 2D histogram.
+        mode: "post" (post-interpolated, default), "fractional" (pre-interpolated, split over the 8 voxels by
+            trilinear weights) or "nearest" (classify the nearest voxel).
+        gradient_range: (0, g_max) of the gradient bins; default (0, robust max of the volume).
+        settings: `MarchSettings`; keyword overrides (``step=...``, ...) build one.
+        device: "cpu", "cuda:N" or None (CUDA when present).
+
+    Returns:
+        A `VisibilityHistogram`.
+    """
+    settings = settings or MarchSettings(**setting_overrides)
+    camera = camera if camera is not None else Camera()
+    _check_inputs(volume, tf, [camera])
+    width, height = _check_size(rays, "rays")
+    check_bins(bins, gradient_bins, mode, gradient_range)
+    view = camera if isinstance(camera, View) else camera.place(volume, width, height)
+    out = march(volume, tf, [view], width, height, settings=settings, bins=bins, gradient_bins=gradient_bins or 0,
+                mode=mode, gradient_range=gradient_range, device=device)
+    return assemble(volume, tf, out, bins, gradient_bins, mode, device, extra={"camera": _describe(camera, view)})
+
+
+def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, extra: dict) -> VisibilityHistogram:
+    """Wrap raw march outputs with the data histograms, edges and the per-ray bookkeeping."""
+    vol = classified(volume, tf)
+    lo, hi = vol.value_range
+    edges = np.linspace(lo, hi if hi > lo else lo + 1.0, bins + 1)
+    gmax = out.settings["gradient_max"]
+    res = volume_resources(volume, resolve_device(device))
+    data_hist, data_hist2d = data_histograms(vol, res.gradient_magnitude_host if gradient_bins else None, bins,
+                                             gradient_bins, gmax)
+    state = out.state
+    return VisibilityHistogram(
+        vh=out.vh,
+        vh2d=out.vh2d,
+        data_hist=data_hist,
+        data_hist2d=data_hist2d,
+        value_edges=edges,
+        gradient_edges=np.linspace(0.0, gmax, gradient_bins + 1) if gradient_bins else None,
+        rays_hit=int((state != 0).sum()),
+        exit_transmittance=float(out.transmittance[state == 1].sum(dtype=np.float64)),
+        dropped_visibility=float(out.transmittance[state == 2].sum(dtype=np.float64)),
+        settings={**out.settings, "bins": bins, "gradient_bins": gradient_bins, "mode": mode,
+                  "rays": [out.width, out.height], "n_views": out.n_views, "volume": volume.digest,
+                  "value_range": list(vol.value_range), "tf": tf.digest, **extra},
+    )  # fmt: skip
+
+
+def data_histograms(vol: Volume, gmag: np.ndarray | None, bins: int, gradient_bins: int | None, gmax: float):
+    """Voxel counts over the value bins (and value x gradient bins), float64."""
+    x = vol.normalized().ravel()
+    b = np.minimum((x * bins).astype(np.int64), bins - 1)
+    h1 = np.bincount(b, minlength=bins).astype(np.float64)
+    if gmag is None or not gradient_bins:
+        return h1, None
+    gb = np.clip((gmag.ravel() / gmax * gradient_bins).astype(np.int64), 0, gradient_bins - 1)
+    h2 = np.bincount(b * gradient_bins + gb, minlength=bins * gradient_bins).astype(np.float64)
+    return h1, h2.reshape(bins, gradient_bins)
+
+
+def _describe(camera, view: View) -> dict:
+    d = {"eye": view.eye.tolist(), "forward": view.forward.tolist(), "up": view.up.tolist(),
+         "orthographic": bool(view.orthographic), "half_extent": [view.half_width, view.half_height]}
+    if isinstance(camera, Camera):
+        d.update({k: v for k, v in camera.__dict__.items() if v is not None})
+    return d

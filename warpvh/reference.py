@@ -1,0 +1,170 @@
+"""A slow, independent NumPy implementation of the march (float64 by default), for tests and benchmarks.
+
+It follows the conventions of `warpvh` (see the package docstring) without sharing any code with the kernels:
+rays from `View.rays`, box clipping, midpoint samples of equal segments (the last one shorter), trilinear
+sampling, the TF's own NumPy evaluation, exact opacity correction, front-to-back compositing. All rays are
+marched together, one sample index at a time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from warpvh.camera import View
+from warpvh.engine import EARLY_TERMINATION
+from warpvh.tf import TransferFunction
+from warpvh.volume import Volume
+
+AMBIENT, DIFFUSE, SPECULAR, SHININESS = 0.25, 0.75, 0.35, 24.0
+
+
+def gradient(volume: Volume, dtype=np.float64) -> np.ndarray:
+    """World-space gradient [z, y, x, (gx, gy, gz)]: central differences, one-sided at the border."""
+    v = volume.data.astype(dtype)
+    gz, gy, gx = np.gradient(v, *(np.asarray(volume.spacing[::-1], dtype=dtype)), edge_order=1)
+    return np.stack([gx, gy, gz], axis=-1)
+
+
+def _trilinear(vol: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Trilinear lookup of vol[z, y, x(, c)] at continuous indices f (..., 3) in (x, y, z) order, clamped."""
+    n = np.array(vol.shape[2::-1])
+    g = np.clip(f, 0, n - 1)
+    c = np.minimum(g.astype(np.int64), n - 2)
+    w = g - c
+    out = 0.0
+    for corner in range(8):
+        o = np.array([corner & 1, (corner >> 1) & 1, (corner >> 2) & 1])
+        wc = np.prod(np.where(o == 1, w, 1 - w), axis=-1)
+        idx = c + o
+        val = vol[idx[..., 2], idx[..., 1], idx[..., 0]]
+        out = out + (wc[..., None] * val if val.ndim > wc.ndim else wc * val)
+    return out
+
+
+def _box(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ta, tb = (lo - o) / d, (hi - o) / d
+    parallel = d == 0
+    inside = (o >= lo) & (o <= hi)
+    tn = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb))
+    tf = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb))
+    return np.maximum(tn.max(axis=1), 0.0), tf.min(axis=1)
+
+
+def march(
+    volume: Volume,
+    tf: TransferFunction,
+    view: View,
+    width: int,
+    height: int,
+    *,
+    step: float = 0.5,
+    bins: int = 256,
+    gradient_bins: int = 0,
+    gradient_max: float = 1.0,
+    mode: str = "post",
+    early_termination: float = EARLY_TERMINATION,
+    render: bool = False,
+    shading: bool = False,
+    dtype=np.float64,
+) -> dict:
+    """March every ray of ``view``; returns vh, vh2d, transmittance, state (and rgba, depth when rendering)."""
+    vol = volume.with_value_range(tf.value_range) if tf.value_range is not None else volume
+    data = volume.data.astype(dtype)
+    lo_v, scale = vol.value_range[0], vol.value_scale
+    spacing = np.asarray(volume.spacing, dtype=dtype)
+    unit = tf.unit_distance if tf.unit_distance is not None else spacing.min()
+    ds = step * spacing.min()
+    need_g = gradient_bins > 0 or tf.uses_gradient or (render and shading)
+    grad = gradient(volume, dtype) if need_g else None
+    gmag = np.linalg.norm(grad, axis=-1) if need_g else None
+    box_lo, box_hi = volume.box
+    o, d = view.rays(width, height)
+    t0, t1 = _box(o, d, box_lo, box_hi)
+    length = t1 - t0
+    hit = length > 0
+    n = np.where(hit, np.ceil(np.where(hit, length, 0) / ds), 0).astype(np.int64)
+    nr = o.shape[0]
+    T = np.ones(nr, dtype)
+    active = hit.copy()
+    terminated = np.zeros(nr, bool)
+    vh = np.zeros(bins, np.float64)
+    vh2d = np.zeros((bins, max(gradient_bins, 1)), np.float64)
+    rgb = np.zeros((nr, 3), dtype)
+    depth = np.zeros(nr, dtype)
+    origin = np.asarray(volume.origin)
+    nmax = int(n.max()) if nr else 0
+
+    def to_x(v):
+        return np.clip((v - lo_v) * scale, 0.0, 1.0)
+
+    def to_bin(x, nb):
+        return np.minimum((x * nb).astype(np.int64), nb - 1)
+
+    for k in range(nmax):
+        r = np.nonzero(active & (k < n))[0]
+        if r.size == 0:
+            break
+        ta = t0[r] + k * ds
+        seg = np.minimum(ds, t1[r] - ta)
+        tm = ta + 0.5 * seg
+        f = (o[r] + tm[:, None] * d[r] - origin) / spacing
+        if mode == "nearest":
+            g = np.clip(f, 0, np.array(data.shape[::-1]) - 1)
+            idx = (g + 0.5).astype(np.int64)
+            val = data[idx[:, 2], idx[:, 1], idx[:, 0]]
+            gm = gmag[idx[:, 2], idx[:, 1], idx[:, 0]] if need_g else None
+        else:
+            val = _trilinear(data, f)
+            gm = _trilinear(gmag, f) if need_g else None
+        x = to_x(val)
+        gn = np.clip(gm / gradient_max, 0, 1) if need_g else None
+        a = np.clip(tf.opacity_at(x, gn), 0.0, 1.0 - 2.0**-24)
+        lt = seg / unit * np.log1p(-a)
+        alpha = -np.expm1(lt)
+        vis = T[r] * alpha
+        if mode == "fractional":
+            nvox = np.array(data.shape[::-1])
+            g = np.clip(f, 0, nvox - 1)
+            c = np.minimum(g.astype(np.int64), nvox - 2)
+            w = g - c
+            for corner in range(8):
+                oc = np.array([corner & 1, (corner >> 1) & 1, (corner >> 2) & 1])
+                idx = c + oc
+                wc = np.prod(np.where(oc == 1, w, 1 - w), axis=-1) * vis
+                xb = to_bin(to_x(data[idx[:, 2], idx[:, 1], idx[:, 0]]), bins)
+                np.add.at(vh, xb, wc)
+                if gradient_bins:
+                    gb = to_bin(np.clip(gmag[idx[:, 2], idx[:, 1], idx[:, 0]] / gradient_max, 0, 1), gradient_bins)
+                    np.add.at(vh2d, (xb, gb), wc)
+        else:
+            xb = to_bin(x, bins)
+            np.add.at(vh, xb, vis)
+            if gradient_bins:
+                np.add.at(vh2d, (xb, to_bin(gn, gradient_bins)), vis)
+        if render:
+            c = tf.color(x)
+            if shading:
+                gv = _trilinear(grad, f)
+                gl = np.linalg.norm(gv, axis=1)
+                ndl = np.abs((gv * d[r]).sum(axis=1)) / np.where(gl > 1e-12, gl, 1.0)
+                lit = np.where(gl > 1e-12, AMBIENT + DIFFUSE * ndl, 1.0)
+                spec = np.where(gl > 1e-12, SPECULAR * ndl**SHININESS, 0.0)
+                c = c * lit[:, None] + spec[:, None]
+            rgb[r] += c * vis[:, None]
+            after = T[r] * np.exp(lt)
+            first = (depth[r] == 0) & (1 - after >= 0.5)
+            depth[r[first]] = tm[first]
+        T[r] = T[r] * np.exp(lt)
+        stop = T[r] < early_termination
+        terminated[r[stop]] = True
+        active[r[stop]] = False
+
+    state = np.where(hit, np.where(terminated, 2, 1), 0).astype(np.uint8)
+    out = {"vh": vh, "transmittance": T, "state": state, "ds": ds, "unit": unit}
+    if gradient_bins:
+        out["vh2d"] = vh2d
+    if render:
+        out["rgba"] = np.concatenate([rgb, (1 - T)[:, None]], axis=1).reshape(height, width, 4)
+        out["depth"] = depth
+    return out

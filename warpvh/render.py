@@ -1,0 +1,52 @@
+"""Emission-absorption rendering with the colour TF and optional Blinn-Phong shading."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from warpvh.camera import Camera, View
+from warpvh.engine import Image, MarchSettings, _check_inputs, _check_size, march
+from warpvh.histogram import _describe
+from warpvh.tf import TransferFunction
+from warpvh.volume import Volume
+
+
+def render(
+    volume: Volume,
+    tf: TransferFunction,
+    camera: Camera | View | None = None,
+    *,
+    size: int | tuple[int, int] = 512,
+    shading: bool = True,
+    background=(0.0, 0.0, 0.0, 0.0),
+    settings: MarchSettings | None = None,
+    device=None,
+    **setting_overrides,
+) -> Image:
+    """Render ``volume`` under ``tf``.
+
+    Args:
+        size: image size, an int (square) or (width, height).
+        shading: Blinn-Phong shading from gradient normals (headlight).
+        background: RGBA composited behind the volume (premultiplied result: rgb + T * bg).
+        settings, device, setting_overrides: as for `visibility_histogram`.
+
+    Returns:
+        An `Image` with ``rgba`` (H, W, 4) float32 premultiplied, ``depth`` and ``transmittance`` (H, W).
+    """
+    settings = settings or MarchSettings(**setting_overrides)
+    camera = camera if camera is not None else Camera()
+    _check_inputs(volume, tf, [camera])
+    width, height = _check_size(size, "size")
+    bg = np.asarray(background, dtype=np.float32).ravel()
+    if bg.size == 3:
+        bg = np.append(bg, 1.0).astype(np.float32)
+    if bg.size != 4 or not np.isfinite(bg).all() or bg.min() < 0 or bg.max() > 1:
+        raise ValueError(f"background must be 3 or 4 numbers in [0, 1], got {background!r}")
+    view = camera if isinstance(camera, View) else camera.place(volume, width, height)
+    out = march(volume, tf, [view], width, height, settings=settings, render=True, shading=shading, device=device)
+    t = out.transmittance[0]
+    rgba = out.rgba[0] + t[..., None] * bg
+    settings_out = {**out.settings, "size": [width, height], "shading": shading, "background": bg.tolist(),
+                    "camera": _describe(camera, view), "tf": tf.digest, "volume": volume.digest}
+    return Image(rgba=rgba.astype(np.float32), depth=out.depth[0], transmittance=t, settings=settings_out)

@@ -1,0 +1,271 @@
+"""Transfer functions over the classification value x in [0, 1] (and gradient magnitude).
+
+A `TransferFunction` maps a sample to opacity per unit distance and colour:
+
+    A(x, g) = clip(opacity(x), 0, 1) * M(x, g) * (g / g_max) ** k(x)
+
+with ``opacity`` a `PiecewiseLinear` or `GaussianMixture`, ``M`` an optional 2D table over (x, g / g_max)
+(bilinear, clipped to [0, 1]) and ``k`` the gradient-modulation exponent, global or piecewise linear in x
+(section 4.5 of the paper). ``x`` is the data value mapped to [0, 1] by the value range (the TF's own
+``value_range`` in data units if it has one, else the volume's).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Gaussians are cut off beyond this many sigmas (exactly zero there, so empty space can be skipped).
+GAUSS_CUTOFF_SIGMAS = 6.0
+#: Smallest Gaussian width accepted (delta-like peaks narrower than this are not representable in float32).
+SIGMA_MIN = 1e-6
+#: Default resolution of tabulated TFs; its error is reported by the benchmarks.
+TABLE_SIZE = 4096
+
+
+def _points(xs, ys, name: str, lo: float = 0.0, hi: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    xs = np.asarray(xs, dtype=np.float64).ravel()
+    ys = np.asarray(ys, dtype=np.float64)
+    if xs.size < 1 or ys.shape[0] != xs.size:
+        raise ValueError(f"{name}: need matching, non-empty x and value lists, got {xs.size} and {ys.shape[0]}")
+    if not (np.isfinite(xs).all() and np.isfinite(ys).all()):
+        raise ValueError(f"{name}: points must be finite")
+    if np.any(np.diff(xs) < 0):
+        raise ValueError(f"{name}: x positions must be non-decreasing")
+    if ys.min() < lo or ys.max() > hi:
+        raise ValueError(f"{name}: values must lie in [{lo}, {hi}], got [{ys.min()}, {ys.max()}]")
+    return xs, ys
+
+
+@dataclass(frozen=True)
+class PiecewiseLinear:
+    """Piecewise-linear function of x through ``(xs[i], ys[i])``, constant beyond the ends."""
+
+    xs: np.ndarray
+    ys: np.ndarray
+
+    def __init__(self, xs: Sequence[float], ys: Sequence[float], name: str = "opacity", hi: float = 1.0):
+        xs, ys = _points(xs, ys, name, hi=hi)
+        object.__setattr__(self, "xs", xs)
+        object.__setattr__(self, "ys", ys)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return np.interp(np.asarray(x, dtype=np.float64), self.xs, self.ys)
+
+    def interval_max(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Maximum over each interval [lo, hi] (arrays of the same shape)."""
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+        out = np.maximum(self(lo), self(hi))
+        inside = (self.xs[None, :] >= lo.ravel()[:, None]) & (self.xs[None, :] <= hi.ravel()[:, None])
+        knot_max = np.where(inside, self.ys[None, :], 0.0).max(axis=1)
+        return np.maximum(out, knot_max.reshape(lo.shape))
+
+    def to_dict(self) -> dict:
+        return {"type": "piecewise", "points": [[float(x), float(y)] for x, y in zip(self.xs, self.ys)]}
+
+
+@dataclass(frozen=True)
+class GaussianMixture:
+    """Sum of Gaussians ``a_i exp(-(x - mu_i)^2 / (2 sigma_i^2))`` (eq. 13), clipped to [0, 1].
+
+    Each term is exactly zero beyond ``GAUSS_CUTOFF_SIGMAS`` sigmas.
+    """
+
+    a: np.ndarray
+    mu: np.ndarray
+    sigma: np.ndarray
+
+    def __init__(self, a: Sequence[float], mu: Sequence[float], sigma: Sequence[float]):
+        a, mu, sigma = (np.asarray(v, dtype=np.float64).ravel() for v in (a, mu, sigma))
+        if not (a.size == mu.size == sigma.size) or a.size == 0:
+            raise ValueError(f"gaussians: a, mu, sigma must be non-empty and of equal length, got {a.size}, "
+                             f"{mu.size}, {sigma.size}")
+        if not (np.isfinite(a).all() and np.isfinite(mu).all() and np.isfinite(sigma).all()):
+            raise ValueError("gaussians: parameters must be finite")
+        if a.min() < 0.0 or a.max() > 1.0:
+            raise ValueError(f"gaussians: amplitudes must lie in [0, 1], got [{a.min()}, {a.max()}]")
+        if sigma.min() < SIGMA_MIN:
+            raise ValueError(f"gaussians: sigma must be >= {SIGMA_MIN}, got {sigma.min()}")
+        object.__setattr__(self, "a", a)
+        object.__setattr__(self, "mu", mu)
+        object.__setattr__(self, "sigma", sigma)
+
+    def terms(self, x: np.ndarray) -> np.ndarray:
+        """Per-Gaussian values, shape ``x.shape + (n,)``."""
+        z = (np.asarray(x, dtype=np.float64)[..., None] - self.mu) / self.sigma
+        return np.where(np.abs(z) <= GAUSS_CUTOFF_SIGMAS, self.a * np.exp(-0.5 * z * z), 0.0)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return np.clip(self.terms(x).sum(axis=-1), 0.0, 1.0)
+
+    def interval_max(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Upper bound of the mixture over each interval [lo, hi] (sum of per-term maxima)."""
+        lo, hi = np.asarray(lo, np.float64)[..., None], np.asarray(hi, np.float64)[..., None]
+        nearest = np.clip(self.mu, lo, hi)
+        z = np.abs(nearest - self.mu) / self.sigma
+        peak = np.where(z <= GAUSS_CUTOFF_SIGMAS, self.a * np.exp(-0.5 * z * z), 0.0)
+        return np.minimum(peak.sum(axis=-1), 1.0)
+
+    def to_dict(self) -> dict:
+        return {
+            "type": "gaussians",
+            "gaussians": [[float(a), float(m), float(s)] for a, m, s in zip(self.a, self.mu, self.sigma)],
+        }
+
+
+@dataclass(frozen=True)
+class ColorMap:
+    """Piecewise-linear RGB colour over x; ``rgb`` has shape (n, 3) in [0, 1]."""
+
+    xs: np.ndarray
+    rgb: np.ndarray
+
+    def __init__(self, xs: Sequence[float], rgb: Sequence[Sequence[float]]):
+        rgb = np.asarray(rgb, dtype=np.float64)
+        if rgb.ndim != 2 or rgb.shape[1] != 3:
+            raise ValueError(f"color: rgb must have shape (n, 3), got {rgb.shape}")
+        xs, rgb = _points(xs, rgb, "color")
+        object.__setattr__(self, "xs", xs)
+        object.__setattr__(self, "rgb", rgb)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        return np.stack([np.interp(x, self.xs, self.rgb[:, c]) for c in range(3)], axis=-1)
+
+    def to_dict(self) -> dict:
+        return {"points": [[float(x), *map(float, c)] for x, c in zip(self.xs, self.rgb)]}
+
+
+WHITE = ColorMap([0.0, 1.0], [[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class TransferFunction:
+    """Opacity (per ``unit_distance``), colour and optional 2D / gradient-modulation terms.
+
+    Args:
+        opacity: `PiecewiseLinear` or `GaussianMixture` over x in [0, 1].
+        color: `ColorMap` (default white).
+        gradient_exponent: None (no modulation), a float ``k`` >= 0, or a `PiecewiseLinear` ``K(x)``
+            (created with ``hi`` large enough for the exponents).
+        opacity_2d: optional table of shape (nx, ng) in [0, 1] over x and g / g_max, multiplying the opacity.
+        unit_distance: world distance the opacity refers to; None means the volume's smallest spacing.
+        value_range: data values ``(lo, hi)`` that x = 0 and 1 stand for; None means the volume's.
+        name: label.
+    """
+
+    opacity: PiecewiseLinear | GaussianMixture
+    color: ColorMap = WHITE
+    gradient_exponent: float | PiecewiseLinear | None = None
+    opacity_2d: np.ndarray | None = None
+    unit_distance: float | None = None
+    value_range: tuple[float, float] | None = None
+    name: str = "tf"
+    _digest: list = field(default_factory=list, compare=False, repr=False)
+
+    def __post_init__(self):
+        if not isinstance(self.opacity, PiecewiseLinear | GaussianMixture):
+            raise TypeError(f"opacity must be PiecewiseLinear or GaussianMixture, got {type(self.opacity).__name__}")
+        if not isinstance(self.color, ColorMap):
+            raise TypeError(f"color must be a ColorMap, got {type(self.color).__name__}")
+        k = self.gradient_exponent
+        if k is not None and not isinstance(k, PiecewiseLinear):
+            if not isinstance(k, int | float) or not np.isfinite(k) or k < 0:
+                raise ValueError(f"gradient_exponent must be a finite number >= 0 or a PiecewiseLinear, got {k!r}")
+        if self.opacity_2d is not None:
+            t = np.asarray(self.opacity_2d, dtype=np.float64)
+            if t.ndim != 2 or min(t.shape) < 2 or not np.isfinite(t).all() or t.min() < 0 or t.max() > 1:
+                raise ValueError("opacity_2d must be a finite 2D table of shape (>=2, >=2) with values in [0, 1]")
+            object.__setattr__(self, "opacity_2d", t)
+        if self.unit_distance is not None and not (np.isfinite(self.unit_distance) and self.unit_distance > 0):
+            raise ValueError(f"unit_distance must be a positive number, got {self.unit_distance!r}")
+        if self.value_range is not None:
+            lo, hi = (float(v) for v in self.value_range)
+            if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+                raise ValueError(f"value_range must be finite with lo < hi, got {self.value_range!r}")
+            object.__setattr__(self, "value_range", (lo, hi))
+
+    @property
+    def uses_gradient(self) -> bool:
+        """Whether evaluating the opacity needs the gradient magnitude."""
+        return self.gradient_exponent is not None or self.opacity_2d is not None
+
+    def opacity_at(self, x: np.ndarray, g_norm: np.ndarray | None = None) -> np.ndarray:
+        """Reference (float64) opacity per unit distance at x; ``g_norm`` = g / g_max in [0, 1]."""
+        a = self.opacity(x)
+        if not self.uses_gradient:
+            return a
+        if g_norm is None:
+            raise ValueError("g_norm is required: this TF depends on the gradient magnitude")
+        g = np.clip(np.asarray(g_norm, dtype=np.float64), 0.0, 1.0)
+        if self.opacity_2d is not None:
+            a = a * bilinear(self.opacity_2d, x, g)
+        k = self.gradient_exponent
+        if k is not None:
+            kx = k(x) if isinstance(k, PiecewiseLinear) else float(k)
+            with np.errstate(divide="ignore"):
+                a = a * np.where(kx == 0, 1.0, np.power(g, kx))
+        return a
+
+    def table(self, n: int = TABLE_SIZE) -> np.ndarray:
+        """Opacity sampled at n points x = i / (n - 1), float32."""
+        return self.opacity(np.linspace(0.0, 1.0, n)).astype(np.float32)
+
+    def color_table(self, n: int = 1024) -> np.ndarray:
+        return self.color(np.linspace(0.0, 1.0, n)).astype(np.float32)
+
+    def to_dict(self) -> dict:
+        """Our JSON representation (see `warpvh.tf_io`)."""
+        out = {"format": "warpvh-tf", "version": 1, "name": self.name, "opacity": self.opacity.to_dict(),
+               "color": self.color.to_dict()}
+        k = self.gradient_exponent
+        if isinstance(k, PiecewiseLinear):
+            out["gradient_modulation"] = {"points": k.to_dict()["points"]}
+        elif k is not None:
+            out["gradient_modulation"] = {"k": float(k)}
+        if self.opacity_2d is not None:
+            out["opacity_2d"] = self.opacity_2d.tolist()
+        if self.unit_distance is not None:
+            out["unit_distance"] = self.unit_distance
+        if self.value_range is not None:
+            out["value_range"] = list(self.value_range)
+        return out
+
+    @property
+    def digest(self) -> str:
+        """SHA-256 of the JSON representation."""
+        if not self._digest:
+            self._digest.append(hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest())
+        return self._digest[0]
+
+
+def bilinear(table: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear lookup of ``table[i, j]`` sampled at x = i / (n - 1), y = j / (m - 1), clamped."""
+    n, m = table.shape
+    u = np.clip(np.asarray(x, np.float64), 0, 1) * (n - 1)
+    v = np.clip(np.asarray(y, np.float64), 0, 1) * (m - 1)
+    i = np.minimum(u.astype(np.int64), n - 2)
+    j = np.minimum(v.astype(np.int64), m - 2)
+    fu, fv = u - i, v - j
+    return (
+        table[i, j] * (1 - fu) * (1 - fv)
+        + table[i + 1, j] * fu * (1 - fv)
+        + table[i, j + 1] * (1 - fu) * fv
+        + table[i + 1, j + 1] * fu * fv
+    )
+
+
+def gaussians(peaks: Sequence[Sequence[float]], **kwargs) -> TransferFunction:
+    """A TF from ``[(a, mu, sigma), ...]`` peaks (convenience)."""
+    p = np.asarray(peaks, dtype=np.float64).reshape(-1, 3)
+    return TransferFunction(GaussianMixture(p[:, 0], p[:, 1], p[:, 2]), **kwargs)
+
+
+def piecewise(points: Sequence[Sequence[float]], **kwargs) -> TransferFunction:
+    """A TF from ``[(x, a), ...]`` opacity points (convenience)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    return TransferFunction(PiecewiseLinear(p[:, 0], p[:, 1]), **kwargs)

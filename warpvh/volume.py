@@ -1,0 +1,165 @@
+"""The `Volume`: a scalar field on a regular grid, kept in its native dtype."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+
+import numpy as np
+
+#: dtypes kept on the device as they are; anything else is converted (see `Volume`).
+NATIVE_DTYPES = (np.uint8, np.uint16, np.int16, np.float32)
+
+
+def _triple(value, name: str, positive: bool) -> tuple[float, float, float]:
+    try:
+        out = tuple(float(v) for v in (value if isinstance(value, Sequence | np.ndarray) else (value,) * 3))
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a number or three numbers (x, y, z), got {value!r}") from None
+    if len(out) != 3 or not all(np.isfinite(out)):
+        raise ValueError(f"{name} must be three finite numbers (x, y, z), got {value!r}")
+    if positive and min(out) <= 0.0:
+        raise ValueError(f"{name} must be positive, got {out}")
+    return out
+
+
+class Volume:
+    """A scalar volume: a C-order array indexed ``[z, y, x]`` with world geometry.
+
+    Voxel ``[k, j, i]`` sits at ``origin + (i, j, k) * spacing``; the box sampled by the renderer is the hull
+    of the voxel centres. Values map to ``[0, 1]`` for classification by ``value_range`` (data units).
+
+    Args:
+        data: array of shape ``(nz, ny, nx)``, each axis >= 2. uint8, uint16, int16 and float32 are kept as
+            they are; bool, int8 and uint8-like integers that fit int16 become int16, other types float32.
+            Byte-swapped (big-endian) input becomes native.
+        spacing: voxel size ``(sx, sy, sz)`` in world units, or one number.
+        origin: world position ``(x, y, z)`` of voxel ``[0, 0, 0]``.
+        value_range: ``(lo, hi)`` data values mapped to 0 and 1; default: the data's finite min and max.
+            A zero-width range maps every value to 0.
+        nan_as: value written over NaN/Inf voxels. Without it, NaN/Inf voxels raise ValueError.
+        name: label used in reports.
+    """
+
+    def __init__(
+        self,
+        data: np.ndarray,
+        spacing: float | Sequence[float] = 1.0,
+        origin: Sequence[float] = (0.0, 0.0, 0.0),
+        value_range: tuple[float, float] | None = None,
+        nan_as: float | None = None,
+        name: str = "volume",
+    ):
+        data = np.asarray(data)
+        if data.ndim != 3:
+            raise ValueError(f"data must be a 3D array indexed [z, y, x], got shape {data.shape}")
+        if min(data.shape) < 2:
+            raise ValueError(f"data must have at least 2 voxels along each axis, got shape {data.shape}")
+        if data.dtype.kind not in "biuf":
+            raise TypeError(f"data must hold numbers, got dtype {data.dtype}")
+        self.data = np.ascontiguousarray(_native(data))
+        if self.data.dtype.kind == "f":
+            bad = ~np.isfinite(self.data)
+            if bad.any():
+                if nan_as is None:
+                    raise ValueError(
+                        f"data holds {int(bad.sum())} NaN/Inf voxels; pass nan_as=<value> to replace them"
+                    )
+                if not np.isfinite(nan_as):
+                    raise ValueError(f"nan_as must be finite, got {nan_as}")
+                self.data = self.data.copy()
+                self.data[bad] = nan_as
+        self.spacing = _triple(spacing, "spacing", positive=True)
+        self.origin = _triple(origin, "origin", positive=False)
+        self.name = str(name)
+        lo, hi = float(self.data.min()), float(self.data.max())
+        self.data_range = (lo, hi)
+        self.value_range = self._check_range(value_range) if value_range is not None else (lo, hi)
+        self._digest: str | None = None
+        self._device_cache: dict = {}
+
+    @staticmethod
+    def _check_range(value_range) -> tuple[float, float]:
+        try:
+            lo, hi = (float(v) for v in value_range)
+        except (TypeError, ValueError):
+            raise TypeError(f"value_range must be two numbers (lo, hi), got {value_range!r}") from None
+        if not (np.isfinite(lo) and np.isfinite(hi)) or hi < lo:
+            raise ValueError(f"value_range must be finite with lo <= hi, got {(lo, hi)}")
+        return lo, hi
+
+    def with_value_range(self, value_range: tuple[float, float] | None) -> Volume:
+        """A view of this volume classified over another value range (shares data and device resources)."""
+        out = object.__new__(Volume)
+        out.__dict__.update(self.__dict__)
+        out.value_range = self._check_range(value_range) if value_range is not None else self.data_range
+        return out
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Array shape ``(nz, ny, nx)``."""
+        return self.data.shape
+
+    @property
+    def dims(self) -> tuple[int, int, int]:
+        """Grid size ``(nx, ny, nz)``."""
+        return self.data.shape[::-1]
+
+    @property
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """World-space corners ``(lo, hi)`` of the hull of the voxel centres, (x, y, z) each."""
+        lo = np.asarray(self.origin, dtype=np.float64)
+        return lo, lo + (np.asarray(self.dims) - 1) * np.asarray(self.spacing)
+
+    @property
+    def center(self) -> np.ndarray:
+        lo, hi = self.box
+        return 0.5 * (lo + hi)
+
+    @property
+    def radius(self) -> float:
+        """Radius of the bounding sphere of the box."""
+        lo, hi = self.box
+        return float(0.5 * np.linalg.norm(hi - lo))
+
+    @property
+    def value_scale(self) -> float:
+        """Factor mapping ``value - lo`` to ``[0, 1]`` (0 for a zero-width range)."""
+        lo, hi = self.value_range
+        return 1.0 / (hi - lo) if hi > lo else 0.0
+
+    def normalized(self) -> np.ndarray:
+        """The values mapped to ``[0, 1]`` by ``value_range``, clamped, as float64 (host-side; for references)."""
+        lo, _ = self.value_range
+        return np.clip((self.data.astype(np.float64) - lo) * self.value_scale, 0.0, 1.0)
+
+    @property
+    def digest(self) -> str:
+        """SHA-256 of the data, dtype, shape and geometry (not the value range)."""
+        if self._digest is None:
+            h = hashlib.sha256()
+            h.update(repr((self.data.dtype.str, self.data.shape, self.spacing, self.origin)).encode())
+            h.update(memoryview(self.data).cast("B"))
+            self._digest = h.hexdigest()
+        return self._digest
+
+    def __repr__(self) -> str:
+        return (
+            f"Volume({self.name!r}, dims={self.dims}, dtype={self.data.dtype}, spacing={self.spacing}, "
+            f"value_range={self.value_range})"
+        )
+
+
+def _native(data: np.ndarray) -> np.ndarray:
+    """Convert to a native-endian dtype the device keeps as it is."""
+    dt = data.dtype.newbyteorder("=")
+    data = data.astype(dt, copy=False)
+    if dt in [np.dtype(t) for t in NATIVE_DTYPES]:
+        return data
+    if dt.kind == "b" or dt == np.int8:
+        return data.astype(np.int16)
+    if dt.kind in "iu" and data.size and data.min() >= 0 and data.max() <= 65535:
+        return data.astype(np.uint16)
+    if dt.kind in "iu" and data.size and data.min() >= -32768 and data.max() <= 32767:
+        return data.astype(np.int16)
+    return data.astype(np.float32)
