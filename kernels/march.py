@@ -11,7 +11,7 @@ slab gives exactly ``1 - (1 - a)^(L / unit)``.
 """
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import warp as wp
 
@@ -190,7 +190,7 @@ def flush(hist: wp.array2d(dtype=float), rep: int, b: int, v: float):
         wp.atomic_add(hist, rep, b, v)
 
 
-@lru_cache(maxsize=None)
+@cache
 def march_kernel(flags: MarchFlags):
     """The march kernel specialised for ``flags``. One thread marches one ray."""
     VOL_T = wp.Texture3D if flags.texture else wp.array3d(dtype=flags.vol_dtype)

@@ -19,8 +19,9 @@ def device(request):
 
 def scene_tf(name: str, **kwargs):
     """The data_gen scene's suggested Gaussian TF (its peaks come as (value, opacity, sigma))."""
-    import warpvh
     from warpvh.data_gen import suggested_tf
+
+    import warpvh
 
     return warpvh.gaussians([(a, mu, s) for mu, a, s in suggested_tf(name)], **kwargs)
 

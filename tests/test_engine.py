@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import l1, scene_tf
+from warpvh.data_gen import make
 
 import warpvh as vh
 from warpvh import reference
-from warpvh.data_gen import make
 
 SHELLS = vh.Volume(make("nested_shells", 20), spacing=(1.0, 1.2, 0.8), origin=(-3.0, 2.0, 0.5))
 SHELLS_TF = scene_tf("nested_shells")

@@ -12,11 +12,19 @@ GRADIENT_PERCENTILE = 99.5
 #: Edge of an empty-space-skipping brick, in cells.
 BRICK = 8
 
-_WP_DTYPES = {np.dtype(np.uint8): wp.uint8, np.dtype(np.uint16): wp.uint16, np.dtype(np.int16): wp.int16,
-              np.dtype(np.float32): wp.float32}
+_WP_DTYPES = {
+    np.dtype(np.uint8): wp.uint8,
+    np.dtype(np.uint16): wp.uint16,
+    np.dtype(np.int16): wp.int16,
+    np.dtype(np.float32): wp.float32,
+}
 #: Texture reads of integer data come back normalised; this undoes it (data units = sample * scale).
-TEXTURE_SCALE = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0, np.dtype(np.int16): 32767.0,
-                 np.dtype(np.float32): 1.0}
+TEXTURE_SCALE = {
+    np.dtype(np.uint8): 255.0,
+    np.dtype(np.uint16): 65535.0,
+    np.dtype(np.int16): 32767.0,
+    np.dtype(np.float32): 1.0,
+}
 
 
 def resolve_device(device) -> wp.context.Device:

@@ -154,137 +154,146 @@ def classified(volume: Volume, tf: TransferFunction) -> Volume:
     return volume.with_value_range(tf.value_range) if tf.value_range is not None else volume
 
 
-def march(
-    volume: Volume,
-    tf: TransferFunction,
-    views: list[View],
-    width: int,
-    height: int,
-    *,
-    settings: MarchSettings,
-    bins: int = 0,
-    gradient_bins: int = 0,
-    mode: str = "post",
-    gradient_range: tuple[float, float] | None = None,
-    render: bool = False,
-    shading: bool = False,
-    device=None,
-) -> MarchResult:
-    """Core: march ``views`` (placed `View`s) once with one specialised kernel; inputs are trusted."""
-    dev = resolve_device(device)
-    vol = classified(volume, tf)
-    res = volume_resources(volume, dev)
-    texture = settings.sampling == "texture"
-    opacity = (
-        mk.OPACITY_TABLE
-        if settings.tf_eval == "table"
-        else mk.OPACITY_GAUSSIANS
-        if isinstance(tf.opacity, GaussianMixture)
-        else mk.OPACITY_PIECEWISE
-    )
-    k = tf.gradient_exponent
-    modulation = mk.MOD_NONE if k is None else mk.MOD_TABLE if isinstance(k, PiecewiseLinear) else mk.MOD_GLOBAL
-    if modulation == mk.MOD_GLOBAL and float(k) == 0.0:
-        modulation = mk.MOD_NONE
-    flags = mk.MarchFlags(
-        vol_dtype=res.array.dtype,
-        texture=texture,
-        opacity=opacity,
-        modulation=modulation,
-        tf_2d=tf.opacity_2d is not None,
-        hist_1d=bins > 0,
-        hist_2d=gradient_bins > 0,
-        hist_mode=MODES[mode],
-        render=render,
-        shading=render and shading,
-        skip=settings.skip_empty,
-        deterministic=settings.deterministic and dev.is_cuda,
-    )
-    kernel = mk.march_kernel(flags)
+class Marcher:
+    """One march set up on the device: build once, `launch` any number of times, read back with `result`.
 
-    spacing = np.asarray(volume.spacing)
-    unit = tf.unit_distance if tf.unit_distance is not None else float(spacing.min())
-    ds = settings.step * float(spacing.min())
-    lo, hi = volume.box
-    gmax = (gradient_range[1] if gradient_range is not None else res.gradient_max) if flags.needs_gmag else 1.0
-    n_rays = len(views) * width * height
-    workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_rays))
-    n_rep = (CUDA_REPLICAS_2D if flags.hist_2d else CUDA_REPLICAS_1D) if dev.is_cuda else 1
-    n_rep = 1 if flags.deterministic else n_rep
-    rep_rows = n_rep if dev.is_cuda else workers
+    Inputs are trusted (the public functions validate them). ``views`` are placed `View`s, marched together in
+    one launch of ``len(views) * width * height`` rays; histograms are summed over all of them.
+    """
 
-    p = mk.MarchParams()
-    p.origin = wp.vec3(*volume.origin)
-    p.inv_spacing = wp.vec3(*(1.0 / spacing))
-    p.box_lo, p.box_hi = wp.vec3(*lo), wp.vec3(*hi)
-    p.value_lo = vol.value_range[0]
-    p.value_scale = vol.value_scale
-    p.tex_scale = TEXTURE_SCALE[volume.data.dtype]
-    p.gmag_scale = 1.0 / gmax
-    p.ds = ds
-    p.inv_unit = 1.0 / unit
-    p.ert = settings.early_termination
-    p.max_steps = MAX_STEPS
-    p.width, p.height = width, height
-    p.nbins, p.gbins = max(bins, 1), max(gradient_bins, 1)
-    p.n_rep = n_rep
-    p.k_global = float(k) if modulation == mk.MOD_GLOBAL else 0.0
-    p.brick = BRICK
-    p.ambient, p.diffuse, p.specular, p.shininess = 0.25, 0.75, 0.35, 24.0
+    def __init__(
+        self,
+        volume: Volume,
+        tf: TransferFunction,
+        views: list[View],
+        width: int,
+        height: int,
+        *,
+        settings: MarchSettings,
+        bins: int = 0,
+        gradient_bins: int = 0,
+        mode: str = "post",
+        gradient_range: tuple[float, float] | None = None,
+        render: bool = False,
+        shading: bool = False,
+        device=None,
+    ):
+        dev = self.device = resolve_device(device)
+        vol = classified(volume, tf)
+        res = volume_resources(volume, dev)
+        texture = settings.sampling == "texture"
+        k = tf.gradient_exponent
+        modulation = mk.MOD_NONE if k is None else mk.MOD_TABLE if isinstance(k, PiecewiseLinear) else mk.MOD_GLOBAL
+        if modulation == mk.MOD_GLOBAL and float(k) == 0.0:
+            modulation = mk.MOD_NONE
+        self.flags = flags = mk.MarchFlags(
+            vol_dtype=res.array.dtype,
+            texture=texture,
+            opacity=_opacity_kind(tf, settings),
+            modulation=modulation,
+            tf_2d=tf.opacity_2d is not None,
+            hist_1d=bins > 0,
+            hist_2d=gradient_bins > 0,
+            hist_mode=MODES[mode],
+            render=render,
+            shading=render and shading,
+            skip=settings.skip_empty,
+            deterministic=settings.deterministic and dev.is_cuda,
+        )
+        self.kernel = mk.march_kernel(flags)
 
-    vp = np.zeros(len(views), dtype=mk.ViewParams.numpy_dtype())
-    for i, v in enumerate(views):
-        vp[i] = (v.eye, v.forward, v.right, v.up, v.half_width, v.half_height, int(v.orthographic))
-    views_wp = wp.array(vp, dtype=mk.ViewParams, device=dev)
+        spacing = np.asarray(volume.spacing)
+        unit = tf.unit_distance if tf.unit_distance is not None else float(spacing.min())
+        ds = settings.step * float(spacing.min())
+        lo, hi = volume.box
+        gmax = (gradient_range[1] if gradient_range is not None else res.gradient_max) if flags.needs_gmag else 1.0
+        self.n_rays = n_rays = len(views) * width * height
+        self.workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_rays))
+        n_rep = (CUDA_REPLICAS_2D if flags.hist_2d else CUDA_REPLICAS_1D) if dev.is_cuda else 1
+        n_rep = 1 if flags.deterministic else n_rep
+        rep_rows = n_rep if dev.is_cuda else self.workers
 
-    f32, vec3 = wp.float32, wp.vec3
-    tf_args = _tf_arrays(tf, flags, settings, dev)
-    out_hist = wp.zeros((rep_rows, p.nbins), dtype=f32, device=dev) if flags.hist_1d else dummy(dev, f32, 2)
-    out_hist2d = (
-        wp.zeros((rep_rows, p.nbins * p.gbins), dtype=f32, device=dev) if flags.hist_2d else dummy(dev, f32, 2)
-    )
-    out_rgba = wp.empty(n_rays, dtype=wp.vec4, device=dev) if render else dummy(dev, wp.vec4)
-    out_depth = wp.empty(n_rays, dtype=f32, device=dev) if render else dummy(dev, f32)
-    out_t = wp.empty(n_rays, dtype=f32, device=dev)
-    out_state = wp.empty(n_rays, dtype=wp.uint8, device=dev)
-    bricks = (
-        _brick_mask(res, vol, tf, dev, settings.table_size if opacity == mk.OPACITY_TABLE else 0)
-        if flags.skip
-        else dummy(dev, wp.uint8, 3)
-    )
+        p = self.params = mk.MarchParams()
+        p.origin = wp.vec3(*volume.origin)
+        p.inv_spacing = wp.vec3(*(1.0 / spacing))
+        p.box_lo, p.box_hi = wp.vec3(*lo), wp.vec3(*hi)
+        p.value_lo = vol.value_range[0]
+        p.value_scale = vol.value_scale
+        p.tex_scale = TEXTURE_SCALE[volume.data.dtype]
+        p.gmag_scale = 1.0 / gmax
+        p.ds = ds
+        p.inv_unit = 1.0 / unit
+        p.ert = settings.early_termination
+        p.max_steps = MAX_STEPS
+        p.width, p.height = width, height
+        p.nbins, p.gbins = max(bins, 1), max(gradient_bins, 1)
+        p.n_rep = n_rep
+        p.k_global = float(k) if modulation == mk.MOD_GLOBAL else 0.0
+        p.brick = BRICK
+        p.ambient, p.diffuse, p.specular, p.shininess = 0.25, 0.75, 0.35, 24.0
 
-    gmag = res.gradient_magnitude if flags.needs_gmag else dummy(dev, f32, 3)
-    inputs = [
-        views_wp, p,
-        res.texture if texture else res.array, res.array,
-        (res.gradient_magnitude_texture if flags.needs_gmag else dummy_texture(dev)) if texture else gmag, gmag,
-        res.gradient if flags.needs_grad else dummy(dev, vec3, 3),
-        bricks, *tf_args,
-    ]  # fmt: skip
-    outputs = [out_hist, out_hist2d, out_rgba, out_depth, out_t, out_state]
+        vp = np.zeros(len(views), dtype=mk.ViewParams.numpy_dtype())
+        for i, v in enumerate(views):
+            vp[i] = (v.eye, v.forward, v.right, v.up, v.half_width, v.half_height, int(v.orthographic))
+        views_wp = wp.array(vp, dtype=mk.ViewParams, device=dev)
 
-    def launch(w: int):
-        start, stop = n_rays * w // workers, n_rays * (w + 1) // workers
-        pw = mk.MarchParams()
-        for name in mk.MarchParams.vars:
-            setattr(pw, name, getattr(p, name))
-        pw.ray_offset, pw.rep_base = start, (0 if dev.is_cuda else w)
-        inputs[1] = pw
-        wp.launch(kernel, dim=stop - start, inputs=list(inputs), outputs=outputs, device=dev)
+        f32, vec3 = wp.float32, wp.vec3
+        self.out_hist = wp.zeros((rep_rows, p.nbins), dtype=f32, device=dev) if flags.hist_1d else None
+        self.out_hist2d = wp.zeros((rep_rows, p.nbins * p.gbins), dtype=f32, device=dev) if flags.hist_2d else None
+        self.out_rgba = wp.empty(n_rays, dtype=wp.vec4, device=dev) if render else None
+        self.out_depth = wp.empty(n_rays, dtype=f32, device=dev) if render else None
+        self.out_t = wp.empty(n_rays, dtype=f32, device=dev)
+        self.out_state = wp.empty(n_rays, dtype=wp.uint8, device=dev)
+        table = settings.table_size if flags.opacity == mk.OPACITY_TABLE else 0
+        bricks = _brick_mask(res, vol, tf, dev, table) if flags.skip else dummy(dev, wp.uint8, 3)
+        gmag = res.gradient_magnitude if flags.needs_gmag else dummy(dev, f32, 3)
+        self.inputs = [
+            views_wp, p,
+            res.texture if texture else res.array, res.array,
+            (res.gradient_magnitude_texture if flags.needs_gmag else dummy_texture(dev)) if texture else gmag, gmag,
+            res.gradient if flags.needs_grad else dummy(dev, vec3, 3),
+            bricks, *_tf_arrays(tf, flags, settings, dev),
+        ]  # fmt: skip
+        self.outputs = [
+            self.out_hist if flags.hist_1d else dummy(dev, f32, 2),
+            self.out_hist2d if flags.hist_2d else dummy(dev, f32, 2),
+            self.out_rgba if render else dummy(dev, wp.vec4),
+            self.out_depth if render else dummy(dev, f32),
+            self.out_t,
+            self.out_state,
+        ]
+        self.shape = (len(views), height, width)
+        self.settings = {**asdict(settings), "unit_distance": unit, "step_world": ds, "gradient_max": gmax,
+                         "device": str(dev), "warpvh": __version__}  # fmt: skip
+        # per-worker parameters (CPU: one launch per core, each with its own histogram row)
+        self._worker_params = []
+        for w in range(self.workers):
+            pw = mk.MarchParams()
+            for name in mk.MarchParams.vars:
+                setattr(pw, name, getattr(p, name))
+            pw.ray_offset, pw.rep_base = n_rays * w // self.workers, (0 if dev.is_cuda else w)
+            self._worker_params.append((pw, n_rays * (w + 1) // self.workers - pw.ray_offset))
+        if self.workers > 1:
+            wp.load_module(self.kernel.module, device=dev)
 
-    if workers == 1:
-        launch(0)
-    else:  # Warp's CPU launch is single-threaded and releases the GIL: one launch per core
-        wp.load_module(kernel.module, device=dev)
+    def launch(self) -> None:
+        """Zero the histograms and march every ray (asynchronous on CUDA)."""
+        for h in (self.out_hist, self.out_hist2d):
+            if h is not None:
+                h.zero_()
+        if self.workers == 1:
+            self._launch(0)
+            return
         errors: list[BaseException] = []
 
         def run(w: int):
             try:
-                launch(w)
+                self._launch(w)
             except BaseException as e:  # re-raised in the caller's thread
                 errors.append(e)
 
-        threads = [threading.Thread(target=run, args=(w,)) for w in range(workers)]
+        # Warp's CPU launch is single-threaded and releases the GIL: one launch per core
+        threads = [threading.Thread(target=run, args=(w,)) for w in range(self.workers)]
         for t in threads:
             t.start()
         for t in threads:
@@ -292,21 +301,47 @@ def march(
         if errors:
             raise errors[0]
 
-    result = MarchResult(
-        settings={**asdict(settings), "unit_distance": unit, "step_world": ds, "gradient_max": gmax,
-                  "device": str(dev), "warpvh": __version__},
-        width=width, height=height, n_views=len(views),
-        transmittance=out_t.numpy().reshape(len(views), height, width),  # sync point
-        state=out_state.numpy().reshape(len(views), height, width),
-    )  # fmt: skip
-    if flags.hist_1d:
-        result.vh = _sum_replicas(out_hist, dev)
-    if flags.hist_2d:
-        result.vh2d = _sum_replicas(out_hist2d, dev).reshape(p.nbins, p.gbins)
-    if render:
-        result.rgba = out_rgba.numpy().reshape(len(views), height, width, 4)
-        result.depth = out_depth.numpy().reshape(len(views), height, width)
-    return result
+    def _launch(self, w: int) -> None:
+        pw, count = self._worker_params[w]
+        inputs = list(self.inputs)
+        inputs[1] = pw
+        wp.launch(self.kernel, dim=count, inputs=inputs, outputs=self.outputs, device=self.device)
+
+    def histograms(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The 1D and 2D histograms summed over replicas in float64 (sync point)."""
+        p = self.params
+        h1 = _sum_replicas(self.out_hist, self.device) if self.out_hist is not None else None
+        h2 = (
+            _sum_replicas(self.out_hist2d, self.device).reshape(p.nbins, p.gbins)
+            if self.out_hist2d is not None
+            else None
+        )
+        return h1, h2
+
+    def result(self) -> MarchResult:
+        """Read everything back (sync point)."""
+        n, h, w = self.shape
+        out = MarchResult(settings=self.settings, width=w, height=h, n_views=n,
+                          transmittance=self.out_t.numpy().reshape(self.shape),
+                          state=self.out_state.numpy().reshape(self.shape))  # fmt: skip
+        out.vh, out.vh2d = self.histograms()
+        if self.out_rgba is not None:
+            out.rgba = self.out_rgba.numpy().reshape(*self.shape, 4)
+            out.depth = self.out_depth.numpy().reshape(self.shape)
+        return out
+
+
+def march(volume: Volume, tf: TransferFunction, views: list[View], width: int, height: int, **kwargs) -> MarchResult:
+    """Core: march ``views`` once with one specialised kernel (see `Marcher`) and read the results back."""
+    m = Marcher(volume, tf, views, width, height, **kwargs)
+    m.launch()
+    return m.result()
+
+
+def _opacity_kind(tf: TransferFunction, settings: MarchSettings) -> int:
+    if settings.tf_eval == "table":
+        return mk.OPACITY_TABLE
+    return mk.OPACITY_GAUSSIANS if isinstance(tf.opacity, GaussianMixture) else mk.OPACITY_PIECEWISE
 
 
 def _sum_replicas(reps: wp.array, dev) -> np.ndarray:

@@ -29,8 +29,10 @@ def check_bins(bins: int, gradient_bins: int | None, mode: str, gradient_range) 
     if gradient_bins is not None and not (
         isinstance(gradient_bins, int | np.integer) and 1 <= gradient_bins and bins * gradient_bins <= MAX_BINS_2D
     ):
-        raise ValueError(f"gradient_bins must be a positive integer with bins * gradient_bins <= {MAX_BINS_2D}, "
-                         f"got {gradient_bins!r}")
+        raise ValueError(
+            f"gradient_bins must be a positive integer with bins * gradient_bins <= {MAX_BINS_2D}, "
+            f"got {gradient_bins!r}"
+        )
     if mode not in MODES:
         raise ValueError(f"mode must be one of {tuple(MODES)}, got {mode!r}")
     if gradient_range is not None:
@@ -77,8 +79,19 @@ def visibility_histogram(
     width, height = _check_size(rays, "rays")
     check_bins(bins, gradient_bins, mode, gradient_range)
     view = camera if isinstance(camera, View) else camera.place(volume, width, height)
-    out = march(volume, tf, [view], width, height, settings=settings, bins=bins, gradient_bins=gradient_bins or 0,
-                mode=mode, gradient_range=gradient_range, device=device)
+    out = march(
+        volume,
+        tf,
+        [view],
+        width,
+        height,
+        settings=settings,
+        bins=bins,
+        gradient_bins=gradient_bins or 0,
+        mode=mode,
+        gradient_range=gradient_range,
+        device=device,
+    )
     return assemble(volume, tf, out, bins, gradient_bins, mode, device, extra={"camera": _describe(camera, view)})
 
 
@@ -89,8 +102,9 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
     edges = np.linspace(lo, hi if hi > lo else lo + 1.0, bins + 1)
     gmax = out.settings["gradient_max"]
     res = volume_resources(volume, resolve_device(device))
-    data_hist, data_hist2d = data_histograms(vol, res.gradient_magnitude_host if gradient_bins else None, bins,
-                                             gradient_bins, gmax)
+    data_hist, data_hist2d = data_histograms(
+        vol, res.gradient_magnitude_host if gradient_bins else None, bins, gradient_bins, gmax
+    )
     state = out.state
     return VisibilityHistogram(
         vh=out.vh,
@@ -121,8 +135,13 @@ def data_histograms(vol: Volume, gmag: np.ndarray | None, bins: int, gradient_bi
 
 
 def _describe(camera, view: View) -> dict:
-    d = {"eye": view.eye.tolist(), "forward": view.forward.tolist(), "up": view.up.tolist(),
-         "orthographic": bool(view.orthographic), "half_extent": [view.half_width, view.half_height]}
+    d = {
+        "eye": view.eye.tolist(),
+        "forward": view.forward.tolist(),
+        "up": view.up.tolist(),
+        "orthographic": bool(view.orthographic),
+        "half_extent": [view.half_width, view.half_height],
+    }
     if isinstance(camera, Camera):
         d.update({k: v for k, v in camera.__dict__.items() if v is not None})
     return d

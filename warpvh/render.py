@@ -47,6 +47,13 @@ def render(
     out = march(volume, tf, [view], width, height, settings=settings, render=True, shading=shading, device=device)
     t = out.transmittance[0]
     rgba = out.rgba[0] + t[..., None] * bg
-    settings_out = {**out.settings, "size": [width, height], "shading": shading, "background": bg.tolist(),
-                    "camera": _describe(camera, view), "tf": tf.digest, "volume": volume.digest}
+    settings_out = {
+        **out.settings,
+        "size": [width, height],
+        "shading": shading,
+        "background": bg.tolist(),
+        "camera": _describe(camera, view),
+        "tf": tf.digest,
+        "volume": volume.digest,
+    }
     return Image(rgba=rgba.astype(np.float32), depth=out.depth[0], transmittance=t, settings=settings_out)

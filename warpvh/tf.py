@@ -82,8 +82,9 @@ class GaussianMixture:
     def __init__(self, a: Sequence[float], mu: Sequence[float], sigma: Sequence[float]):
         a, mu, sigma = (np.asarray(v, dtype=np.float64).ravel() for v in (a, mu, sigma))
         if not (a.size == mu.size == sigma.size) or a.size == 0:
-            raise ValueError(f"gaussians: a, mu, sigma must be non-empty and of equal length, got {a.size}, "
-                             f"{mu.size}, {sigma.size}")
+            raise ValueError(
+                f"gaussians: a, mu, sigma must be non-empty and of equal length, got {a.size}, {mu.size}, {sigma.size}"
+            )
         if not (np.isfinite(a).all() and np.isfinite(mu).all() and np.isfinite(sigma).all()):
             raise ValueError("gaussians: parameters must be finite")
         if a.min() < 0.0 or a.max() > 1.0:
@@ -220,8 +221,13 @@ class TransferFunction:
 
     def to_dict(self) -> dict:
         """Our JSON representation (see `warpvh.tf_io`)."""
-        out = {"format": "warpvh-tf", "version": 1, "name": self.name, "opacity": self.opacity.to_dict(),
-               "color": self.color.to_dict()}
+        out = {
+            "format": "warpvh-tf",
+            "version": 1,
+            "name": self.name,
+            "opacity": self.opacity.to_dict(),
+            "color": self.color.to_dict(),
+        }
         k = self.gradient_exponent
         if isinstance(k, PiecewiseLinear):
             out["gradient_modulation"] = {"points": k.to_dict()["points"]}

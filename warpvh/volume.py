@@ -62,9 +62,7 @@ class Volume:
             bad = ~np.isfinite(self.data)
             if bad.any():
                 if nan_as is None:
-                    raise ValueError(
-                        f"data holds {int(bad.sum())} NaN/Inf voxels; pass nan_as=<value> to replace them"
-                    )
+                    raise ValueError(f"data holds {int(bad.sum())} NaN/Inf voxels; pass nan_as=<value> to replace them")
                 if not np.isfinite(nan_as):
                     raise ValueError(f"nan_as must be finite, got {nan_as}")
                 self.data = self.data.copy()
