@@ -12,10 +12,11 @@ slab gives exactly ``1 - (1 - a)^(L / unit)``.
 
 from dataclasses import dataclass
 from functools import cache
+from typing import Any
 
 import warp as wp
 
-from .numerics import expm1_stable, log_transparency, value_bin
+from .numerics import GAUSS_CUTOFF, accumulate, log_transparency, segment_opacity, value_bin
 from .sampling import nearest, texture_value, trilinear, trilinear_vec3
 
 OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE = 0, 1, 2
@@ -45,7 +46,7 @@ class MarchFlags:
     render: bool = False
     shading: bool = False
     skip: bool = False
-    deterministic: bool = False  # CUDA: Warp's run-to-run deterministic atomics
+    deterministic: bool = False  # fixed-point int64 bins: bit-identical run to run on any device
 
     @property
     def needs_gmag(self) -> bool:
@@ -153,11 +154,11 @@ def color_lookup(table: wp.array(dtype=wp.vec3), x: float) -> wp.vec3:
 
 @wp.func
 def gaussian_mixture(g: wp.array(dtype=wp.vec3), x: float) -> float:
-    """Sum of a exp(-(x - mu)^2 / (2 sigma^2)) over g = (a, mu, sigma), each cut at 6 sigma, clipped to 1."""
+    """Sum of a exp(-(x - mu)^2 / (2 sigma^2)) over g = (a, mu, 1 / sigma), each cut at 6 sigma, clipped to 1."""
     s = float(0.0)
     for i in range(g.shape[0]):
-        z = (x - g[i][1]) / g[i][2]
-        if wp.abs(z) <= 6.0:
+        z = (x - g[i][1]) * g[i][2]
+        if wp.abs(z) <= GAUSS_CUTOFF:
             s += g[i][0] * wp.exp(-0.5 * z * z)
     return wp.min(s, 1.0)
 
@@ -185,9 +186,9 @@ def modulation_factor(g: float, k: float) -> float:
 
 
 @wp.func
-def flush(hist: wp.array2d(dtype=float), rep: int, b: int, v: float):
+def flush(hist: Any, rep: int, b: int, v: float):
     if v > 0.0:
-        wp.atomic_add(hist, rep, b, v)
+        accumulate(hist, rep, b, v)
 
 
 @cache
@@ -207,6 +208,7 @@ def march_kernel(flags: MarchFlags):
     SKIP = flags.skip
     NEED_GMAG_VALUE = MOD != MOD_NONE or TF2D or (H2 and MODE != HIST_FRACTIONAL)
     HIST = H1 or H2
+    HIST_T = wp.int64 if flags.deterministic else float
 
     def march(
         views: wp.array(dtype=ViewParams),
@@ -224,8 +226,8 @@ def march_kernel(flags: MarchFlags):
         k_table: wp.array(dtype=float),
         tf2d: wp.array2d(dtype=float),
         color_table: wp.array(dtype=wp.vec3),
-        out_hist: wp.array2d(dtype=float),
-        out_hist2d: wp.array2d(dtype=float),
+        out_hist: wp.array2d(dtype=HIST_T),
+        out_hist2d: wp.array2d(dtype=HIST_T),
         out_rgba: wp.array(dtype=wp.vec4),
         out_depth: wp.array(dtype=float),
         out_transmittance: wp.array(dtype=float),
@@ -330,7 +332,8 @@ def march_kernel(flags: MarchFlags):
                 continue
             # segment opacity 1 - (1 - a)^(seg / unit), and its transparency, both without cancellation
             lt = log_transparency(a) * (seg * p.inv_unit)
-            alpha = -expm1_stable(lt)
+            at = segment_opacity(lt)
+            alpha = at[0]
             vis = T * alpha
             if wp.static(HIST):
                 if wp.static(MODE == HIST_FRACTIONAL):
@@ -356,10 +359,10 @@ def march_kernel(flags: MarchFlags):
                             vv = float(vol_array[ck + oz, cj + oy, ci + ox])
                             xb = value_bin(wp.clamp((vv - p.value_lo) * p.value_scale, 0.0, 1.0), p.nbins)
                             if wp.static(H1):
-                                wp.atomic_add(out_hist, rep, xb, wc)
+                                accumulate(out_hist, rep, xb, wc)
                             if wp.static(H2):
                                 gv = wp.clamp(gmag_array[ck + oz, cj + oy, ci + ox] * p.gmag_scale, 0.0, 1.0)
-                                wp.atomic_add(out_hist2d, rep, xb * p.gbins + value_bin(gv, p.gbins), wc)
+                                accumulate(out_hist2d, rep, xb * p.gbins + value_bin(gv, p.gbins), wc)
                 else:
                     xb = value_bin(x, p.nbins)
                     if wp.static(H1):
@@ -389,9 +392,9 @@ def march_kernel(flags: MarchFlags):
                         spec = p.specular * wp.pow(ndl, p.shininess)
                     c = c * lit + wp.vec3(spec)
                 rgb = rgb + c * vis
-                if depth == 0.0 and 1.0 - T * wp.exp(lt) >= DEPTH_OPACITY:
+                if depth == 0.0 and 1.0 - T * at[1] >= DEPTH_OPACITY:
                     depth = tm
-            T = T * wp.exp(lt)
+            T = T * at[1]
             if T < p.ert:
                 state = RAY_TERMINATED
                 break
@@ -406,5 +409,4 @@ def march_kernel(flags: MarchFlags):
             out_rgba[ray] = wp.vec4(rgb[0], rgb[1], rgb[2], 1.0 - T)
             out_depth[ray] = depth
 
-    options = {"deterministic": wp.DeterministicMode.RUN_TO_RUN} if flags.deterministic else None
-    return wp.kernel(enable_backward=False, module="unique", module_options=options)(march)
+    return wp.kernel(enable_backward=False, module="unique")(march)

@@ -27,6 +27,44 @@ def expm1_stable(x: float) -> float:
     return um1 * x / wp.log(u)
 
 
+#: Gaussians of a mixture TF are exactly zero beyond this many sigmas (so empty space can be skipped).
+GAUSS_CUTOFF_SIGMAS = 6.0
+GAUSS_CUTOFF = wp.constant(GAUSS_CUTOFF_SIGMAS)
+#: Below this |x| the series of expm1 is used (9 terms: relative error < 3e-10).
+EXPM1_SERIES = wp.constant(0.5)
+#: Fixed-point scale of deterministic histograms (int64 sums are exact and order-independent).
+FIXED_SCALE = wp.constant(wp.float64(4294967296.0))
+
+
+@wp.func
+def segment_opacity(lt: float) -> wp.vec2:
+    """(alpha, transparency) = (-expm1(lt), exp(lt)) of a segment's log-transparency lt <= 0, one exp at most."""
+    if lt > -EXPM1_SERIES:
+        x = lt
+        s = 1.0 + x / 9.0
+        s = 1.0 + x / 8.0 * s
+        s = 1.0 + x / 7.0 * s
+        s = 1.0 + x / 6.0 * s
+        s = 1.0 + x / 5.0 * s
+        s = 1.0 + x / 4.0 * s
+        s = 1.0 + x / 3.0 * s
+        s = 1.0 + x / 2.0 * s
+        em1 = x * s
+        return wp.vec2(-em1, 1.0 + em1)
+    tr = wp.exp(lt)
+    return wp.vec2(1.0 - tr, tr)
+
+
+@wp.func
+def accumulate(hist: wp.array2d(dtype=float), rep: int, b: int, v: float):
+    wp.atomic_add(hist, rep, b, v)
+
+
+@wp.func
+def accumulate(hist: wp.array2d(dtype=wp.int64), rep: int, b: int, v: float):  # noqa: F811 (overload)
+    wp.atomic_add(hist, rep, b, wp.int64(wp.float64(v) * FIXED_SCALE + wp.float64(0.5)))
+
+
 @wp.func
 def log_transparency(a: float) -> float:
     """log(1 - a) of an opacity a given per unit distance, clamped to [0, ALPHA_MAX]."""

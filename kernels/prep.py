@@ -52,10 +52,10 @@ def brick_range_kernel(vol: wp.array3d(dtype=Any), brick: int, out_range: wp.arr
 
 
 @wp.kernel(enable_backward=False)
-def sum_replicas_kernel(reps: wp.array2d(dtype=float), out: wp.array(dtype=wp.float64)):
-    """One thread: the float64 sum of bin b over all replicas, added onto out[b]."""
+def sum_replicas_kernel(reps: wp.array2d(dtype=Any), scale: wp.float64, out: wp.array(dtype=wp.float64)):
+    """One thread: the float64 sum of bin b over all replicas, times scale, added onto out[b]."""
     b = wp.tid()
     s = wp.float64(0.0)
     for r in range(reps.shape[0]):
         s += wp.float64(reps[r, b])
-    out[b] = out[b] + s
+    out[b] = out[b] + s * scale

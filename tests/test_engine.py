@@ -158,3 +158,12 @@ def test_early_termination_is_accounted(device):
     assert h.dropped_visibility > 0 and conserved(h)
     full = vh.visibility_histogram(SHELLS, tf, rays=16, early_termination=0.0, device=device)
     assert 0 < full.vh.sum() - h.vh.sum() <= h.dropped_visibility * (1 + 1e-5)
+
+
+def test_deterministic_mode_is_bit_identical_and_close(device):
+    cam = vh.Camera(azimuth=20, elevation=-35)
+    runs = [vh.visibility_histogram(SHELLS, SHELLS_TF, cam, rays=20, deterministic=True, device=device) for _ in "ab"]
+    assert np.array_equal(runs[0].vh, runs[1].vh) and np.array_equal(runs[0].vh2d, runs[1].vh2d)
+    plain = vh.visibility_histogram(SHELLS, SHELLS_TF, cam, rays=20, device=device)
+    np.testing.assert_allclose(runs[0].vh, plain.vh, rtol=1e-5, atol=1e-8)
+    assert conserved(runs[0])

@@ -14,6 +14,8 @@ from warpvh import __version__
 from warpvh._resources import BRICK, TEXTURE_SCALE, dummy, dummy_texture, resolve_device, volume_resources
 from warpvh.camera import Camera, View
 from warpvh.kernels import march as mk
+from warpvh.kernels.numerics import FIXED_SCALE
+from warpvh.kernels.prep import sum_replicas_kernel
 from warpvh.tf import TABLE_SIZE, GaussianMixture, PiecewiseLinear, TransferFunction
 from warpvh.volume import Volume
 
@@ -43,7 +45,8 @@ class MarchSettings:
             filtering on CUDA with 8-bit fractional weights) or "auto" (array: see benchmarks/RESULTS.md).
         tf_eval: "analytic" evaluates the TF exactly per sample; "table" looks it up in ``table_size`` entries.
         skip_empty: skip bricks the TF maps to zero opacity (exact: the same samples are taken).
-        deterministic: bit-reproducible histograms run to run on CUDA (always true on CPU).
+        deterministic: bit-identical histograms run to run on every device: bins accumulate in int64 fixed
+            point (2^-32 resolution), whose sums do not depend on the order of the atomic adds.
     """
 
     step: float = 0.5
@@ -198,7 +201,7 @@ class Marcher:
             render=render,
             shading=render and shading,
             skip=settings.skip_empty,
-            deterministic=settings.deterministic and dev.is_cuda,
+            deterministic=settings.deterministic,
         )
         self.kernel = mk.march_kernel(flags)
 
@@ -210,7 +213,6 @@ class Marcher:
         self.n_rays = n_rays = len(views) * width * height
         self.workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_rays))
         n_rep = (CUDA_REPLICAS_2D if flags.hist_2d else CUDA_REPLICAS_1D) if dev.is_cuda else 1
-        n_rep = 1 if flags.deterministic else n_rep
         rep_rows = n_rep if dev.is_cuda else self.workers
 
         p = self.params = mk.MarchParams()
@@ -238,8 +240,9 @@ class Marcher:
         views_wp = wp.array(vp, dtype=mk.ViewParams, device=dev)
 
         f32, vec3 = wp.float32, wp.vec3
-        self.out_hist = wp.zeros((rep_rows, p.nbins), dtype=f32, device=dev) if flags.hist_1d else None
-        self.out_hist2d = wp.zeros((rep_rows, p.nbins * p.gbins), dtype=f32, device=dev) if flags.hist_2d else None
+        acc = wp.int64 if flags.deterministic else f32
+        self.out_hist = wp.zeros((rep_rows, p.nbins), dtype=acc, device=dev) if flags.hist_1d else None
+        self.out_hist2d = wp.zeros((rep_rows, p.nbins * p.gbins), dtype=acc, device=dev) if flags.hist_2d else None
         self.out_rgba = wp.empty(n_rays, dtype=wp.vec4, device=dev) if render else None
         self.out_depth = wp.empty(n_rays, dtype=f32, device=dev) if render else None
         self.out_t = wp.empty(n_rays, dtype=f32, device=dev)
@@ -255,8 +258,8 @@ class Marcher:
             bricks, *_tf_arrays(tf, flags, settings, dev),
         ]  # fmt: skip
         self.outputs = [
-            self.out_hist if flags.hist_1d else dummy(dev, f32, 2),
-            self.out_hist2d if flags.hist_2d else dummy(dev, f32, 2),
+            self.out_hist if flags.hist_1d else dummy(dev, acc, 2),
+            self.out_hist2d if flags.hist_2d else dummy(dev, acc, 2),
             self.out_rgba if render else dummy(dev, wp.vec4),
             self.out_depth if render else dummy(dev, f32),
             self.out_t,
@@ -346,9 +349,8 @@ def _opacity_kind(tf: TransferFunction, settings: MarchSettings) -> int:
 
 def _sum_replicas(reps: wp.array, dev) -> np.ndarray:
     out = wp.zeros(reps.shape[1], dtype=wp.float64, device=dev)
-    from warpvh.kernels.prep import sum_replicas_kernel
-
-    wp.launch(sum_replicas_kernel, dim=reps.shape[1], inputs=[reps], outputs=[out], device=dev)
+    scale = 1.0 / float(FIXED_SCALE) if reps.dtype == wp.int64 else 1.0
+    wp.launch(sum_replicas_kernel, dim=reps.shape[1], inputs=[reps, wp.float64(scale)], outputs=[out], device=dev)
     return out.numpy()  # sync point
 
 
@@ -362,7 +364,7 @@ def _tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettin
     )
     if flags.opacity == mk.OPACITY_GAUSSIANS:
         o = tf.opacity
-        gauss = wp.array(np.stack([o.a, o.mu, o.sigma], axis=1).astype(np.float32), dtype=wp.vec3, device=dev)
+        gauss = wp.array(np.stack([o.a, o.mu, 1.0 / o.sigma], axis=1).astype(np.float32), dtype=wp.vec3, device=dev)
     else:
         gauss = dummy(dev, wp.vec3)
     if flags.opacity == mk.OPACITY_PIECEWISE:

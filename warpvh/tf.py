@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-#: Gaussians are cut off beyond this many sigmas (exactly zero there, so empty space can be skipped).
-GAUSS_CUTOFF_SIGMAS = 6.0
+from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
+
 #: Smallest Gaussian width accepted (delta-like peaks narrower than this are not representable in float32).
 SIGMA_MIN = 1e-6
 #: Default resolution of tabulated TFs; its error is reported by the benchmarks.

@@ -1,0 +1,118 @@
+"""Stiff and extreme cases: no NaN/Inf anywhere, and the per-ray bookkeeping still adds up."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import scene_tf
+from warpvh.data_gen import make
+
+import warpvh as vh
+from warpvh.tf import SIGMA_MIN
+
+SHELL = vh.Volume(make("thin_shell", 24))
+
+
+def finite_and_conserved(h: vh.VisibilityHistogram) -> None:
+    for a in (h.vh, h.vh2d, h.data_hist):
+        if a is not None:
+            assert np.isfinite(a).all() and a.min() >= 0
+    total = h.vh.sum() + h.exit_transmittance + h.dropped_visibility
+    assert np.isclose(total, h.rays_hit, rtol=2e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("a", [1e-9, 1.0 - 1e-7, 1.0])
+@pytest.mark.parametrize("step", [1e-3, 8.0])
+def test_extreme_opacity_and_steps(device, a, step):
+    tf = vh.piecewise([(0.0, 0.0), (0.5, a), (1.0, a)])
+    rays = 4 if step < 0.01 else 16
+    h = vh.visibility_histogram(SHELL, tf, rays=rays, step=step, early_termination=0.0, device=device)
+    finite_and_conserved(h)
+    img = vh.render(SHELL, tf, size=rays, step=step, device=device)
+    assert np.isfinite(img.rgba).all() and np.isfinite(img.depth).all()
+    assert img.rgba.min() >= 0 and img.rgba[..., 3].max() <= 1.0
+
+
+def test_thin_opaque_shell_absorbs_everything_behind_it(device):
+    tf = vh.piecewise([(0.0, 0.0), (0.8, 0.0), (0.85, 1.0), (1.0, 1.0)])
+    h = vh.visibility_histogram(
+        SHELL, tf, vh.Camera(view="+x", orthographic=True), rays=24, early_termination=0.0, device=device
+    )
+    finite_and_conserved(h)
+    assert h.vh[: int(0.8 * 256)].sum() == 0.0 and h.vh.sum() > 0.3 * h.rays_hit  # the shell covers ~38%
+
+
+def test_delta_like_gaussian(device):
+    vol = vh.Volume(make("nested_shells", 20))
+    tf = vh.gaussians([(1.0, 0.45, SIGMA_MIN), (0.3, 0.25, 1e-4)])
+    for tf_eval in ("analytic", "table"):
+        h = vh.visibility_histogram(vol, tf, rays=16, tf_eval=tf_eval, device=device)
+        finite_and_conserved(h)
+    with pytest.raises(ValueError, match="sigma"):
+        vh.gaussians([(1.0, 0.5, 0.0)])
+
+
+def test_sixteen_bit_ct_range_with_outliers(device):
+    vol = vh.Volume(make("head_phantom", 32, dtype="uint16"), spacing=(0.9, 0.9, 1.6))
+    assert vol.data.dtype == np.uint16 and vol.data_range[1] == 4095
+    tf = vh.gaussians([(0.8, 2300 / 4095, 0.05), (0.05, 1100 / 4095, 0.01)], value_range=(0, 4095))
+    h = vh.visibility_histogram(vol, tf, rays=16, device=device)
+    finite_and_conserved(h)
+    window = vh.visibility_histogram(
+        vol.with_value_range((900, 2600)), scene_tf("head_phantom"), rays=16, device=device
+    )
+    finite_and_conserved(window)
+    signed = vh.Volume(make("head_phantom", 20, dtype="int16"))
+    finite_and_conserved(vh.visibility_histogram(signed, tf, rays=12, sampling="texture", device=device))
+
+
+def test_nan_voxels_rejected_or_masked(device):
+    data = make("nested_shells", 16)
+    data[3, 4, 5] = np.nan
+    data[8, 8, 8] = np.inf
+    with pytest.raises(ValueError, match="NaN/Inf"):
+        vh.Volume(data)
+    vol = vh.Volume(data, nan_as=0.0)
+    finite_and_conserved(vh.visibility_histogram(vol, scene_tf("nested_shells"), rays=12, device=device))
+
+
+@pytest.mark.parametrize("name", ["constant", "empty"])
+def test_constant_and_empty_volumes(device, name):
+    data = np.zeros((8, 8, 8), np.float32) if name == "empty" else make("constant", 8)
+    vol = vh.Volume(data)
+    h = vh.visibility_histogram(vol, vh.piecewise([(0, 0.1), (1, 0.1)]), rays=8, device=device)
+    finite_and_conserved(h)
+    assert np.count_nonzero(h.vh) == 1 and np.count_nonzero(h.vh2d) == 1  # zero gradient everywhere
+
+
+@pytest.mark.parametrize(
+    "camera",
+    [vh.Camera(view=v, orthographic=o) for v in ("+x", "-x", "+y", "-y", "+z", "-z") for o in (False, True)]
+    + [vh.Camera(elevation=e, azimuth=a) for e in (90.0, -90.0) for a in (0.0, 33.0)]
+    + [vh.Camera(distance=3.0), vh.Camera(view="+z", orthographic=True, distance=2.0)],  # eye inside the box
+)
+def test_axis_aligned_polar_and_inside_cameras(device, camera):
+    vol = vh.Volume(make("nested_shells", 16), spacing=(1.0, 1.0, 2.0))
+    h = vh.visibility_histogram(vol, scene_tf("nested_shells"), camera, rays=(9, 7), device=device)
+    finite_and_conserved(h)
+    assert h.rays_hit > 0
+
+
+def test_grazing_rays_along_box_faces(device):
+    """Orthographic rays exactly on the faces of the box (direction components exactly zero)."""
+    vol = vh.Volume(np.ones((3, 3, 3), np.float32))
+    view = vh.View(
+        eye=np.array([-5.0, 0.0, 0.0]),
+        forward=np.array([1.0, 0.0, 0.0]),
+        right=np.array([0.0, 1.0, 0.0]),
+        up=np.array([0.0, 0.0, 1.0]),
+        half_width=2.0,
+        half_height=2.0,
+        orthographic=True,
+    )
+    h = vh.visibility_histogram(
+        vol, vh.piecewise([(0, 0.5), (1, 0.5)]), view, rays=4, early_termination=0.0, device=device
+    )
+    finite_and_conserved(h)
+    # 4x4 rays over [-2, 2]^2 at -1.5, -0.5, 0.5, 1.5: those at 0.5 and 1.5 lie in [0, 2]
+    assert h.rays_hit == 4
