@@ -22,6 +22,7 @@ from .sampling import nearest, texture_value, trilinear, trilinear_vec3
 OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE = 0, 1, 2
 MOD_NONE, MOD_GLOBAL, MOD_TABLE = 0, 1, 2
 HIST_POST, HIST_FRACTIONAL, HIST_NEAREST = 0, 1, 2
+RAYS_CAMERA, RAYS_SPHERICAL, RAYS_CYLINDRICAL = 0, 1, 2
 RAY_MISSED, RAY_EXITED, RAY_TERMINATED = 0, 1, 2
 #: Direction components smaller than this are treated as parallel to the slab.
 PARALLEL_EPS = wp.constant(1e-12)
@@ -46,6 +47,7 @@ class MarchFlags:
     render: bool = False
     shading: bool = False
     skip: bool = False
+    rays: int = RAYS_CAMERA  # camera rays, or radial rays towards a centre (spherical) or an axis (cylindrical)
     deterministic: bool = False  # fixed-point int64 bins: bit-identical run to run on any device
 
     @property
@@ -59,6 +61,9 @@ class MarchFlags:
 
 @wp.struct
 class ViewParams:
+    """A camera, or for radial rays: eye = centre, (right, forward, up) = frame with up the polar/cylinder
+    axis, half_width = radius R of the bounding sphere/cylinder, half_height = half length of the cylinder."""
+
     eye: wp.vec3
     forward: wp.vec3
     right: wp.vec3
@@ -208,6 +213,7 @@ def march_kernel(flags: MarchFlags):
     SKIP = flags.skip
     NEED_GMAG_VALUE = MOD != MOD_NONE or TF2D or (H2 and MODE != HIST_FRACTIONAL)
     HIST = H1 or H2
+    RAYS = flags.rays
     HIST_T = wp.int64 if flags.deterministic else float
 
     def march(
@@ -240,17 +246,33 @@ def march_kernel(flags: MarchFlags):
         pix = ray - (ray // npix) * npix
         py = pix // p.width
         px = pix - py * p.width
-        u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
-        v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
-        offs = view.right * (u * view.half_width) + view.up * (v * view.half_height)
-        o = view.eye
-        d = view.forward
-        if view.orthographic != 0:
-            o = view.eye + offs
+        jac = float(1.0)  # Jacobian weight of radial samples at r = R: sin(phi) (spherical) or 1 (cylindrical)
+        if wp.static(RAYS == RAYS_CAMERA):
+            u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
+            v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
+            offs = view.right * (u * view.half_width) + view.up * (v * view.half_height)
+            o = view.eye
+            d = view.forward
+            if view.orthographic != 0:
+                o = view.eye + offs
+            else:
+                d = wp.normalize(view.forward + offs)
+            t = box_interval(o, d, p.box_lo, p.box_hi)
         else:
-            d = wp.normalize(view.forward + offs)
-
-        t = box_interval(o, d, p.box_lo, p.box_hi)
+            # radial rays from the bounding surface (radius R) inward to the centre / axis, t in [0, R]
+            theta = (float(px) + 0.5) / float(p.width) * 2.0 * wp.pi
+            radial = view.right * wp.cos(theta) + view.forward * wp.sin(theta)
+            o = view.eye
+            if wp.static(RAYS == RAYS_SPHERICAL):
+                phi = (float(py) + 0.5) / float(p.height) * wp.pi
+                jac = wp.sin(phi)
+                radial = radial * jac + view.up * wp.cos(phi)
+            else:
+                o = o + view.up * ((1.0 - (float(py) + 0.5) / float(p.height) * 2.0) * view.half_height)
+            o = o + radial * view.half_width
+            d = -radial
+            t = box_interval(o, d, p.box_lo, p.box_hi)
+            t = wp.vec2(t[0], wp.min(t[1], view.half_width))
         length = t[1] - t[0]
         if not (length > 0.0):
             out_transmittance[ray] = 1.0
@@ -335,6 +357,11 @@ def march_kernel(flags: MarchFlags):
             at = segment_opacity(lt)
             alpha = at[0]
             vis = T * alpha
+            if wp.static(RAYS == RAYS_SPHERICAL):  # histogram weight r^2 sin(phi) / R^2
+                rr = 1.0 - tm / view.half_width
+                vis = vis * jac * rr * rr
+            if wp.static(RAYS == RAYS_CYLINDRICAL):  # histogram weight r / R
+                vis = vis * (1.0 - tm / view.half_width)
             if wp.static(HIST):
                 if wp.static(MODE == HIST_FRACTIONAL):
                     # split vis over the 8 voxels of the cell by their trilinear weights (pre-interpolation)

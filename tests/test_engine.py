@@ -167,3 +167,22 @@ def test_deterministic_mode_is_bit_identical_and_close(device):
     plain = vh.visibility_histogram(SHELLS, SHELLS_TF, cam, rays=20, device=device)
     np.testing.assert_allclose(runs[0].vh, plain.vh, rtol=1e-5, atol=1e-8)
     assert conserved(runs[0])
+
+
+@pytest.mark.parametrize("kind", ["spherical", "cylindrical"])
+def test_radial_jacobian_gives_the_opacity_weighted_data_histogram(device, kind):
+    """With an almost transparent TF (T ~ 1), the Jacobian-weighted radial march measures volume, so the RVH has
+    the shape of the opacity-weighted histogram of the values in the covered region."""
+    from warpvh.camera import radial_frame
+    from warpvh.engine import MarchSettings, march
+
+    vol = vh.Volume(make("vortex", 24))
+    tf = vh.piecewise([(0.0, 1e-6), (1.0, 1e-6)])
+    frame = radial_frame(vol, kind)
+    out = march(vol, tf, [frame], 96, 64, settings=MarchSettings(step=0.25), bins=16, rays=kind, device=device)
+    # the covered region is the whole box: compare with the histogram of trilinear samples on a fine grid
+    g = np.stack(np.meshgrid(*(np.linspace(0, n - 1, 3 * n) for n in vol.dims), indexing="ij"), axis=-1)
+    vals = reference._trilinear(vol.data.astype(np.float64), g.reshape(-1, 3))
+    x = np.clip((vals - vol.value_range[0]) * vol.value_scale, 0, 1)
+    expected = np.bincount(np.minimum((x * 16).astype(int), 15), minlength=16)
+    assert l1(out.vh / out.vh.sum(), expected / expected.sum()) < 0.03

@@ -138,3 +138,29 @@ class Camera:
             up = np.cos(az) * base + np.sin(az) * side
             up = -up if np.sin(el) > 0 else up
         return forward, up
+
+
+def radial_frame(volume, kind: str, center=None, axis=(0.0, 0.0, 1.0)) -> View:
+    """The frame of radial rays about ``center`` (default: the volume centre): a `View` whose eye is the centre,
+    whose (right, forward, up) is an orthonormal frame with up = ``axis`` (polar axis of the sphere, axis of the
+    cylinder), half_width the radius R that covers the whole box and half_height the cylinder's half length.
+    """
+    if kind not in ("spherical", "cylindrical"):
+        raise ValueError(f"kind must be 'spherical' or 'cylindrical', got {kind!r}")
+    c = volume.center if center is None else np.asarray(center, dtype=np.float64)
+    if c.shape != (3,) or not np.isfinite(c).all():
+        raise ValueError(f"center must be three finite numbers (x, y, z), got {center!r}")
+    up = _unit(axis, "axis")
+    right = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    right /= np.linalg.norm(right)
+    forward = np.cross(up, right)
+    lo, hi = volume.box
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) - c
+    along = corners @ up
+    if kind == "spherical":
+        radius = float(np.linalg.norm(corners, axis=1).max())
+        half = radius
+    else:
+        radius = float(np.linalg.norm(corners - along[:, None] * up, axis=1).max())
+        half = float(np.abs(along).max())
+    return View(c, forward, right, up, max(radius, 1e-12), max(half, 1e-12), False)

@@ -22,6 +22,7 @@ from warpvh.volume import Volume
 Mode = Literal["post", "fractional", "nearest"]
 MODES = {"post": mk.HIST_POST, "fractional": mk.HIST_FRACTIONAL, "nearest": mk.HIST_NEAREST}
 SAMPLING = ("auto", "array", "texture")
+RAYS = {"camera": mk.RAYS_CAMERA, "spherical": mk.RAYS_SPHERICAL, "cylindrical": mk.RAYS_CYLINDRICAL}
 TF_EVAL = ("analytic", "table")
 #: Default early-ray-termination threshold on the transmittance; what it drops is reported.
 EARLY_TERMINATION = 1e-4
@@ -161,7 +162,10 @@ class Marcher:
     """One march set up on the device: build once, `launch` any number of times, read back with `result`.
 
     Inputs are trusted (the public functions validate them). ``views`` are placed `View`s, marched together in
-    one launch of ``len(views) * width * height`` rays; histograms are summed over all of them.
+    one launch of ``len(views) * width * height`` rays; histograms are summed over all of them. With
+    ``rays="spherical"`` or ``"cylindrical"`` each view is a `radial_frame` and its ``width x height`` rays run
+    radially inward over (azimuth x polar angle) or (azimuth x height); samples are weighted by the Jacobian
+    ``r^2 sin(phi) / R^2`` or ``r / R`` (paper eq. 7).
     """
 
     def __init__(
@@ -179,6 +183,7 @@ class Marcher:
         gradient_range: tuple[float, float] | None = None,
         render: bool = False,
         shading: bool = False,
+        rays: str = "camera",
         device=None,
     ):
         dev = self.device = resolve_device(device)
@@ -201,6 +206,7 @@ class Marcher:
             render=render,
             shading=render and shading,
             skip=settings.skip_empty,
+            rays=RAYS[rays],
             deterministic=settings.deterministic,
         )
         self.kernel = mk.march_kernel(flags)
