@@ -92,7 +92,8 @@ class MarchParams:
     ray_offset: int
     nbins: int
     gbins: int
-    n_rep: int  # histogram replicas: ray r adds to replica rep_base + r % n_rep
+    n_rep: int  # histogram replicas: ray r adds to 1D replica rep_base + r % n_rep, 2D rep_base + r % n_rep2
+    n_rep2: int
     rep_base: int
     k_global: float
     brick: int  # brick edge in cells
@@ -285,6 +286,7 @@ def march_kernel(flags: MarchFlags):
         n = wp.min(int(wp.ceil(length / p.ds)), p.max_steps)
         ds = wp.where(n == p.max_steps, length / float(n), p.ds)  # capped: stretch the steps to cover L
         rep = p.rep_base + tid % p.n_rep
+        rep2 = p.rep_base + tid % p.n_rep2
         T = float(1.0)
         state = int(RAY_EXITED)
         rgb = wp.vec3(0.0)
@@ -389,7 +391,7 @@ def march_kernel(flags: MarchFlags):
                                 accumulate(out_hist, rep, xb, wc)
                             if wp.static(H2):
                                 gv = wp.clamp(gmag_array[ck + oz, cj + oy, ci + ox] * p.gmag_scale, 0.0, 1.0)
-                                accumulate(out_hist2d, rep, xb * p.gbins + value_bin(gv, p.gbins), wc)
+                                accumulate(out_hist2d, rep2, xb * p.gbins + value_bin(gv, p.gbins), wc)
                 else:
                     xb = value_bin(x, p.nbins)
                     if wp.static(H1):
@@ -402,7 +404,7 @@ def march_kernel(flags: MarchFlags):
                     if wp.static(H2):
                         b2 = xb * p.gbins + value_bin(gn, p.gbins)
                         if b2 != run_bin2:
-                            flush(out_hist2d, rep, run_bin2, run_val2)
+                            flush(out_hist2d, rep2, run_bin2, run_val2)
                             run_bin2 = b2
                             run_val2 = float(0.0)
                         run_val2 += vis
@@ -429,7 +431,7 @@ def march_kernel(flags: MarchFlags):
         if wp.static(H1):
             flush(out_hist, rep, run_bin, run_val)
         if wp.static(H2):
-            flush(out_hist2d, rep, run_bin2, run_val2)
+            flush(out_hist2d, rep2, run_bin2, run_val2)
         out_transmittance[ray] = T
         out_state[ray] = wp.uint8(state)
         if wp.static(RENDER):

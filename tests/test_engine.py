@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import l1, scene_tf
+from support import l1, scene_tf
 from warpvh.data_gen import make
 
 import warpvh as vh

@@ -31,6 +31,8 @@ MAX_STEPS = 1 << 20
 #: Histogram replicas on CUDA (a ray adds to replica ray % n), chosen so that hot bins do not serialise.
 CUDA_REPLICAS_1D = 1024
 CUDA_REPLICAS_2D = 32
+#: Threads per block of the march on CUDA.
+CUDA_BLOCK_DIM = 256
 MAX_BINS = 1 << 16
 MAX_BINS_2D = 1 << 22
 
@@ -218,8 +220,7 @@ class Marcher:
         gmax = (gradient_range[1] if gradient_range is not None else res.gradient_max) if flags.needs_gmag else 1.0
         self.n_rays = n_rays = len(views) * width * height
         self.workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_rays))
-        n_rep = (CUDA_REPLICAS_2D if flags.hist_2d else CUDA_REPLICAS_1D) if dev.is_cuda else 1
-        rep_rows = n_rep if dev.is_cuda else self.workers
+        n_rep, n_rep2 = (CUDA_REPLICAS_1D, CUDA_REPLICAS_2D) if dev.is_cuda else (1, 1)
 
         p = self.params = mk.MarchParams()
         p.origin = wp.vec3(*volume.origin)
@@ -235,7 +236,7 @@ class Marcher:
         p.max_steps = MAX_STEPS
         p.width, p.height = width, height
         p.nbins, p.gbins = max(bins, 1), max(gradient_bins, 1)
-        p.n_rep = n_rep
+        p.n_rep, p.n_rep2 = n_rep, n_rep2
         p.k_global = float(k) if modulation == mk.MOD_GLOBAL else 0.0
         p.brick = BRICK
         p.ambient, p.diffuse, p.specular, p.shininess = 0.25, 0.75, 0.35, 24.0
@@ -247,8 +248,9 @@ class Marcher:
 
         f32, vec3 = wp.float32, wp.vec3
         acc = wp.int64 if flags.deterministic else f32
-        self.out_hist = wp.zeros((rep_rows, p.nbins), dtype=acc, device=dev) if flags.hist_1d else None
-        self.out_hist2d = wp.zeros((rep_rows, p.nbins * p.gbins), dtype=acc, device=dev) if flags.hist_2d else None
+        rows, rows2 = (n_rep, n_rep2) if dev.is_cuda else (self.workers, self.workers)
+        self.out_hist = wp.zeros((rows, p.nbins), dtype=acc, device=dev) if flags.hist_1d else None
+        self.out_hist2d = wp.zeros((rows2, p.nbins * p.gbins), dtype=acc, device=dev) if flags.hist_2d else None
         self.out_rgba = wp.empty(n_rays, dtype=wp.vec4, device=dev) if render else None
         self.out_depth = wp.empty(n_rays, dtype=f32, device=dev) if render else None
         self.out_t = wp.empty(n_rays, dtype=f32, device=dev)
@@ -314,7 +316,8 @@ class Marcher:
         pw, count = self._worker_params[w]
         inputs = list(self.inputs)
         inputs[1] = pw
-        wp.launch(self.kernel, dim=count, inputs=inputs, outputs=self.outputs, device=self.device)
+        wp.launch(self.kernel, dim=count, inputs=inputs, outputs=self.outputs, device=self.device,
+                  block_dim=CUDA_BLOCK_DIM)
 
     def histograms(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The 1D and 2D histograms summed over replicas in float64 (sync point)."""

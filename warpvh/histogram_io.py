@@ -103,7 +103,9 @@ def write_histogram(h, path: str | os.PathLike, *, overwrite: bool = False, meta
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in HISTOGRAM_EXTENSIONS:
-        raise ValueError(f"{path.name}: cannot write {ext or '(no extension)'!r}; use {', '.join(HISTOGRAM_EXTENSIONS)}")
+        raise ValueError(
+            f"{path.name}: cannot write {ext or '(no extension)'!r}; use {', '.join(HISTOGRAM_EXTENSIONS)}"
+        )
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: already exists; pass overwrite=True to replace it")
     if not path.parent.is_dir():

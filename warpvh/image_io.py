@@ -130,7 +130,9 @@ def write_image(
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in IMAGE_EXTENSIONS:
-        raise ValueError(f"{path.name}: cannot write {ext or '(no extension)'!r} images; use {', '.join(IMAGE_EXTENSIONS)}")
+        raise ValueError(
+            f"{path.name}: cannot write {ext or '(no extension)'!r} images; use {', '.join(IMAGE_EXTENSIONS)}"
+        )
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: already exists; pass overwrite=True to replace it")
     if not path.parent.is_dir():

@@ -130,7 +130,7 @@ def plot_vh(h, tf=None, *, log: bool = False, title: str | None = None, value_la
         note += f"\nearly termination: ≤ {h.dropped_visibility / hit:.2%}"
     ax.text(0.99, 0.97, note, transform=ax.transAxes, ha="right", va="top", fontsize="small",
             bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.8, "edgecolor": "#cccccc"})  # fmt: skip
-    ax.legend(handles=handles, loc="upper left", fontsize="small", framealpha=0.85)
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize="small", frameon=False)
     fig.suptitle(title or "Visibility histogram", fontweight="bold")
     ax.set_title(_subtitle(h), fontsize="small", color="#555555")
     return fig
@@ -166,13 +166,19 @@ def plot_vh2d(h, tf=None, *, log: bool = True, title: str | None = None, value_l
             return Normalize(0.0, 1.0)
         return LogNorm(top * 10.0**-LOG_DECADES, top) if log else Normalize(0.0, top)
 
-    greys = matplotlib.colormaps["Greys"]
-    data_masked = np.ma.masked_less_equal(data2d, 0.0)
-    ax.imshow(data_masked, origin="lower", extent=extent, aspect="auto", cmap=greys, norm=norm(data2d),
-              interpolation="nearest", alpha=0.55)  # fmt: skip
-    vh_masked = np.ma.masked_less_equal(vh2d, 0.0)
-    im = ax.imshow(vh_masked, origin="lower", extent=extent, aspect="auto", cmap=matplotlib.colormaps["inferno"],
-                   norm=norm(vh2d), interpolation="nearest")  # fmt: skip
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import ListedColormap
+
+    greys = ListedColormap(matplotlib.colormaps["Greys"](np.linspace(0.12, 0.6, 256)))
+    ax.imshow(np.ma.masked_less_equal(data2d, 0.0), origin="lower", extent=extent, aspect="auto", cmap=greys,
+              norm=norm(data2d), interpolation="nearest")  # fmt: skip
+    # heat map whose faint end fades into the grey data histogram instead of painting it black
+    heat, vnorm = matplotlib.colormaps["inferno"], norm(vh2d)
+    level = np.clip(np.ma.filled(vnorm(np.ma.masked_less_equal(vh2d, 0.0)), 0.0), 0.0, 1.0)
+    rgba = heat(0.15 + 0.85 * level)
+    rgba[..., 3] = np.where(vh2d > 0, 0.35 + 0.65 * level, 0.0)
+    ax.imshow(rgba, origin="lower", extent=extent, aspect="auto", interpolation="nearest")
+    im = ScalarMappable(norm=vnorm, cmap=ListedColormap(heat(np.linspace(0.15, 1.0, 256))))
     cb = fig.colorbar(im, ax=ax, pad=0.02)
     cb.set_label("visibility (fraction of total)")
     if tf is not None:
@@ -202,7 +208,9 @@ def save_figure(fig, path: str | os.PathLike, *, overwrite: bool = False, dpi: i
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in FIGURE_EXTENSIONS:
-        raise ValueError(f"{path.name}: cannot write {ext or '(no extension)'!r} plots; use {', '.join(FIGURE_EXTENSIONS)}")
+        raise ValueError(
+            f"{path.name}: cannot write {ext or '(no extension)'!r} plots; use {', '.join(FIGURE_EXTENSIONS)}"
+        )
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: already exists; pass overwrite=True to replace it")
     if not path.parent.is_dir():

@@ -1,0 +1,1 @@
+"""Peer implementations the benchmarks compare warpvh against (not part of the package)."""

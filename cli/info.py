@@ -1,0 +1,81 @@
+"""``warpvh info``: what a volume file holds."""
+
+from __future__ import annotations
+
+import click
+from warpvh.cli.options import json_opt, volume_arg, volume_options
+
+#: Width of the text bars of the data histogram.
+BAR_WIDTH = 40
+
+
+def _summary(volume, bins: int) -> dict:
+    import numpy as np
+
+    data = volume.data
+    lo, hi = volume.data_range
+    counts, edges = np.histogram(data, bins=bins, range=(lo, hi if hi > lo else lo + 1))
+    pct = np.percentile(data, [1, 5, 50, 95, 99])
+    return {
+        "voxels": int(data.size),
+        "mean": float(data.mean(dtype=np.float64)),
+        "std": float(data.std(dtype=np.float64)),
+        "percentiles": {p: float(v) for p, v in zip(("1", "5", "50", "95", "99"), pct)},
+        "zero_fraction": float(np.count_nonzero(data == 0) / data.size),
+        "histogram": {"edges": edges.tolist(), "counts": counts.tolist()},
+    }
+
+
+def _orientation(rows) -> str:
+    if rows is None:
+        return "none stored"
+    return "; ".join(", ".join(f"{c:g}" for c in r) for r in rows)
+
+
+def _text(volume, s: dict) -> str:
+    meta = getattr(volume, "meta", {})
+    nx, ny, nz = volume.dims
+    orient = meta.get("orientation")
+    lines = [
+        f"{meta.get('path', volume.name)}  ({meta.get('format', '?')})",
+        f"  dims         {nx} x {ny} x {nz} (x, y, z), {s['voxels']:,} voxels",
+        f"  dtype        {volume.data.dtype} (in file: {meta.get('dtype_in_file', '?')})",
+        f"  spacing      {', '.join(f'{v:g}' for v in volume.spacing)}",
+        f"  origin       {', '.join(f'{v:g}' for v in volume.origin)}",
+        f"  orientation  {_orientation(orient)}",
+        f"  value range  {volume.data_range[0]:g} .. {volume.data_range[1]:g}",
+        f"  mean, std    {s['mean']:.6g}, {s['std']:.6g}",
+        "  percentiles  " + ", ".join(f"{p}%: {v:g}" for p, v in s["percentiles"].items()),
+        f"  zeros        {s['zero_fraction']:.2%}",
+        "  histogram",
+    ]
+    counts, edges = s["histogram"]["counts"], s["histogram"]["edges"]
+    top = max(max(counts), 1)
+    for c, a, b in zip(counts, edges[:-1], edges[1:]):
+        bar = "#" * round(BAR_WIDTH * c / top)
+        lines.append(f"    {a:>10.4g} .. {b:<10.4g} {bar:<{BAR_WIDTH}} {c / s['voxels']:6.2%}")
+    return "\n".join(lines)
+
+
+@click.command(short_help="Dims, dtype, spacing, value range and histogram of a volume.")
+@volume_arg
+@volume_options
+@click.option("--bins", type=click.IntRange(1, 1000), default=16, show_default=True,
+              help="Bins of the printed data histogram.")  # fmt: skip
+@json_opt
+@click.pass_context
+def info(ctx, volume, bins, as_json, **opts):
+    """Describe VOLUME: grid, voxel type, spacing, orientation, value range and a data histogram.
+
+    \b
+    Example:
+      warpvh info ../shared/data/cthead_256x256x113_uint16_be.raw
+    """
+    from warpvh.cli.helpers import emit, read_volume, volume_summary
+
+    vol = read_volume(volume, opts)
+    s = _summary(vol, bins)
+    meta = getattr(vol, "meta", {})
+    summary = {"command": "info", "volume": {**volume_summary(vol), "orientation": meta.get("orientation"),
+                                             "dtype_in_file": meta.get("dtype_in_file")}, **s}  # fmt: skip
+    emit(ctx, summary, as_json, _text(vol, s))

@@ -1,0 +1,64 @@
+"""The ``warpvh`` command group: sets up logging and the context, nothing else (commands live in their files)."""
+
+from __future__ import annotations
+
+import logging
+
+import click
+from warpvh.cli.demo import demo
+from warpvh.cli.gen import gen
+from warpvh.cli.histogram import histogram
+from warpvh.cli.info import info
+from warpvh.cli.options import quiet_opt, verbose_opt
+from warpvh.cli.render import render
+
+
+class _ClickHandler(logging.Handler):
+    """Log records to the current stderr (looked up at each record, so test runners can swap it)."""
+
+    def emit(self, record):
+        try:
+            click.echo(self.format(record), err=True)
+        except Exception:  # never let logging break a command
+            self.handleError(record)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("warpvh")
+    except PackageNotFoundError:  # running from a source tree
+        return "unknown"
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@verbose_opt
+@quiet_opt
+@click.version_option(version=_version(), prog_name="warpvh", message="%(prog)s %(version)s")
+@click.pass_context
+def cli(ctx, verbose, quiet):
+    """Visibility histograms for volume rendering (Correa & Ma 2011) in NVIDIA Warp kernels.
+
+    Read a volume, render it, compute how visible each data value is from a viewpoint, plot it.
+    Run `warpvh demo` for a tour on a built-in phantom.
+    """
+    verbosity = verbose - quiet
+    level = logging.DEBUG if verbosity >= 2 else logging.INFO if verbosity == 1 else logging.WARNING
+    if verbosity < 0:
+        level = logging.ERROR
+    logger = logging.getLogger("warpvh")
+    logger.setLevel(level)
+    if not any(isinstance(h, _ClickHandler) for h in logger.handlers):
+        handler = _ClickHandler()
+        handler.setFormatter(logging.Formatter("warpvh: %(message)s"))
+        logger.addHandler(handler)
+        logger.propagate = False
+    ctx.obj = {"verbosity": verbosity}
+
+
+cli.add_command(info)
+cli.add_command(render)
+cli.add_command(histogram)
+cli.add_command(gen)
+cli.add_command(demo)

@@ -1,0 +1,177 @@
+"""Options shared by the warpvh commands (and their parsing callbacks).
+
+Nothing here imports warp or numpy, so ``warpvh --help`` stays instant. Choices that mirror library tables
+(views, modes, scenes, dtypes) are spelled out here and checked against the library by the tests.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import click
+
+#: `warpvh.camera.AXIS_VIEWS` keys.
+VIEWS = ("+x", "-x", "+y", "-y", "+z", "-z")
+#: `warpvh.engine.MODES` keys.
+MODES = ("post", "fractional", "nearest")
+#: `warpvh.data_gen.SCENES` keys.
+SCENES = ("nested_shells", "nested_hemispheres", "head_phantom", "vortex", "eccentric_blob", "thin_shell", "slab",
+          "constant")  # fmt: skip
+#: `warpvh.data_gen.DTYPES`.
+GEN_DTYPES = ("float32", "uint16", "uint8", "int16")
+#: Named backgrounds for ``--background`` (linear RGBA).
+BACKGROUNDS = {"transparent": (0.0, 0.0, 0.0, 0.0), "black": (0.0, 0.0, 0.0, 1.0), "white": (1.0, 1.0, 1.0, 1.0)}
+
+_DEVICE_RE = re.compile(r"^(auto|cpu|cuda(:\d+)?)$")
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+
+
+def _numbers(value: str, n: tuple[int, ...], what: str, param) -> tuple[float, ...]:
+    parts = [p for p in re.split(r"[,\s]+", value.strip()) if p]
+    if len(parts) not in n or not all(re.fullmatch(_NUM, p) for p in parts):
+        counts = " or ".join(str(k) for k in n)
+        raise click.BadParameter(f"expected {counts} comma-separated numbers ({what}), got {value!r}", param=param)
+    return tuple(float(p) for p in parts)
+
+
+def cb_size(ctx, param, value):
+    """``WxH`` or ``N`` -> (width, height) positive ints."""
+    if value is None:
+        return None
+    m = re.fullmatch(r"\s*(\d+)\s*(?:[xX,]\s*(\d+)\s*)?", value)
+    if not m:
+        raise click.BadParameter(f"expected WIDTHxHEIGHT (e.g. 512x512) or one number, got {value!r}", param=param)
+    w, h = int(m[1]), int(m[2] or m[1])
+    if w < 1 or h < 1:
+        raise click.BadParameter(f"width and height must be positive, got {value!r}", param=param)
+    return w, h
+
+
+def cb_dims(ctx, param, value):
+    """``NXxNYxNZ`` (or one number for a cube) -> (nx, ny, nz) ints."""
+    if value is None:
+        return None
+    parts = re.split(r"[xX,]", value.strip())
+    if len(parts) not in (1, 3) or not all(p.strip().isdigit() for p in parts):
+        raise click.BadParameter(f"expected NXxNYxNZ (e.g. 256x256x113) or one number, got {value!r}", param=param)
+    dims = tuple(int(p) for p in parts) * (3 if len(parts) == 1 else 1)
+    if min(dims) < 1:
+        raise click.BadParameter(f"dims must be positive, got {value!r}", param=param)
+    return dims
+
+
+def cb_triple(ctx, param, value):
+    """``X,Y,Z`` or one number -> 3 floats."""
+    if value is None:
+        return None
+    nums = _numbers(value, (1, 3), "x, y, z", param)
+    nums = nums * 3 if len(nums) == 1 else nums
+    if param is not None and param.name == "spacing" and min(nums) <= 0:
+        raise click.BadParameter(f"spacing must be positive, got {value!r}", param=param)
+    return nums
+
+
+def cb_range(ctx, param, value):
+    """``LO,HI`` -> 2 floats."""
+    if value is None:
+        return None
+    return _numbers(value, (2,), "lo, hi", param)
+
+
+def cb_background(ctx, param, value):
+    """A name from `BACKGROUNDS` or ``R,G,B[,A]`` in [0, 1] (range checked by the library)."""
+    if value.lower() in BACKGROUNDS:
+        return BACKGROUNDS[value.lower()]
+    return _numbers(value, (3, 4), f"r, g, b[, a] in [0, 1], or one of {', '.join(BACKGROUNDS)}", param)
+
+
+def cb_device(ctx, param, value):
+    """auto | cpu | cuda | cuda:N -> None (auto) or the Warp device name (availability checked later)."""
+    value = value.strip().lower()
+    if not _DEVICE_RE.match(value):
+        raise click.BadParameter(f"expected auto, cpu, cuda or cuda:N, got {value!r}", param=param)
+    return None if value == "auto" else value
+
+
+# --- arguments and options ---------------------------------------------------------------------------------
+
+volume_arg = click.argument("volume", type=click.Path(path_type=Path, dir_okay=False))
+
+device_opt = click.option(
+    "--device",
+    default="auto",
+    show_default=True,
+    callback=cb_device,
+    metavar="auto|cpu|cuda[:N]",
+    help="Where the kernels run (auto: the first CUDA device if present, else the CPU).",
+)
+json_opt = click.option("--json", "as_json", is_flag=True, help="Print a machine-readable JSON summary on stdout.")
+overwrite_opt = click.option("--overwrite", is_flag=True, help="Replace output files that already exist.")
+verbose_opt = click.option("--verbose", "-v", count=True, help="More log output on stderr (repeatable).")
+quiet_opt = click.option("--quiet", "-q", count=True, help="Less output: no progress bars, no summary.")
+
+
+def output_opt(help_text: str, required: bool = True, default=None):
+    return click.option("--output", "-o", type=click.Path(path_type=Path), required=required, default=default,
+                        show_default=default is not None, help=help_text)  # fmt: skip
+
+
+def volume_options(f):
+    """How to read the VOLUME file (raw layout, geometry overrides, NaN handling)."""
+    opts = [
+        click.option("--dims", callback=cb_dims, metavar="NXxNYxNZ",
+                     help="Raw files: grid size (default: from an Open SciVis name or a JSON sidecar)."),
+        click.option("--dtype", metavar="TYPE",
+                     help="Raw files: voxel type, e.g. uint8, uint16, int16, float32 (default: from the name)."),
+        click.option("--endian", type=click.Choice(["little", "big"]), help="Raw files: byte order [default: little]."),
+        click.option("--spacing", callback=cb_triple, metavar="SX,SY,SZ",
+                     help="Voxel size in world units (overrides the file's)."),
+        click.option("--origin", callback=cb_triple, metavar="X,Y,Z",
+                     help="World position of the first voxel (overrides the file's)."),
+        click.option("--nan-as", type=float, metavar="VALUE",
+                     help="Replace NaN/Inf voxels by VALUE (without it such volumes are refused)."),
+        click.option("--value-range", callback=cb_range, metavar="LO,HI",
+                     help="Data values classified as 0 and 1 (default: the data's min and max)."),
+    ]  # fmt: skip
+    for opt in reversed(opts):
+        f = opt(f)
+    return f
+
+
+def tf_options(f):
+    """The transfer function: a preset or a file, with ParaView unit handling."""
+    opts = [
+        click.option("--tf", "-t", "tf_spec", required=True, metavar="PRESET|FILE",
+                     help="Transfer function: a preset (ramp, gaussians-4, ct-bone, ct-skin-muscle-bone, tooth, "
+                          "engine) or a warpvh-tf / ParaView preset JSON file."),
+        click.option("--tf-range", callback=cb_range, metavar="LO,HI",
+                     help="Data values the TF's x = 0 and 1 stand for (overrides the file's)."),
+        click.option("--paraview-units", type=click.Choice(["auto", "normalized", "data"]), default="auto",
+                     show_default=True, help="ParaView presets: points in [0, 1] or in data units."),
+        click.option("--tf-name", metavar="NAME", help="ParaView preset lists: which preset (default: the first)."),
+    ]  # fmt: skip
+    for opt in reversed(opts):
+        f = opt(f)
+    return f
+
+
+def camera_options(f):
+    """Camera placement (see `warpvh.Camera`)."""
+    opts = [
+        click.option("--view", type=click.Choice(VIEWS), help="Look along an axis (ParaView's convention)."),
+        click.option("--azimuth", type=float, default=0.0, show_default=True,
+                     help="Degrees about the up axis (orbits from --view if given)."),
+        click.option("--elevation", type=float, default=0.0, show_default=True, help="Degrees towards the up axis."),
+        click.option("--distance", type=float, help="Eye to centre in world units [default: fit the volume]."),
+        click.option("--orthographic/--perspective", default=False, show_default=True, help="Projection."),
+        click.option("--fov", type=float, default=30.0, show_default=True, help="Vertical field of view, degrees."),
+        click.option("--zoom", type=float, default=1.0, show_default=True, help="Magnification (2 shows half)."),
+    ]  # fmt: skip
+    for opt in reversed(opts):
+        f = opt(f)
+    return f
+
+
+step_opt = click.option("--step", type=float, default=0.5, show_default=True,
+                        help="Sample spacing along rays, in units of the smallest voxel spacing.")  # fmt: skip

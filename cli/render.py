@@ -1,0 +1,100 @@
+"""``warpvh render``: a volume and a TF in, an EXR or PNG image out."""
+
+from __future__ import annotations
+
+import click
+from warpvh.cli.options import (
+    camera_options,
+    cb_background,
+    cb_size,
+    device_opt,
+    json_opt,
+    output_opt,
+    overwrite_opt,
+    step_opt,
+    tf_options,
+    volume_arg,
+    volume_options,
+)
+
+IMAGE_EXTENSIONS = (".exr", ".png")  # warpvh.image_io.IMAGE_EXTENSIONS
+
+
+@click.command(short_help="Render a volume to an EXR or PNG image.")
+@volume_arg
+@tf_options
+@output_opt("Image file: .exr (float RGBA premultiplied, Z, transmittance, metadata) or .png (8-bit sRGB).")
+@camera_options
+@click.option("--size", default="512x512", show_default=True, callback=cb_size, metavar="WxH", help="Image size.")
+@step_opt
+@click.option("--shading/--no-shading", default=True, show_default=True, help="Blinn-Phong shading (headlight).")
+@click.option(
+    "--background",
+    default="transparent",
+    show_default=True,
+    callback=cb_background,
+    metavar="NAME|R,G,B[,A]",
+    help="Linear RGBA behind the volume: transparent, black, white or numbers.",
+)
+@click.option("--depth/--no-depth", default=True, show_default=True, help="EXR: write the Z channel.")
+@click.option(
+    "--transmittance/--no-transmittance", default=True, show_default=True, help="EXR: write the transmittance channel."
+)
+@volume_options
+@device_opt
+@overwrite_opt
+@json_opt
+@click.pass_context
+def render(ctx, volume, output, size, step, shading, background, depth, transmittance, device, overwrite, as_json,
+           **opts):  # fmt: skip
+    """Render VOLUME under the transfer function -t to an image (-o).
+
+    \b
+    Examples:
+      warpvh render ../shared/data/cthead_256x256x113_uint16_be.raw -t ct-bone --view +y -o head.png
+      warpvh render ../shared/data/engine_256x256x128_uint8.raw.gz -t engine --azimuth 30 --elevation 20 \\
+          --background black --size 800x600 -o engine.exr
+    """
+    import time
+
+    from warpvh.cli.helpers import (
+        Progress,
+        check_device,
+        check_output,
+        check_tf_fits,
+        emit,
+        library_errors,
+        load_tf,
+        make_camera,
+        make_settings,
+        read_volume,
+        setup_warp,
+        staged_outputs,
+        volume_summary,
+    )
+
+    check_output(output, overwrite, IMAGE_EXTENSIONS)
+    setup_warp(ctx)
+    camera, settings, dev = make_camera(opts), make_settings(step), check_device(device)
+    with Progress(ctx, 4, "render") as bar:
+        vol = read_volume(volume, opts)
+        tf = load_tf(opts)
+        check_tf_fits(tf, vol)
+        bar.step("read")
+        import warpvh
+        from warpvh.image_io import write_image
+
+        t0 = time.perf_counter()
+        with library_errors():
+            image = warpvh.render(vol, tf, camera, size=size, shading=shading, background=background,
+                                  settings=settings, device=dev)  # fmt: skip
+        seconds = time.perf_counter() - t0
+        bar.step("rendered")
+        meta = {"volume_path": str(volume), "tf_spec": opts["tf_spec"]}
+        with library_errors(), staged_outputs() as stage:
+            write_image(image, stage(output), overwrite=True, depth=depth, transmittance=transmittance, metadata=meta)
+        bar.step("written")
+    summary = {"command": "render", "output": str(output), "volume": volume_summary(vol), "tf": opts["tf_spec"],
+               "seconds": seconds, "settings": image.settings}  # fmt: skip
+    w, h = size
+    emit(ctx, summary, as_json, f"wrote {output} ({w}x{h}, {dev}, {seconds:.2f} s)")

@@ -1,0 +1,31 @@
+"""warpvh demo: every artefact, on a small phantom."""
+
+from __future__ import annotations
+
+import json
+
+from cli_util import listing, one_line_error
+from warpvh.cli.demo import FILES
+
+
+def test_demo_writes_everything(run, tmp_path):
+    out = tmp_path / "demo"
+    r = run("demo", "-o", out, "--size", "24", "--json")
+    assert r.exit_code == 0, r.output
+    s = json.loads(r.stdout)
+    assert sorted(listing(out)) == sorted(FILES.values())
+    assert s["rays_hit"] > 0 and 0.0 < s["vh_sum"] <= s["rays_hit"]
+    assert json.loads((out / "summary.json").read_text())["tissues"].keys() == s["tissues"].keys()
+    # the files it wrote work with the other commands
+    r = run("info", out / FILES["volume"], "--json")
+    assert r.exit_code == 0 and json.loads(r.stdout)["volume"]["dims"] == [24, 24, 24]
+    # a second run refuses to clobber, then replaces with --overwrite
+    r = run("demo", "-o", out, "--size", "24")
+    assert r.exit_code == 1 and "--overwrite" in one_line_error(r)
+    assert run("-q", "demo", "-o", out, "--size", "24", "--overwrite").exit_code == 0
+
+
+def test_demo_needs_existing_parent(run, tmp_path):
+    r = run("demo", "-o", tmp_path / "a" / "b")
+    assert r.exit_code == 1 and "does not exist" in one_line_error(r)
+    assert listing(tmp_path) == []

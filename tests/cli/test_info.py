@@ -1,0 +1,57 @@
+"""warpvh info, and the volume inputs every command shares (bad files exit 1, bad options exit 2)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from cli_util import N, one_line_error
+
+
+def test_info_text(run, data_dir):
+    r = run("info", data_dir / "head.npy")
+    assert r.exit_code == 0, r.output
+    assert f"{N} x {N} x {N}" in r.stdout and "float32" in r.stdout and "histogram" in r.stdout
+
+
+def test_info_json(run, data_dir):
+    r = run("info", data_dir / f"head_{N}x{N}x{N}_uint8.raw", "--json", "--bins", "4")
+    assert r.exit_code == 0, r.output
+    s = json.loads(r.stdout)
+    assert s["volume"]["dims"] == [N, N, N] and s["volume"]["dtype"] == "uint8"
+    assert s["voxels"] == N**3 and sum(s["histogram"]["counts"]) == N**3
+    assert len(s["histogram"]["counts"]) == 4
+
+
+def test_info_raw_with_explicit_layout(run, data_dir):
+    r = run("info", data_dir / "plain.raw", "--dims", f"{N}x{N}x{N}", "--dtype", "uint8", "--spacing", "1,1,2",
+            "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["volume"]["spacing"] == [1.0, 1.0, 2.0]
+
+
+def test_nan_as_masks(run, data_dir):
+    r = run("info", data_dir / "nan.npy", "--nan-as", "0", "--json")
+    assert r.exit_code == 0, r.output
+
+
+@pytest.mark.parametrize(
+    ("name", "extra", "code", "words"),
+    [
+        ("missing.npy", [], 1, "no such file"),
+        ("garbage.npy", [], 1, "garbage.npy"),
+        (f"short_{N}x{N}x{N}_uint8.raw", [], 1, "bytes"),  # truncated
+        (f"head_{N}x{N}x{N}_uint8.raw", ["--dims", "8x8x8"], 1, "bytes"),  # dims do not match the size
+        ("plain.raw", [], 1, "plain.raw"),  # raw without a layout
+        ("volume.xyz", [], 1, "unknown volume format"),
+        ("nan.npy", [], 1, "--nan-as"),  # NaN voxels are refused without --nan-as
+        (f"head_{N}x{N}x{N}_uint8.raw", ["--dtype", "uint7"], 2, "--dtype"),  # unknown dtype
+        ("head.npy", ["--dims", "4x4x4"], 2, "--dims"),  # raw-only option
+        ("head.npy", ["--spacing", "0"], 2, "--spacing"),
+        ("head.npy", ["--value-range", "1"], 2, "--value-range"),
+    ],
+)
+def test_bad_volume_inputs(run, data_dir, name, extra, code, words):
+    r = run("info", data_dir / name, *extra)
+    assert r.exit_code == code, r.output
+    assert words in one_line_error(r)

@@ -1,0 +1,90 @@
+"""The group: help, version, option tables in step with the library."""
+
+from __future__ import annotations
+
+import pytest
+from warpvh.cli import options
+
+
+def test_help_lists_commands(run):
+    r = run("--help")
+    assert r.exit_code == 0
+    for cmd in ("info", "render", "histogram", "gen", "demo"):
+        assert cmd in r.stdout
+
+
+@pytest.mark.parametrize("cmd", ["info", "render", "histogram", "gen", "demo"])
+def test_command_help(run, cmd):
+    r = run(cmd, "--help")
+    assert r.exit_code == 0
+    assert "Usage:" in r.stdout
+
+
+def test_version(run):
+    r = run("--version")
+    assert r.exit_code == 0 and r.stdout.startswith("warpvh ")
+
+
+def test_unknown_command_is_usage_error(run):
+    assert run("frobnicate").exit_code == 2
+
+
+def test_choices_match_library():
+    from warpvh.cli import gen, histogram, render
+
+    from warpvh import data_gen, histogram_io, image_io, io, plot
+    from warpvh.camera import AXIS_VIEWS
+    from warpvh.engine import MODES
+    from warpvh.tf_io import PRESETS
+
+    assert set(options.VIEWS) == set(AXIS_VIEWS)
+    assert set(options.MODES) == set(MODES)
+    assert set(options.SCENES) == set(data_gen.SCENES)
+    assert set(options.GEN_DTYPES) == set(data_gen.DTYPES)
+    assert set(render.IMAGE_EXTENSIONS) == set(image_io.IMAGE_EXTENSIONS)
+    assert set(histogram.HISTOGRAM_EXTENSIONS) == set(histogram_io.HISTOGRAM_EXTENSIONS)
+    assert set(histogram.FIGURE_EXTENSIONS) == set(plot.FIGURE_EXTENSIONS)
+    assert set(gen.VOLUME_EXTENSIONS) == set(io.WRITABLE_EXTENSIONS)
+    for name in PRESETS:  # every preset is listed in the --tf help text
+        assert name in _tf_help()
+
+
+def _tf_help() -> str:
+    import click
+
+    @click.command()
+    @options.tf_options
+    def f(**kw):
+        pass
+
+    return " ".join(p.help or "" for p in f.params)
+
+
+@pytest.mark.parametrize(
+    ("cb", "value", "expected"),
+    [
+        (options.cb_size, "512x256", (512, 256)),
+        (options.cb_size, "64", (64, 64)),
+        (options.cb_dims, "256x256x113", (256, 256, 113)),
+        (options.cb_dims, "8", (8, 8, 8)),
+        (options.cb_range, "0,4095", (0.0, 4095.0)),
+        (options.cb_background, "white", (1.0, 1.0, 1.0, 1.0)),
+        (options.cb_background, "0.1,0.2,0.3", (0.1, 0.2, 0.3)),
+        (options.cb_device, "auto", None),
+        (options.cb_device, "cuda:1", "cuda:1"),
+    ],
+)
+def test_parsers(cb, value, expected):
+    assert cb(None, None, value) == expected
+
+
+@pytest.mark.parametrize(
+    ("cb", "value"),
+    [(options.cb_size, "0x4"), (options.cb_size, "-3"), (options.cb_size, "wide"), (options.cb_dims, "2x3"),
+     (options.cb_range, "1"), (options.cb_background, "pink"), (options.cb_device, "gpu")],
+)  # fmt: skip
+def test_parsers_refuse(cb, value):
+    import click
+
+    with pytest.raises(click.BadParameter):
+        cb(None, None, value)
