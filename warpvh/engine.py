@@ -316,8 +316,9 @@ class Marcher:
         pw, count = self._worker_params[w]
         inputs = list(self.inputs)
         inputs[1] = pw
-        wp.launch(self.kernel, dim=count, inputs=inputs, outputs=self.outputs, device=self.device,
-                  block_dim=CUDA_BLOCK_DIM)
+        wp.launch(
+            self.kernel, dim=count, inputs=inputs, outputs=self.outputs, device=self.device, block_dim=CUDA_BLOCK_DIM
+        )
 
     def histograms(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The 1D and 2D histograms summed over replicas in float64 (sync point)."""
