@@ -55,6 +55,15 @@ class MarchFlags:
         return self.hist_2d or self.modulation != MOD_NONE or self.tf_2d
 
     @property
+    def texture_pair(self) -> bool:
+        """Value and gradient magnitude come from one two-channel float texture."""
+        return (
+            self.texture
+            and self.hist_mode != HIST_NEAREST
+            and (self.hist_2d or self.modulation != MOD_NONE or self.tf_2d)
+        )
+
+    @property
     def needs_grad(self) -> bool:
         return self.render and self.shading
 
@@ -89,7 +98,9 @@ class MarchParams:
     max_steps: int
     width: int
     height: int
-    ray_offset: int
+    tiles_x: int  # ceil(width / 8)
+    tiles_y: int
+    ray_offset: int  # first thread slot of this launch (slots run over 8x8 tiles of each view)
     nbins: int
     gbins: int
     n_rep: int  # histogram replicas: ray r adds to 1D replica rep_base + r % n_rep, 2D rep_base + r % n_rep2
@@ -201,7 +212,6 @@ def flush(hist: Any, rep: int, b: int, v: float):
 def march_kernel(flags: MarchFlags):
     """The march kernel specialised for ``flags``. One thread marches one ray."""
     VOL_T = wp.Texture3D if flags.texture else wp.array3d(dtype=flags.vol_dtype)
-    GMAG_T = wp.Texture3D if flags.texture else wp.array3d(dtype=float)
     TEX = flags.texture
     OPACITY = flags.opacity
     MOD = flags.modulation
@@ -216,13 +226,13 @@ def march_kernel(flags: MarchFlags):
     HIST = H1 or H2
     RAYS = flags.rays
     HIST_T = wp.int64 if flags.deterministic else float
+    TEX_PAIR = flags.texture_pair
 
     def march(
         views: wp.array(dtype=ViewParams),
         p: MarchParams,
         vol: VOL_T,
         vol_array: wp.array3d(dtype=flags.vol_dtype),
-        gmag: GMAG_T,
         gmag_array: wp.array3d(dtype=float),
         grad: wp.array3d(dtype=wp.vec3),
         bricks: wp.array3d(dtype=wp.uint8),
@@ -241,12 +251,19 @@ def march_kernel(flags: MarchFlags):
         out_state: wp.array(dtype=wp.uint8),
     ):
         tid = wp.tid()
-        ray = tid + p.ray_offset
-        npix = p.width * p.height
-        view = views[ray // npix]
-        pix = ray - (ray // npix) * npix
-        py = pix // p.width
-        px = pix - py * p.width
+        # threads walk 8x8 pixel tiles (a warp covers 8x4 neighbouring rays: coherent samples, fewer cache lines)
+        slot = tid + p.ray_offset
+        per_view = p.tiles_x * p.tiles_y * 64
+        vi = slot // per_view
+        s = slot - vi * per_view
+        tile = s // 64
+        lane = s - tile * 64
+        px = (tile % p.tiles_x) * 8 + lane % 8
+        py = (tile // p.tiles_x) * 8 + lane // 8
+        if px >= p.width or py >= p.height:
+            return
+        ray = (vi * p.height + py) * p.width + px
+        view = views[vi]
         jac = float(1.0)  # Jacobian weight of radial samples at r = R: sin(phi) (spherical) or 1 (cylindrical)
         if wp.static(RAYS == RAYS_CAMERA):
             u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
@@ -321,20 +338,22 @@ def march_kernel(flags: MarchFlags):
                     tb = slab(o[2], d[2], blo[2], bhi[2], tb)
                     i = wp.max(i + 1, int(wp.floor((tb[1] - t[0]) / ds + 0.5)))
                     continue
-            # classification value
-            if wp.static(MODE == HIST_NEAREST):
+            # classification value (and gradient magnitude)
+            g = float(0.0)
+            if wp.static(TEX_PAIR):  # one fetch of the (value, gradient magnitude) texture
+                vg = wp.texture_sample(vol, wp.vec3(f[0] + 0.5, f[1] + 0.5, f[2] + 0.5), dtype=wp.vec2)
+                val = vg[0]
+                g = vg[1]
+            elif wp.static(MODE == HIST_NEAREST):
                 val = nearest(vol_array, f)
             elif wp.static(TEX):
                 val = texture_value(vol, f, p.tex_scale)
             else:
                 val = trilinear(vol_array, f)
             x = wp.clamp((val - p.value_lo) * p.value_scale, 0.0, 1.0)
-            g = float(0.0)
-            if wp.static(NEED_GMAG_VALUE):
+            if wp.static(NEED_GMAG_VALUE and not TEX_PAIR):
                 if wp.static(MODE == HIST_NEAREST):
                     g = nearest(gmag_array, f)
-                elif wp.static(TEX):
-                    g = texture_value(gmag, f, 1.0)
                 else:
                     g = trilinear(gmag_array, f)
             gn = wp.clamp(g * p.gmag_scale, 0.0, 1.0)

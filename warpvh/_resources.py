@@ -84,8 +84,14 @@ class VolumeResources:
         return self._gradients()[1]
 
     @property
-    def gradient_magnitude_texture(self) -> wp.Texture3D:
-        return self._get("gmag_texture", lambda: _texture(self.gradient_magnitude_host, self.device))
+    def value_gradient_texture(self) -> wp.Texture3D:
+        """Two-channel float texture (value in data units, gradient magnitude): one fetch gives both."""
+
+        def make():
+            pair = np.stack([self.volume.data.astype(np.float32), self.gradient_magnitude_host], axis=-1)
+            return _texture(pair, self.device)
+
+        return self._get("value_gmag_texture", make)
 
     @property
     def gradient_magnitude_host(self) -> np.ndarray:
