@@ -98,9 +98,7 @@ class MarchParams:
     max_steps: int
     width: int
     height: int
-    tiles_x: int  # ceil(width / 8)
-    tiles_y: int
-    ray_offset: int  # first thread slot of this launch (slots run over 8x8 tiles of each view)
+    ray_offset: int  # first ray of this launch
     nbins: int
     gbins: int
     n_rep: int  # histogram replicas: ray r adds to 1D replica rep_base + r % n_rep, 2D rep_base + r % n_rep2
@@ -251,19 +249,13 @@ def march_kernel(flags: MarchFlags):
         out_state: wp.array(dtype=wp.uint8),
     ):
         tid = wp.tid()
-        # threads walk 8x8 pixel tiles (a warp covers 8x4 neighbouring rays: coherent samples, fewer cache lines)
-        slot = tid + p.ray_offset
-        per_view = p.tiles_x * p.tiles_y * 64
-        vi = slot // per_view
-        s = slot - vi * per_view
-        tile = s // 64
-        lane = s - tile * 64
-        px = (tile % p.tiles_x) * 8 + lane % 8
-        py = (tile // p.tiles_x) * 8 + lane // 8
-        if px >= p.width or py >= p.height:
-            return
-        ray = (vi * p.height + py) * p.width + px
-        view = views[vi]
+        # rays in row order: measured faster on H200 than 8x8 tiles (1.3 vs 2.1 ms for a 512^2 view)
+        ray = tid + p.ray_offset
+        npix = p.width * p.height
+        view = views[ray // npix]
+        pix = ray - (ray // npix) * npix
+        py = pix // p.width
+        px = pix - py * p.width
         jac = float(1.0)  # Jacobian weight of radial samples at r = R: sin(phi) (spherical) or 1 (cylindrical)
         if wp.static(RAYS == RAYS_CAMERA):
             u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0

@@ -219,7 +219,7 @@ class Marcher:
         lo, hi = volume.box
         gmax = (gradient_range[1] if gradient_range is not None else res.gradient_max) if flags.needs_gmag else 1.0
         self.n_rays = n_rays = len(views) * width * height
-        self.workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, -(-n_rays // 64)))
+        self.workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_rays))
         n_rep, n_rep2 = (CUDA_REPLICAS_1D, CUDA_REPLICAS_2D) if dev.is_cuda else (1, 1)
 
         p = self.params = mk.MarchParams()
@@ -235,8 +235,6 @@ class Marcher:
         p.ert = settings.early_termination
         p.max_steps = MAX_STEPS
         p.width, p.height = width, height
-        p.tiles_x, p.tiles_y = -(-width // 8), -(-height // 8)
-        slots = len(views) * p.tiles_x * p.tiles_y * 64  # threads, over 8x8 tiles (some past the image edge)
         p.nbins, p.gbins = max(bins, 1), max(gradient_bins, 1)
         p.n_rep, p.n_rep2 = n_rep, n_rep2
         p.k_global = float(k) if modulation == mk.MOD_GLOBAL else 0.0
@@ -286,8 +284,8 @@ class Marcher:
             pw = mk.MarchParams()
             for name in mk.MarchParams.vars:
                 setattr(pw, name, getattr(p, name))
-            pw.ray_offset, pw.rep_base = slots * w // self.workers, (0 if dev.is_cuda else w)
-            self._worker_params.append((pw, slots * (w + 1) // self.workers - pw.ray_offset))
+            pw.ray_offset, pw.rep_base = n_rays * w // self.workers, (0 if dev.is_cuda else w)
+            self._worker_params.append((pw, n_rays * (w + 1) // self.workers - pw.ray_offset))
         if self.workers > 1:
             wp.load_module(self.kernel.module, device=dev)
 

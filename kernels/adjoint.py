@@ -1,0 +1,326 @@
+"""Energy and exact gradient of the visibility term E_V by a hand-written adjoint march.
+
+One thread marches one ray twice and stores nothing per sample:
+
+- pass 1 (front to back, as the march kernel does) gives the ray's energy, its total log-transparency
+  ``L = sum_j lt_j`` and the index where it stopped (early termination);
+- pass 2 (back to front, recomputing every sample) carries the suffix sum of the energy *relative to the
+  transmittance*, ``R_j = sum_{k>j} q_k / T_{j+1}``, with the recursion ``R_{j-1} = q_j / T_j + exp(lt_j) R_j``,
+  and ``T_{j+1} = exp(L - sum_{k>j} lt_k)``. Neither divides by ``1 - alpha`` nor by ``T`` and no difference
+  of two large sums is taken outside log space, so opaque samples (alpha -> 1, T -> 0) stay accurate.
+
+With segment log-transparency ``lt_j = r_j log(1 - a_j)`` (``r_j = seg_j / unit``) and ``T_k = exp(sum_{j<k} lt_j)``:
+
+- visibility ``VIS_TRANSMITTANCE`` (paper eq. 10): ``E_ray = -sum_k w_k r_k T_k`` and ``dE/dlt_j = -T_{j+1} R_j``;
+- visibility ``VIS_CONTRIBUTION`` (the VH): ``E_ray = -sum_k w_k T_k alpha_k`` and
+  ``dE/dlt_j = T_{j+1} (w_j - R_j)``.
+
+``w`` is the importance, a table over x in [0, 1]. ``dlt/da = -r / (1 - a)`` for ``a < ALPHA_MAX`` (0 where the
+forward clamps), and the opacity model is ``a = min(sum_i a_i G_i(x), 1) * (g / g_max)^k`` with each Gaussian
+zero beyond ``GAUSS_CUTOFF`` sigmas, so its parameter derivatives are 0 where the sum is clipped.
+
+Outputs (float64, one row per CPU worker or CUDA replica) are laid out as
+``[E_raw, D_raw, rays, dE/da (n), dE/dmu (n), dE/dsigma (n), dE/dk (0, 1 or n)]`` with ``D_raw = sum w r`` over
+the marched samples (minus the energy of a transparent TF) and ``rays`` the rays that met some importance.
+"""
+
+from dataclasses import dataclass
+from functools import cache
+
+import warp as wp
+
+from .march import MarchParams, ViewParams, box_interval, gaussian_mixture, modulation_factor, slab, table_lookup
+from .numerics import ALPHA_MAX, GAUSS_CUTOFF, log_transparency, segment_opacity
+from .sampling import trilinear
+
+VIS_TRANSMITTANCE, VIS_CONTRIBUTION = 0, 1
+K_NONE, K_GLOBAL, K_PER_GAUSSIAN = 0, 1, 2
+#: Output columns before the parameter derivatives.
+COL_ENERGY, COL_NORM, COL_RAYS, COL_PARAMS = 0, 1, 2, 3
+#: Pass 2 lands at least this many samples (as a fraction of a step) before a skipped brick's entry point.
+SKIP_MARGIN = wp.constant(1e-3)
+#: Knots of K(x) closer than this are a step (no derivative with respect to their positions).
+KNOT_EPS = wp.constant(1e-9)
+
+
+@dataclass(frozen=True)
+class AdjointFlags:
+    """Compile-time switches of the adjoint kernel."""
+
+    vol_dtype: type = wp.float32
+    modulation: int = K_NONE
+    visibility: int = VIS_TRANSMITTANCE
+    n_max: int = 8  # accumulator length: the number of Gaussians rounded up to a power of two
+
+
+@wp.struct
+class AdjointParams:
+    n_gauss: int
+    want_grad: int  # 0: pass 1 only (energy)
+
+
+@wp.func
+def ray_origin(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
+    """Origin of global ray ``ray`` (pixel centres, row 0 at the top), as the march kernel places it."""
+    npix = p.width * p.height
+    pix = ray - (ray // npix) * npix
+    py = pix // p.width
+    px = pix - py * p.width
+    u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
+    v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
+    offs = view.right * (u * view.half_width) + view.up * (v * view.half_height)
+    if view.orthographic != 0:
+        return view.eye + offs
+    return view.eye
+
+
+@wp.func
+def ray_direction(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
+    """Unit direction of global ray ``ray``."""
+    if view.orthographic != 0:
+        return view.forward
+    npix = p.width * p.height
+    pix = ray - (ray // npix) * npix
+    py = pix // p.width
+    px = pix - py * p.width
+    u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
+    v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
+    return wp.normalize(view.forward + view.right * (u * view.half_width) + view.up * (v * view.half_height))
+
+
+@wp.func
+def brick_of(f: wp.vec3, p: MarchParams, bricks: wp.array3d(dtype=wp.uint8)) -> wp.vec3i:
+    return wp.vec3i(
+        wp.clamp(int(f[0]) // p.brick, 0, bricks.shape[2] - 1),
+        wp.clamp(int(f[1]) // p.brick, 0, bricks.shape[1] - 1),
+        wp.clamp(int(f[2]) // p.brick, 0, bricks.shape[0] - 1),
+    )
+
+
+@wp.func
+def brick_span(o: wp.vec3, d: wp.vec3, cb: wp.vec3i, p: MarchParams) -> wp.vec2:
+    """Ray parameters (entry, exit) of brick cb."""
+    bcorner = wp.vec3(float(cb[0]), float(cb[1]), float(cb[2])) * float(p.brick)
+    blo = p.origin + wp.cw_div(bcorner, p.inv_spacing)
+    bhi = blo + wp.cw_div(wp.vec3(float(p.brick)), p.inv_spacing)
+    tb = wp.vec2(-3.4e38, 3.4e38)
+    tb = slab(o[0], d[0], blo[0], bhi[0], tb)
+    tb = slab(o[1], d[1], blo[1], bhi[1], tb)
+    return slab(o[2], d[2], blo[2], bhi[2], tb)
+
+
+@wp.func
+def knot_interval(kx: wp.array(dtype=float), x: float) -> int:
+    """Index i of the knot interval [kx[i], kx[i+1]] holding x: -1 before the first knot, n-1 after the last."""
+    n = kx.shape[0]
+    if x < kx[0]:
+        return -1
+    for i in range(n - 1):
+        if x < kx[i + 1]:
+            return i
+    return n - 1
+
+
+@wp.func
+def knot_value(kx: wp.array(dtype=float), ky: wp.array(dtype=float), x: float, i: int) -> float:
+    """K(x): linear between knots, constant beyond the ends (as `PiecewiseLinear`)."""
+    n = kx.shape[0]
+    if i < 0:
+        return ky[0]
+    if i >= n - 1:
+        return ky[n - 1]
+    h = kx[i + 1] - kx[i]
+    if h < KNOT_EPS:
+        return ky[i + 1]
+    return wp.lerp(ky[i], ky[i + 1], (x - kx[i]) / h)
+
+
+@cache
+def adjoint_kernel(flags: AdjointFlags):
+    """The energy/adjoint kernel specialised for ``flags``. One thread marches one ray (both passes)."""
+    NMAX = flags.n_max
+    MOD = flags.modulation
+    VIS = flags.visibility
+    VEC = wp.types.vector(length=NMAX, dtype=float)
+
+    def adjoint(
+        views: wp.array(dtype=ViewParams),
+        p: MarchParams,
+        q: AdjointParams,
+        vol: wp.array3d(dtype=flags.vol_dtype),
+        gmag: wp.array3d(dtype=float),
+        bricks: wp.array3d(dtype=wp.uint8),
+        gauss: wp.array(dtype=wp.vec3),
+        importance: wp.array(dtype=float),
+        knot_x: wp.array(dtype=float),
+        knot_y: wp.array(dtype=float),
+        knot_gauss: wp.array(dtype=int),
+        out_acc: wp.array2d(dtype=wp.float64),
+    ):
+        tid = wp.tid()
+        ray = tid + p.ray_offset
+        view = views[ray // (p.width * p.height)]
+        o = ray_origin(view, p, ray)
+        d = ray_direction(view, p, ray)
+        t = box_interval(o, d, p.box_lo, p.box_hi)
+        length = t[1] - t[0]
+        if not (length > 0.0):
+            return
+        n = wp.min(int(wp.ceil(length / p.ds)), p.max_steps)
+        ds = wp.where(n == p.max_steps, length / float(n), p.ds)
+        f0 = wp.cw_mul(o - p.origin, p.inv_spacing)
+        df = wp.cw_mul(d, p.inv_spacing)
+        ng = q.n_gauss
+
+        # ---- pass 1: front to back, energy, total log-transparency, stopping index
+        T = float(1.0)
+        L = float(0.0)
+        e = float(0.0)
+        norm = float(0.0)
+        n_end = n
+        i = int(0)
+        while i < n:
+            ta = t[0] + float(i) * ds
+            seg = wp.min(ds, t[1] - ta)
+            f = f0 + df * (ta + 0.5 * seg)
+            cb = brick_of(f, p, bricks)
+            if bricks[cb[2], cb[1], cb[0]] == wp.uint8(0):
+                tb = brick_span(o, d, cb, p)
+                i = wp.max(i + 1, int(wp.floor((tb[1] - t[0]) / ds + 0.5)))
+                continue
+            x = wp.clamp((trilinear(vol, f) - p.value_lo) * p.value_scale, 0.0, 1.0)
+            r = seg * p.inv_unit
+            w = table_lookup(importance, x)
+            a = gaussian_mixture(gauss, x)
+            if wp.static(MOD != K_NONE):
+                gn = wp.clamp(trilinear(gmag, f) * p.gmag_scale, 0.0, 1.0)
+                kk = p.k_global
+                if wp.static(MOD == K_PER_GAUSSIAN):
+                    kk = knot_value(knot_x, knot_y, x, knot_interval(knot_x, x))
+                a = a * modulation_factor(gn, kk)
+            i += 1
+            norm += w * r
+            if wp.static(VIS == VIS_TRANSMITTANCE):
+                e -= w * r * T
+            if a <= 0.0:
+                continue
+            lt = log_transparency(a) * r
+            at = segment_opacity(lt)
+            if wp.static(VIS == VIS_CONTRIBUTION):
+                e -= w * T * at[0]
+            T = T * at[1]
+            L += lt
+            if T < p.ert:
+                n_end = i
+                break
+
+        row = p.rep_base + tid % p.n_rep
+        wp.atomic_add(out_acc, row, 0, wp.float64(e))
+        wp.atomic_add(out_acc, row, 1, wp.float64(norm))
+        if norm > 0.0:
+            wp.atomic_add(out_acc, row, 2, wp.float64(1.0))
+        if q.want_grad == 0:
+            return
+
+        # ---- pass 2: back to front, R = sum_{k>j} q_k / T_{j+1}, Lsuf = sum_{k>j} lt_k
+        g_a = VEC()
+        g_mu = VEC()
+        g_sig = VEC()
+        g_k = VEC()
+        g_kg = float(0.0)
+        R = float(0.0)
+        lsuf = float(0.0)
+        i = n_end - 1
+        while i >= 0:
+            ta = t[0] + float(i) * ds
+            seg = wp.min(ds, t[1] - ta)
+            f = f0 + df * (ta + 0.5 * seg)
+            cb = brick_of(f, p, bricks)
+            if bricks[cb[2], cb[1], cb[0]] == wp.uint8(0):
+                tb = brick_span(o, d, cb, p)
+                i = wp.min(i - 1, int(wp.ceil((tb[0] - t[0]) / ds - 0.5 + SKIP_MARGIN)) - 1)
+                continue
+            i -= 1
+            x = wp.clamp((trilinear(vol, f) - p.value_lo) * p.value_scale, 0.0, 1.0)
+            r = seg * p.inv_unit
+            w = table_lookup(importance, x)
+            s = gaussian_mixture(gauss, x)
+            m = float(1.0)
+            logg = float(0.0)
+            kk = float(0.0)
+            ki = int(0)
+            if wp.static(MOD != K_NONE):
+                gn = wp.clamp(trilinear(gmag, f) * p.gmag_scale, 0.0, 1.0)
+                kk = p.k_global
+                if wp.static(MOD == K_PER_GAUSSIAN):
+                    ki = knot_interval(knot_x, x)
+                    kk = knot_value(knot_x, knot_y, x, ki)
+                m = modulation_factor(gn, kk)
+                if gn > 0.0:
+                    logg = wp.log(gn)
+            a = s * m
+            lt = float(0.0)
+            tr = float(1.0)
+            alpha = float(0.0)
+            if a > 0.0:
+                lt = log_transparency(a) * r
+                at = segment_opacity(lt)
+                alpha = at[0]
+                tr = at[1]
+            t_next = wp.exp(L - lsuf)  # T_{j+1}
+            if wp.static(VIS == VIS_TRANSMITTANCE):
+                de_dlt = -t_next * R
+            else:
+                de_dlt = t_next * (w - R)
+            if a < ALPHA_MAX and de_dlt != 0.0:
+                gj = -de_dlt * r / (1.0 - a)  # dE/da at this sample
+                if s < 1.0:
+                    gm = gj * m
+                    for gi in range(ng):
+                        gg = gauss[gi]
+                        z = (x - gg[1]) * gg[2]
+                        if wp.abs(z) <= GAUSS_CUTOFF:
+                            ge = gm * wp.exp(-0.5 * z * z)
+                            g_a[gi] += ge
+                            g_mu[gi] += ge * gg[0] * z * gg[2]
+                            g_sig[gi] += ge * gg[0] * z * z * gg[2]
+                if wp.static(MOD != K_NONE):
+                    gkk = gj * a * logg  # dE/dK(x)
+                    if wp.static(MOD == K_GLOBAL):
+                        g_kg += gkk
+                    else:
+                        nk = knot_x.shape[0]
+                        if ki < 0:
+                            g_k[knot_gauss[0]] += gkk
+                        elif ki >= nk - 1:
+                            g_k[knot_gauss[nk - 1]] += gkk
+                        else:
+                            h = knot_x[ki + 1] - knot_x[ki]
+                            i0 = knot_gauss[ki]
+                            i1 = knot_gauss[ki + 1]
+                            if h < KNOT_EPS:
+                                g_k[i1] += gkk
+                            else:
+                                u = (x - knot_x[ki]) / h
+                                g_k[i0] += gkk * (1.0 - u)
+                                g_k[i1] += gkk * u
+                                slope = (knot_y[ki + 1] - knot_y[ki]) / h
+                                g_mu[i0] -= gkk * slope * (1.0 - u)
+                                g_mu[i1] -= gkk * slope * u
+            # step back: R_{j-1} = q_j / T_j + exp(lt_j) R_j
+            if wp.static(VIS == VIS_TRANSMITTANCE):
+                R = w * r + tr * R
+            else:
+                R = w * alpha + tr * R
+            lsuf += lt
+
+        for gi in range(ng):
+            wp.atomic_add(out_acc, row, 3 + gi, wp.float64(g_a[gi]))
+            wp.atomic_add(out_acc, row, 3 + ng + gi, wp.float64(g_mu[gi]))
+            wp.atomic_add(out_acc, row, 3 + 2 * ng + gi, wp.float64(g_sig[gi]))
+            if wp.static(MOD == K_PER_GAUSSIAN):
+                wp.atomic_add(out_acc, row, 3 + 3 * ng + gi, wp.float64(g_k[gi]))
+        if wp.static(MOD == K_GLOBAL):
+            wp.atomic_add(out_acc, row, 3 + 3 * ng, wp.float64(g_kg))
+
+    return wp.kernel(enable_backward=False, module="unique")(adjoint)
