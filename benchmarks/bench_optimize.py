@@ -1,0 +1,160 @@
+"""Benchmark of visibility-driven TF optimisation (issue 5): convergence, gradient cost, full-run time, effect.
+
+Runs on the head phantom (uint16, 12-bit CT units) with a 16-Gaussian TF fitted to the ct-skin-muscle-bone
+preset, importance on bone (1900-2600 CT), one view. Measures, in one process:
+
+- convergence of CG, SD (and scipy L-BFGS-B when scipy is installed): energy per iteration and per second,
+  iterations to within 1e-3 (relative) of each run's final energy and of the best final energy;
+- the cost of one energy+gradient evaluation (both passes of the adjoint march) and of the energy alone, against
+  one forward 1D VH march of the same rays (`warpvh.engine.Marcher.launch`);
+- one full optimisation (CG to tolerance) wall time;
+- the effect: normalised VH mass in the bone interval and E_S before and after, over a weight sweep from
+  satisfaction to visibility (paper fig. 12).
+
+Needs numpy and warp only (scipy optional). Writes ``benchmarks/results/optimize-<device>[-quick].json``.
+
+    python benchmarks/bench_optimize.py --device cuda:0              # 256^3, 256x256 rays
+    python benchmarks/bench_optimize.py --device cpu --quick         # 48^3, 48x48 rays
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import RESULTS, metadata, timed, write_json
+from warpvh.data_gen import make
+
+import warpvh
+from warpvh.energy import VisibilityEnergy
+from warpvh.engine import Marcher, MarchSettings
+from warpvh.optimize import minimize
+from warpvh.tf_io import get_tf
+
+BONE = (1900.0, 2600.0)
+SWEEP = {"satisfaction": (10.0, 1.0, 1.0), "uniform": (1.0, 1.0, 1.0), "visibility": (1.0, 10.0, 1.0)}
+
+
+def reach(E: np.ndarray, target: float, rel: float = 1e-3) -> int | None:
+    ok = np.abs(E - target) <= rel * abs(target)
+    return int(np.argmax(ok)) if ok.any() else None
+
+
+def bone_share(vol, tf, camera, rays, settings, device) -> float:
+    h = warpvh.visibility_histogram(vol, tf, camera, rays=rays, bins=256, gradient_bins=None, settings=settings,
+                                    device=device)  # fmt: skip
+    centres = 0.5 * (h.value_edges[1:] + h.value_edges[:-1])
+    return float(h.normalized()[(centres >= BONE[0]) & (centres <= BONE[1])].sum())
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default=None)
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--rays", type=int, default=256)
+    ap.add_argument("--gaussians", type=int, default=16)
+    ap.add_argument("--visibility", default="contribution", choices=("transmittance", "contribution"))
+    ap.add_argument("--max-iter", type=int, default=100)
+    ap.add_argument("--reps", type=int, default=10)
+    ap.add_argument("--quick", action="store_true", help="48^3 volume, 48x48 rays")
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.size, args.rays, args.reps = 48, 48, 3
+    wp.config.quiet = True
+    wp.init()
+    device = str(wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu")))
+    vol = warpvh.Volume(make("head_phantom", args.size, dtype="uint16"), name="head_phantom")
+    tf = get_tf("ct-skin-muscle-bone")
+    camera = warpvh.Camera(azimuth=30.0, elevation=10.0)
+    view = camera.place(vol, args.rays, args.rays)
+    settings = MarchSettings()
+    out: dict = {"meta": metadata(device), "args": vars(args) | {"out": str(args.out)}, "bone_interval": BONE}
+
+    def problem(weights=(1.0, 1.0, 1.0)):
+        return VisibilityEnergy(vol, tf, [view], args.rays, args.rays, weights=weights, importance=[BONE],
+                                visibility=args.visibility, gaussians=args.gaussians, settings=settings,
+                                device=device)  # fmt: skip
+
+    e = problem()
+    out["problem"] = e.describe()
+    # --- cost of one gradient vs one forward VH
+    marcher = Marcher(vol, e.to_tf(e.theta0), [view], args.rays, args.rays, settings=settings, bins=256,
+                      device=device)  # fmt: skip
+    t_vh = timed(marcher.launch, device, args.reps)
+    t_grad = timed(lambda: e._launch(e.theta0, True), device, args.reps)
+    t_energy = timed(lambda: e._launch(e.theta0, False), device, args.reps)
+    t_full = timed(lambda: e(e.theta0, grad=True), device, args.reps)
+    cost = {"forward_vh_ms": t_vh["ms"], "energy_and_gradient_ms": t_grad["ms"], "energy_only_ms": t_energy["ms"],
+            "evaluation_with_host_terms_ms": t_full["ms"], "gradient_over_vh": t_grad["ms"] / t_vh["ms"]}  # fmt: skip
+    for name, t in (("forward_vh", t_vh), ("energy_and_gradient", t_grad)):
+        if "gpu_kernel_ms" in t:
+            cost[f"{name}_gpu_kernel_ms"] = t["gpu_kernel_ms"]
+    out["cost"] = cost
+    print(f"[{device}] forward VH {t_vh['ms']:.2f} ms, energy+gradient {t_grad['ms']:.2f} ms "
+          f"({cost['gradient_over_vh']:.2f}x), energy only {t_energy['ms']:.2f} ms")  # fmt: skip
+
+    # --- convergence
+    methods = ["cg", "sd"]
+    try:
+        import scipy  # noqa: F401
+
+        methods.append("lbfgs")
+    except ImportError:
+        out["lbfgs"] = "skipped: scipy not installed"
+    runs = {}
+    for m in methods:
+        minimize(e, method=m, max_iter=2)  # warm-up (compiles, caches)
+        r = minimize(e, method=m, max_iter=args.max_iter, tol=1e-7)
+        runs[m] = r
+    best = min(r.energy for r in runs.values())
+    conv = {}
+    for m, r in runs.items():
+        E = r.energies
+        conv[m] = {"reason": r.reason, "iterations": len(E) - 1, "evaluations": r.evaluations, "seconds": r.seconds,
+                   "energy_initial": float(E[0]), "energy_final": float(E[-1]),
+                   "iterations_to_1e-3_of_own_final": reach(E, E[-1]), "iterations_to_1e-3_of_best": reach(E, best),
+                   "energies": E.tolist(), "times": [it.seconds for it in r.iterations]}  # fmt: skip
+        print(f"  {m:5s}: E {E[0]:.5f} -> {E[-1]:.5f}, {len(E) - 1} it, {r.evaluations} evals, {r.seconds:.3f} s, "
+              f"to 1e-3 of own final: {reach(E, E[-1])}, of best: {reach(E, best)}; {r.reason}")  # fmt: skip
+    out["convergence"] = conv
+    cg, sd = conv["cg"]["iterations_to_1e-3_of_best"], conv["sd"]["iterations_to_1e-3_of_best"]
+    out["sd_over_cg_iterations"] = (sd / cg) if (cg and sd) else None
+
+    # --- one full optimisation to tolerance
+    t = time.perf_counter()
+    r = minimize(e, method="cg", max_iter=args.max_iter, tol=1e-5)
+    wp.synchronize_device(device)
+    out["full_optimisation"] = {"seconds": time.perf_counter() - t, "iterations": len(r.iterations) - 1,
+                                "evaluations": r.evaluations, "reason": r.reason}  # fmt: skip
+    print(f"  full CG optimisation (tol 1e-5): {out['full_optimisation']['seconds'] * 1e3:.1f} ms, "
+          f"{len(r.iterations) - 1} iterations")  # fmt: skip
+
+    # --- effect: weight sweep (fig. 12)
+    share0 = bone_share(vol, tf, camera, args.rays, settings, device)
+    sweep = {"initial": {"bone_share": share0}}
+    for name, w in SWEEP.items():
+        ew = problem(w)
+        r = minimize(ew, method="cg", max_iter=args.max_iter, tol=1e-5)
+        p = r.iterations[-1]
+        share = bone_share(vol, r.tf, camera, args.rays, settings, device)
+        sweep[name] = {"weights": w, "bone_share": share, "gain": share / share0 if share0 > 0 else None,
+                       "E_S": p.satisfaction, "E_V": p.visibility, "iterations": len(r.iterations) - 1,
+                       "tf": r.tf.to_dict()}  # fmt: skip
+        print(f"  weights {w}: bone share {share0:.4f} -> {share:.4f} (x{share / max(share0, 1e-300):.1f}), "
+              f"E_S {p.satisfaction:.4g}, E_V {p.visibility:.4g}")  # fmt: skip
+    out["sweep"] = sweep
+    path = args.out or RESULTS / f"optimize-{device.replace(':', '')}{'-quick' if args.quick else ''}.json"
+    write_json(path, out)
+    print(f"wrote {path}")
+    return out
+
+
+if __name__ == "__main__":
+    main()

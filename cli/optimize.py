@@ -1,0 +1,255 @@
+"""``warpvh optimize``: a visibility-driven TF (paper section 4) from a user TF, by exact-gradient optimisation."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import click
+from warpvh.cli.options import (
+    camera_options,
+    cb_size,
+    device_opt,
+    json_opt,
+    output_opt,
+    overwrite_opt,
+    step_opt,
+    tf_options,
+    volume_arg,
+    volume_options,
+)
+
+#: `warpvh.optimize.METHODS`, `warpvh.energy.MODULATION`, `VISIBILITY`, `SATISFACTION`.
+METHODS = ("cg", "sd", "lbfgs")
+MODULATION = ("none", "global", "per-gaussian")
+VISIBILITY = ("transmittance", "contribution")
+SATISFACTION = ("data", "uniform")
+LOG_EXTENSIONS = (".json", ".csv")
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+
+
+def cb_weights(ctx, param, value):
+    parts = [p for p in re.split(r"[,\s]+", value.strip()) if p]
+    if len(parts) != 3 or not all(re.fullmatch(_NUM, p) for p in parts):
+        raise click.BadParameter(f"expected three comma-separated numbers b1,b2,b3, got {value!r}", param=param)
+    w = tuple(float(p) for p in parts)
+    if min(w) < 0 or max(w) == 0:
+        raise click.BadParameter(f"weights must be >= 0 and not all 0, got {value!r}", param=param)
+    return w
+
+
+def cb_intervals(ctx, param, values):
+    out = []
+    for v in values:
+        parts = [p for p in re.split(r"[,\s]+", v.strip()) if p]
+        if len(parts) not in (2, 3) or not all(re.fullmatch(_NUM, p) for p in parts):
+            raise click.BadParameter(f"expected LO,HI[,WEIGHT] in data units, got {v!r}", param=param)
+        out.append(tuple(float(p) for p in parts))
+    return out
+
+
+def cb_boxes(ctx, param, values):
+    out = {}
+    for v in values:
+        m = re.fullmatch(rf"\s*(\w+)\s*=\s*({_NUM})\s*,\s*({_NUM})\s*", v)
+        if not m:
+            raise click.BadParameter(f"expected NAME=LO,HI (e.g. a=0.05,1 or a2=0.1,0.5), got {v!r}", param=param)
+        out[m[1]] = (float(m[2]), float(m[3]))
+    return out
+
+
+@click.command(short_help="Optimise a TF for the visibility of important values (paper section 4).")
+@volume_arg
+@tf_options
+@output_opt("Optimised TF (warpvh-tf JSON); a ParaView preset is written next to it (.paraview.json).")
+@click.option(
+    "--weights",
+    default="1,1,1",
+    show_default=True,
+    callback=cb_weights,
+    metavar="B1,B2,B3",
+    help="Weights of satisfaction E_S, visibility E_V and context E_C (eq. 12).",
+)
+@click.option(
+    "--method",
+    type=click.Choice(METHODS),
+    default="cg",
+    show_default=True,
+    help="cg: Polak-Ribiere+ conjugate gradient; sd: steepest descent; lbfgs: scipy L-BFGS-B.",
+)
+@click.option("--max-iter", type=click.IntRange(0, 100000), default=50, show_default=True, help="Iterations at most.")
+@click.option(
+    "--tol",
+    type=click.FloatRange(0.0),
+    default=1e-5,
+    show_default=True,
+    help="Stop when the relative decrease per iteration stays below this.",
+)
+@click.option(
+    "--importance",
+    multiple=True,
+    callback=cb_intervals,
+    metavar="LO,HI[,W]",
+    help="Important data-value interval (repeatable); default: the TF's own opacity (paper eq. 10).",
+)
+@click.option(
+    "--visibility",
+    type=click.Choice(VISIBILITY),
+    default="transmittance",
+    show_default=True,
+    help="transmittance: sum of w T (paper eq. 10); contribution: sum of w T alpha (the VH mass).",
+)
+@click.option(
+    "--satisfaction",
+    type=click.Choice(SATISFACTION),
+    default="data",
+    show_default=True,
+    help="E_S over the voxels (data histogram) or uniformly over values.",
+)
+@click.option(
+    "--gradient-modulation",
+    type=click.Choice(MODULATION),
+    default="none",
+    show_default=True,
+    help="Also optimise a gradient-magnitude exponent: one k, or one K_i per Gaussian (section 4.5).",
+)
+@click.option(
+    "--box",
+    "boxes",
+    multiple=True,
+    callback=cb_boxes,
+    metavar="NAME=LO,HI",
+    help="Context box for E_C (repeatable): a, mu, sigma, k or one parameter (a2, sigma0, ...).",
+)
+@click.option(
+    "--freeze", multiple=True, metavar="NAME", help="Keep parameters fixed (repeatable): a, mu, sigma, k, a2..."
+)
+@click.option("--gaussians", type=click.IntRange(1, 256), help="Fit this many Gaussians to a non-Gaussian TF first.")
+@camera_options
+@click.option("--rays", default="128x128", show_default=True, callback=cb_size, metavar="WxH", help="Ray grid.")
+@step_opt
+@click.option(
+    "--log",
+    "log_path",
+    type=click.Path(path_type=Path),
+    metavar="FILE",
+    help="Convergence log: .json (everything) or .csv (one row per iteration).",
+)
+@click.option(
+    "--plot",
+    "plot_dir",
+    type=click.Path(path_type=Path, file_okay=False),
+    metavar="DIR",
+    help="Write energy.png (energy vs iteration) and vh-before.png / vh-after.png into DIR.",
+)
+@volume_options
+@device_opt
+@overwrite_opt
+@json_opt
+@click.pass_context
+def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, visibility, satisfaction,
+             gradient_modulation, boxes, freeze, gaussians, rays, step, log_path, plot_dir, device, overwrite, as_json,
+             **opts):  # fmt: skip
+    """Optimise the opacity of the TF -t for VOLUME seen by the camera and write it to -o.
+
+    Minimises b1 E_S + b2 E_V + b3 E_C over a Gaussian mixture (eqs. 9-13) with exact gradients.
+
+    \b
+    Examples:
+      warpvh optimize head.npy -t gaussians-4 -o head-opt.json --importance 0.5,0.7 --visibility contribution
+      warpvh optimize ct.raw -t ct-skin-muscle-bone -o opt.json --gaussians 16 --weights 1,10,1 --log conv.csv
+    """
+    import time
+
+    from warpvh.cli.helpers import (
+        Progress,
+        check_device,
+        check_output,
+        check_tf_fits,
+        emit,
+        library_errors,
+        load_tf,
+        make_camera,
+        make_settings,
+        read_volume,
+        setup_warp,
+        staged_outputs,
+        volume_summary,
+    )
+
+    check_output(output, overwrite, (".json",))
+    preset = output.with_name(output.stem + ".paraview.json")
+    outputs = [output, preset]
+    check_output(preset, overwrite, (".json",))
+    if log_path is not None:
+        check_output(log_path, overwrite, LOG_EXTENSIONS, option="--log")
+        outputs.append(log_path)
+    plots = []
+    if plot_dir is not None:
+        from warpvh.plot import require
+
+        with library_errors():
+            require()
+        plot_dir.mkdir(parents=True, exist_ok=True)
+        plots = [plot_dir / n for n in ("energy.png", "vh-before.png", "vh-after.png")]
+        for p in plots:
+            check_output(p, overwrite, (".png",), option="--plot")
+        outputs += plots
+    if len({p.resolve() for p in outputs}) < len(outputs):
+        raise click.UsageError("-o, its ParaView preset, --log and --plot files must be different")
+    setup_warp(ctx)
+    camera, settings, dev = make_camera(opts), make_settings(step), check_device(device)
+    vol = read_volume(volume, opts)
+    tf = load_tf(opts)
+    check_tf_fits(tf, vol)
+
+    from warpvh.optimize import optimize as run_optimize
+    from warpvh.tf_io import write_paraview, write_tf
+
+    with Progress(ctx, max_iter + 1, "optimize") as bar:
+
+        def step_cb(it):
+            bar.step(f"iteration {it.iteration}: E = {it.energy:.6g}")
+
+        t0 = time.perf_counter()
+        with library_errors():
+            r = run_optimize(vol, tf, camera, rays=rays, weights=weights, method=method, max_iter=max_iter, tol=tol,
+                             importance=importance or None, visibility=visibility, satisfaction=satisfaction,
+                             modulation=gradient_modulation, boxes=boxes, freeze=freeze, gaussians=gaussians,
+                             settings=settings, device=dev, callback=step_cb)  # fmt: skip
+        seconds = time.perf_counter() - t0
+    with library_errors(), staged_outputs() as stage:
+        write_tf(r.tf, stage(output), overwrite=True)
+        write_paraview(r.tf, stage(preset), overwrite=True)
+        if log_path is not None:
+            text = r.log_csv() if log_path.suffix.lower() == ".csv" else r.log_json()
+            stage(log_path).write_text(text)
+        if plots:
+            _plots(vol, tf, r, camera, rays, settings, dev, [stage(p) for p in plots])
+    summary = {"command": "optimize", "outputs": [str(p) for p in outputs], "volume": volume_summary(vol),
+               "tf": opts["tf_spec"], "seconds": seconds, "reason": r.reason, "converged": r.converged,
+               "iterations": len(r.iterations) - 1, "evaluations": r.evaluations,
+               "energy_initial": r.iterations[0].energy, "energy_final": r.energy, "problem": r.problem}  # fmt: skip
+    text = (
+        f"wrote {', '.join(map(str, outputs))}: E {r.iterations[0].energy:.6g} -> {r.energy:.6g} in "
+        f"{len(r.iterations) - 1} iterations ({r.evaluations} evaluations, {seconds:.2f} s, {dev}); {r.reason}"
+    )
+    emit(ctx, summary, as_json, text)
+
+
+def _plots(vol, tf0, r, camera, rays, settings, dev, paths):
+    """Energy vs iteration (paper fig. 11) and the VH over the TF before and after."""
+    import warpvh
+    from warpvh.plot import _matplotlib, plot_vh, save_figure
+
+    _, Figure = _matplotlib()
+    fig = Figure(figsize=(5, 3.5))
+    ax = fig.add_subplot()
+    ax.plot([it.iteration for it in r.iterations], [it.energy for it in r.iterations], marker="o", ms=3)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("energy")
+    ax.set_title(f"{r.method}: {r.reason}", fontsize=8)
+    save_figure(fig, paths[0], overwrite=True)
+    for tf, path, label in ((tf0, paths[1], "before"), (r.tf, paths[2], "after")):
+        h = warpvh.visibility_histogram(vol, tf, camera, rays=rays, gradient_bins=None, settings=settings, device=dev)
+        save_figure(plot_vh(h, tf, title=f"Visibility histogram, {label}"), path, overwrite=True)

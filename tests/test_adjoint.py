@@ -1,0 +1,145 @@
+"""The adjoint march against float64 central differences of an independent float64 NumPy energy.
+
+Tiny scenes (16^3, 8x8 rays, no early termination). The error measure is ``max |g - fd| / max |fd|``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from warpvh.data_gen import make
+
+import warpvh
+from warpvh.energy import VisibilityEnergy, reference_energy
+from warpvh.engine import MarchSettings
+
+N, RAYS = 16, 8
+EXACT = MarchSettings(early_termination=0.0)
+
+
+def shells_tf(**kw):
+    return warpvh.gaussians([(0.6, 0.25, 0.05), (0.5, 0.45, 0.05), (0.8, 0.65, 0.05), (0.7, 0.85, 0.06)], **kw)
+
+
+def energy_for(scene, tf, device, **kw):
+    vol = warpvh.Volume(make(scene, N))
+    view = warpvh.Camera(azimuth=30, elevation=20).place(vol, RAYS, RAYS)
+    kw.setdefault("weights", (0.0, 1.0, 0.0))
+    return VisibilityEnergy(vol, tf, [view], RAYS, RAYS, settings=EXACT, device=device, **kw)
+
+
+def central_differences(energy, theta, rel: float = 1e-5) -> np.ndarray:
+    lay = energy.layout
+    scale = np.ones(lay.size)
+    scale[lay.group("mu")] = scale[lay.group("sigma")] = theta[lay.group("sigma")]
+    fd = np.zeros(lay.size)
+    for i in range(lay.size):
+        h = rel * scale[i]
+        tp, tm = theta.copy(), theta.copy()
+        tp[i] += h
+        tm[i] -= h
+        fd[i] = (reference_energy(energy, tp).total - reference_energy(energy, tm).total) / (2 * h)
+    return fd
+
+
+def gradient_error(energy, theta, rel: float = 1e-5) -> float:
+    _, g, _ = energy(theta)
+    fd = central_differences(energy, theta, rel)
+    assert np.abs(fd).max() > 0
+    return float(np.abs(g - fd).max() / np.abs(fd).max())
+
+
+def test_transparent_tf_has_visibility_minus_one(device):
+    """All amplitudes 0: every T is 1, so the normalised E_V is exactly -1 (and E_C = 0 without boxes)."""
+    tf = warpvh.gaussians([(0.0, 0.5, 0.1)])
+    e = energy_for("nested_shells", tf, device, importance=[(0.0, 1.0)])
+    _total, g, parts = e(e.theta0)
+    assert parts.visibility == pytest.approx(-1.0, abs=1e-12)
+    assert g[0] > 0  # any opacity hides something: the energy rises with the amplitude
+
+
+def test_energy_matches_reference(device):
+    e = energy_for("nested_shells", shells_tf(), device, weights=(1.0, 1.0, 1.0), boxes={"a": (0.0, 0.5)})
+    _, _, parts = e(e.theta0)
+    ref = reference_energy(e, e.theta0)
+    assert parts.visibility == pytest.approx(ref.visibility, rel=1e-5)
+    assert parts.satisfaction == ref.satisfaction
+    assert parts.context == pytest.approx(0.1**2 + 0.3**2 + 0.2**2)  # amplitudes above 0.5
+
+
+@pytest.mark.parametrize(
+    "visibility, modulation, tol",
+    [("transmittance", "none", 1e-4), ("contribution", "none", 1e-4), ("transmittance", "global", 1e-4),
+     ("transmittance", "per-gaussian", 1e-4)],
+)  # fmt: skip
+def test_gradient_matches_finite_differences(device, visibility, modulation, tol):
+    e = energy_for("nested_shells", shells_tf(), device, visibility=visibility, modulation=modulation,
+                   weights=(1.0, 1.0, 1.0), boxes={"a": (0.0, 0.55), "sigma1": (0.06, 0.2)})  # fmt: skip
+    th = e.theta0.copy()
+    if modulation == "global":
+        th[-1] = 1.5
+    elif modulation == "per-gaussian":
+        th[-4:] = [0.5, 2.0, 1.0, 3.0]  # distinct K_i: the knots' positions (the centres) matter too
+    assert gradient_error(e, th) < tol
+
+
+def test_thin_opaque_shell(device):
+    """Segment opacity up to 1 - 3e-7 (a = 0.95 over 5 opacity units per sample) stays accurate."""
+    tf = warpvh.gaussians([(0.3, 0.32, 0.04), (0.95, 0.9, 0.05)], unit_distance=0.1)
+    e = energy_for("thin_shell", tf, device, importance=[(0.0, 1.0)])
+    assert 1.0 - (1.0 - 0.95) ** (0.5 / 0.1) > 1.0 - 1e-6
+    assert gradient_error(e, e.theta0) < 1e-4
+
+
+@pytest.mark.parametrize("gap", [1e-4, 1e-6])
+def test_near_one_opacity(device, gap):
+    """a = 1 - gap: d lt / da = -r / (1 - a) is large (float32 rounding of 1 - a bounds its own accuracy)."""
+    tf = warpvh.gaussians([(0.3, 0.32, 0.04), (1.0 - gap, 0.9, 0.05)])
+    e = energy_for("thin_shell", tf, device, importance=[(0.0, 1.0)])
+    assert gradient_error(e, e.theta0, rel=min(1e-5, 0.1 * gap)) < 1e-4
+
+
+def test_delta_like_gaussian(device):
+    """sigma = 1e-3: derivatives of order 1 / sigma^2; float32 sample values (~1e-7) bound the accuracy."""
+    tf = warpvh.gaussians([(0.9, 0.25, 1e-3), (0.5, 0.45, 0.05)])
+    e = energy_for("nested_shells", tf, device, importance=[(0.4, 0.5)])
+    _, g, _ = e(e.theta0)
+    assert abs(g[2]) > 0.1 * np.abs(g).max()  # the narrow peak is hit and matters
+    assert gradient_error(e, e.theta0, rel=1e-4) < 5e-3
+
+
+def test_large_exponent(device):
+    tf = shells_tf()
+    e = energy_for("nested_shells", tf, device, modulation="global")
+    th = e.theta0.copy()
+    th[-1] = 12.0
+    assert gradient_error(e, th) < 1e-4
+
+
+def test_clipped_mixture_has_no_amplitude_gradient_where_clipped():
+    """Where the sum exceeds 1 the opacity is 1 whatever the amplitudes: the model's Jacobian is 0 there."""
+    from warpvh.energy import Layout, model
+
+    lay = Layout(2, "none")
+    th = np.array([0.8, 0.7, 0.5, 0.5, 0.1, 0.1])
+    x = np.array([0.5, 0.9])
+    A, J = model(th, lay, x, None, jac=True)
+    assert A[0] == 1.0 and np.all(J[0] == 0)
+    assert np.all(J[1, :2] > 0)
+
+
+def test_host_terms_match_finite_differences(device):
+    """E_S and E_C gradients (host) against central differences, with gradient modulation on the bins."""
+    e = energy_for("nested_shells", shells_tf(gradient_exponent=1.0), device, modulation="per-gaussian",
+                   weights=(1.0, 0.0, 1.0), boxes={"mu": (0.3, 0.7)})  # fmt: skip
+    th = e.theta0.copy()
+    th[-4:] = [0.5, 2.0, 1.0, 3.0]
+    _, g, _ = e(th)
+    fd = np.zeros_like(th)
+    for i in range(th.size):
+        h = 1e-6
+        tp, tm = th.copy(), th.copy()
+        tp[i] += h
+        tm[i] -= h
+        fd[i] = (e(tp, grad=False)[0] - e(tm, grad=False)[0]) / (2 * h)
+    assert np.abs(g - fd).max() <= 1e-6 * np.abs(fd).max()

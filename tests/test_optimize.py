@@ -1,0 +1,155 @@
+"""Optimisers of visibility-driven TFs: decrease, bounds, stiff cases, validation, refinement, logs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from warpvh.data_gen import make
+
+import warpvh
+from warpvh.energy import VisibilityEnergy
+from warpvh.optimize import minimize, optimize, refine
+from warpvh.tf import SIGMA_MIN
+
+N, RAYS = 20, 8
+BONE = [(0.4, 0.7)]  # the phantom's bone (0.56 as float) and the values interpolated next to it
+
+
+@pytest.fixture(scope="module")
+def head():
+    return warpvh.Volume(make("head_phantom", N))
+
+
+def head_tf():
+    return warpvh.gaussians([(0.3, 0.25, 0.01), (0.4, 0.27, 0.01), (0.5, 0.35, 0.02), (0.6, 0.56, 0.04)])
+
+
+def problem(vol, device, **kw):
+    view = warpvh.Camera(azimuth=30).place(vol, RAYS, RAYS)
+    kw.setdefault("importance", BONE)
+    return VisibilityEnergy(vol, head_tf(), [view], RAYS, RAYS, device=device, **kw)
+
+
+@pytest.mark.parametrize("method", ["cg", "sd"])
+def test_energy_decreases_monotonically_and_bounds_hold(head, device, method):
+    e = problem(head, device, visibility="contribution", boxes={"a": (0.05, 0.8)})
+    r = minimize(e, method=method, max_iter=15)
+    E = r.energies
+    assert np.all(np.diff(E) <= 1e-12) and E[-1] < E[0]
+    assert np.all(r.theta >= e.lower) and np.all(r.theta <= e.upper)
+    assert r.reason and len(r.iterations) >= 2
+    assert all(b.seconds >= a.seconds for a, b in zip(r.iterations, r.iterations[1:]))
+
+
+def test_visible_share_of_bone_rises(head, device):
+    """Contribution mode with importance on bone: the normalised VH mass of bone values grows."""
+    r = optimize(head, head_tf(), warpvh.Camera(azimuth=30), rays=RAYS, importance=BONE, visibility="contribution",
+                 max_iter=20, device=device)  # fmt: skip
+
+    def share(tf):
+        h = warpvh.visibility_histogram(head, tf, warpvh.Camera(azimuth=30), rays=RAYS, bins=64, gradient_bins=None,
+                                        device=device)  # fmt: skip
+        x = (np.arange(64) + 0.5) / 64
+        return h.normalized()[(x >= 0.4) & (x <= 0.7)].sum()
+
+    assert share(r.tf) > 1.5 * share(head_tf())
+
+
+def test_cg_beats_sd_on_iterations(head, device):
+    e = problem(head, device, visibility="contribution", weights=(1.0, 1.0, 1.0))
+    runs = {m: minimize(e, method=m, max_iter=60, tol=1e-7) for m in ("cg", "sd")}
+    best = min(r.energy for r in runs.values())
+
+    def reach(r):
+        ok = np.abs(r.energies - best) <= 1e-3 * abs(best)
+        return int(np.argmax(ok)) if ok.any() else 10**6
+
+    assert reach(runs["cg"]) <= reach(runs["sd"])
+
+
+def test_stiff_weights_stay_finite(head, device):
+    e = problem(head, device, weights=(1.0, 1e6, 1.0))
+    r = minimize(e, method="cg", max_iter=10)
+    assert np.isfinite(r.energies).all() and np.isfinite(r.theta).all()
+    assert r.reason.startswith(("converged", "stopped"))
+
+
+def test_all_zero_start_grows_where_visibility_pays(head, device):
+    """a = 0 everywhere: transmittance mode is already optimal (a bound stops it); contribution mode grows."""
+    zero = warpvh.gaussians([(0.0, 0.26, 0.01), (0.0, 0.56, 0.03)])  # skin (an occluder), bone
+    view = warpvh.Camera(azimuth=30).place(head, RAYS, RAYS)
+    e = VisibilityEnergy(head, zero, [view], RAYS, RAYS, importance=BONE, device=device)
+    r = minimize(e, max_iter=5)
+    assert r.converged and "projected gradient is zero" in r.reason and np.all(r.theta == e.theta0)
+    e = VisibilityEnergy(head, zero, [view], RAYS, RAYS, importance=BONE, visibility="contribution", device=device)
+    r = minimize(e, max_iter=10)
+    assert r.theta[1] > 0.1 and r.theta[0] == 0.0  # bone up, the occluder stays off
+
+
+def test_delta_like_gaussian_stays_finite(head, device):
+    tf = warpvh.gaussians([(0.5, 0.35, SIGMA_MIN), (0.6, 0.56, 0.04)])
+    view = warpvh.Camera(azimuth=30).place(head, RAYS, RAYS)
+    e = VisibilityEnergy(head, tf, [view], RAYS, RAYS, importance=BONE, device=device)
+    r = minimize(e, max_iter=10)
+    assert np.isfinite(r.theta).all() and r.theta[4] >= SIGMA_MIN and r.reason
+
+
+def test_frozen_parameters_do_not_move(head, device):
+    e = problem(head, device, freeze=("mu", "sigma", "a3"))
+    r = minimize(e, max_iter=5)
+    lay = e.layout
+    frozen = np.r_[lay.select("mu"), lay.select("sigma"), lay.select("a3")]
+    assert np.array_equal(r.theta[frozen], e.theta0[frozen])
+
+
+def test_gradient_modulation_is_optimised(head, device):
+    e = problem(head, device, modulation="global", visibility="contribution")
+    r = minimize(e, max_iter=5)
+    assert r.tf.gradient_exponent is not None and r.energy < r.energies[0]
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [({"weights": (1, -1, 1)}, "weights"), ({"weights": (0, 0, 0)}, "weights"), ({"weights": (1, 1)}, "weights"),
+     ({"importance": [(3.0, 4.0)]}, "nothing to make visible"), ({"importance": [(0.5, 0.4)]}, "empty"),
+     ({"boxes": {"a": (0.6, 0.5)}}, "infeasible"), ({"boxes": {"sigma": (2.0, 3.0)}}, "infeasible"),
+     ({"boxes": {"q1": (0, 1)}}, "unknown parameter"), ({"freeze": ("a", "mu", "sigma")}, "every parameter"),
+     ({"visibility": "x"}, "visibility"), ({"modulation": "x"}, "modulation"),
+     ({"boxes": {"k": (0, 1)}}, "needs gradient modulation")],
+)  # fmt: skip
+def test_bad_arguments_are_named(head, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        problem(head, "cpu", **kwargs)
+
+
+def test_non_gaussian_tf_needs_a_fit(head):
+    tf = warpvh.piecewise([(0.0, 0.0), (1.0, 1.0)])
+    view = warpvh.Camera().place(head, RAYS, RAYS)
+    with pytest.raises(ValueError, match="gaussians=N"):
+        VisibilityEnergy(head, tf, [view], RAYS, RAYS, importance=BONE, device="cpu")
+    e = VisibilityEnergy(head, tf, [view], RAYS, RAYS, importance=BONE, gaussians=6, device="cpu")
+    assert e.layout.n == 6
+
+
+def test_refine_along_one_parameter(head, device):
+    e = problem(head, device, visibility="contribution")
+    r = refine(e, "a2")
+    moved = np.flatnonzero(r.theta != r.theta0)
+    assert set(moved) <= {2} and r.energy <= r.energies[0]
+
+
+def test_logs(head, device, tmp_path):
+    r = optimize(head, head_tf(), rays=RAYS, importance=BONE, max_iter=3, device=device)
+    d = json.loads(r.log_json())
+    assert d["iterations"][0]["iteration"] == 0 and d["tf"]["format"] == "warpvh-tf"
+    rows = r.log_csv().splitlines()
+    assert rows[0].startswith("iteration,energy") and len(rows) == len(r.iterations) + 1
+
+
+def test_lbfgs(head, device):
+    pytest.importorskip("scipy")
+    e = problem(head, device, visibility="contribution")
+    r = minimize(e, method="lbfgs", max_iter=10)
+    assert r.energy < r.energies[0] and np.all(r.theta >= e.lower) and np.all(r.theta <= e.upper)

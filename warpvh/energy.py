@@ -1,0 +1,614 @@
+"""The energy of visibility-driven transfer functions (paper section 4.2, eqs. 9-13) and its exact gradient.
+
+``E(theta) = b1 * E_S + b2 * E_V + b3 * E_C`` over the parameters of a Gaussian-mixture opacity (eq. 13),
+``A(x, g) = min(sum_i a_i exp(-(x - mu_i)^2 / (2 sigma_i^2)), 1) * (g / g_max)^k``, each Gaussian cut at 6 sigma:
+
+- ``E_S`` (eq. 9), user satisfaction: ``sum_p (A(X(p)) - A0(X(p)))^2`` over the voxels p of the volume, as the
+  paper's ``p in Omega``. It is computed exactly over the (value[, gradient]) data histogram with the TFs evaluated
+  at bin centres, normalised by the voxel count (``satisfaction="data"``, the default: it is view independent,
+  weighs values by how much of the volume has them, and costs nothing per view); ``"uniform"`` weighs every
+  value bin alike (the L2 distance of the two curves).
+- ``E_V`` (eq. 10), visibility: ``-sum_p w(x_p) T_p`` over the ray samples of every view, ``T_p`` the transmittance
+  in front of sample p (eq. 1, ``visibility="transmittance"``, the paper's), weighted by the segment length and
+  normalised by its value for a transparent TF, so ``E_V`` lies in [-1, 0]; or ``-sum_p w T_p alpha_p``
+  (``visibility="contribution"``: the importance-weighted VH mass), normalised by the rays that meet any importance.
+  ``w`` is the importance: the user TF's opacity ``A0(x)`` (paper) or intervals the user marks.
+- ``E_C`` (eq. 11), context: ``sum_i [lo_i - theta_i]_+^2 + [theta_i - hi_i]_+^2`` over user boxes.
+
+Gradients: ``E_S`` and ``E_C`` analytically on the host (float64), ``E_V`` by the adjoint march of
+`warpvh.kernels.adjoint` (float32 samples, float64 sums). `reference_energy` is an independent float64 NumPy
+evaluation for tests.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+import warp as wp
+
+from warpvh._resources import BRICK, resolve_device, volume_resources
+from warpvh.camera import View
+from warpvh.engine import MAX_STEPS, MarchSettings, classified
+from warpvh.histogram import data_histograms
+from warpvh.kernels import adjoint as ak
+from warpvh.kernels import march as mk
+from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
+from warpvh.kernels.prep import sum_replicas_kernel
+from warpvh.tf import SIGMA_MIN, GaussianMixture, PiecewiseLinear, TransferFunction
+from warpvh.volume import Volume
+
+VISIBILITY = ("transmittance", "contribution")
+SATISFACTION = ("data", "uniform")
+MODULATION = ("none", "global", "per-gaussian")
+GROUPS = ("a", "mu", "sigma", "k")
+#: Hard bounds of the parameters (the optimisers project onto them).
+MU_BOUNDS = (0.0, 1.0)
+SIGMA_MAX = 1.0
+K_MAX = 64.0
+#: Resolution of the importance table w(x) (linearly interpolated, as `table_lookup`).
+IMPORTANCE_SIZE = 1024
+#: Value (and gradient) bins of the data histogram that E_S sums over.
+SATISFACTION_BINS = 256
+SATISFACTION_GRADIENT_BINS = 16
+#: CUDA gradient replicas (a ray adds to replica ray % n).
+CUDA_REPLICAS = 256
+#: Relative widening of the Gaussian support when deciding which bricks the adjoint may skip.
+SUPPORT_PAD = 1e-4
+_F32_ALPHA_MAX = 1.0 - 2.0**-24
+
+
+@dataclass(frozen=True)
+class Parts:
+    """Energy terms at one parameter vector (before weighting) and the weighted total."""
+
+    total: float
+    satisfaction: float
+    visibility: float
+    context: float
+
+
+def fit_gaussians(opacity, n: int) -> GaussianMixture:
+    """A mixture of ``n`` evenly spaced Gaussians fitted to any opacity curve by least squares (clipped to [0, 1])."""
+    if not (isinstance(n, int | np.integer) and 1 <= n <= 256):
+        raise ValueError(f"n must be an integer in [1, 256], got {n!r}")
+    mu = (np.arange(n) + 0.5) / n
+    sigma = np.full(n, 0.5 / n)
+    x = np.linspace(0.0, 1.0, 1024)
+    basis = GaussianMixture(np.ones(n), mu, sigma).terms(x)
+    a = np.linalg.lstsq(basis, opacity(x), rcond=None)[0]
+    return GaussianMixture(np.clip(a, 0.0, 1.0), mu, sigma)
+
+
+def importance_table(volume: Volume, tf: TransferFunction, importance) -> np.ndarray:
+    """The importance w(x) at ``IMPORTANCE_SIZE`` points x = i / (n - 1), float64.
+
+    Args:
+        importance: None (the TF's opacity A0(x), as the paper), an array of table values over x in [0, 1], or a
+            sequence of ``(lo, hi[, weight])`` intervals in data units (weight 1 by default).
+    """
+    x = np.linspace(0.0, 1.0, IMPORTANCE_SIZE)
+    if importance is None:
+        w = tf.opacity(x)
+    elif isinstance(importance, np.ndarray) and importance.ndim == 1 and importance.dtype.kind == "f":
+        if importance.size < 2:
+            raise ValueError("importance table needs at least 2 entries")
+        w = np.interp(x, np.linspace(0.0, 1.0, importance.size), importance)
+    else:
+        vol = classified(volume, tf)
+        lo_v, scale = vol.value_range[0], vol.value_scale
+        w = np.zeros_like(x)
+        try:
+            rows = [tuple(float(v) for v in r) for r in importance]
+        except (TypeError, ValueError):
+            raise TypeError("importance must be None, a table over [0, 1] or (lo, hi[, weight]) intervals") from None
+        for r in rows:
+            if len(r) not in (2, 3) or not all(np.isfinite(r)):
+                raise ValueError(f"importance intervals are (lo, hi[, weight]) finite numbers, got {r!r}")
+            lo, hi, wt = (*r, 1.0) if len(r) == 2 else r
+            if not hi > lo:
+                raise ValueError(f"importance interval [{lo:g}, {hi:g}] is empty: need lo < hi")
+            xl, xh = (lo - lo_v) * scale, (hi - lo_v) * scale
+            w = np.where((x >= xl) & (x <= xh), np.maximum(w, wt), w)
+    w = np.asarray(w, dtype=np.float64)
+    if not np.isfinite(w).all() or w.min() < 0:
+        raise ValueError("importance must be finite and >= 0")
+    if not w.max() > 0:
+        raise ValueError("importance is zero for every value in the TF's range: nothing to make visible")
+    return w
+
+
+class Layout:
+    """Where each parameter lives in the full vector ``[a (n), mu (n), sigma (n), k (0, 1 or n)]``."""
+
+    def __init__(self, n: int, modulation: str):
+        self.n = n
+        self.modulation = modulation
+        self.nk = {"none": 0, "global": 1, "per-gaussian": n}[modulation]
+        self.size = 3 * n + self.nk
+
+    def group(self, name: str) -> slice:
+        n = self.n
+        return {"a": slice(0, n), "mu": slice(n, 2 * n), "sigma": slice(2 * n, 3 * n),
+                "k": slice(3 * n, 3 * n + self.nk)}[name]  # fmt: skip
+
+    def names(self) -> list[str]:
+        out = [f"{g}{i}" for g in ("a", "mu", "sigma") for i in range(self.n)]
+        return out + (["k"] if self.nk == 1 else [f"k{i}" for i in range(self.nk)])
+
+    def select(self, spec: str) -> np.ndarray:
+        """Indices named by ``"a"`` (a group), ``"a3"`` (one parameter) or ``"k"``."""
+        spec = spec.strip()
+        if spec in GROUPS:
+            sl = self.group(spec)
+            if spec == "k" and self.nk == 0:
+                raise ValueError("parameter 'k' needs gradient modulation (global or per-gaussian)")
+            return np.arange(sl.start, sl.stop)
+        names = self.names()
+        if spec not in names:
+            raise ValueError(f"unknown parameter {spec!r}: use a, mu, sigma, k or one of {names[0]}..{names[-1]}")
+        return np.array([names.index(spec)])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = np.zeros(self.size), np.ones(self.size)
+        lo[self.group("mu")], hi[self.group("mu")] = MU_BOUNDS
+        lo[self.group("sigma")], hi[self.group("sigma")] = SIGMA_MIN, SIGMA_MAX
+        lo[self.group("k")], hi[self.group("k")] = 0.0, K_MAX
+        return lo, hi
+
+
+def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, jac: bool = False):
+    """Opacity A(x, gn) of the parametric TF (float64) and, with ``jac``, dA/dtheta of shape x.shape + (size,)."""
+    n = lay.n
+    a, mu, sig = theta[:n], theta[n : 2 * n], theta[2 * n : 3 * n]
+    z = (x[..., None] - mu) / sig
+    inside = np.abs(z) <= GAUSS_CUTOFF_SIGMAS
+    g = np.where(inside, np.exp(-0.5 * z * z), 0.0)
+    s = (a * g).sum(axis=-1)
+    clipped = s >= 1.0
+    m, logg, kx, knots = np.ones_like(x), np.zeros_like(x), None, None
+    if lay.nk:
+        gq = np.clip(gn, 0.0, 1.0)
+        if lay.nk == 1:
+            kx = np.full_like(x, theta[3 * n])
+        else:
+            knots = _knots(theta, lay)
+            kx = np.interp(x, knots[0], knots[1])
+        with np.errstate(divide="ignore"):
+            logg = np.where(gq > 0, np.log(np.where(gq > 0, gq, 1.0)), 0.0)
+            m = np.where(kx == 0, 1.0, np.where(gq > 0, np.exp(kx * logg), 0.0))
+    A = np.minimum(s, 1.0) * m
+    if not jac:
+        return A
+    J = np.zeros((*x.shape, lay.size))
+    keep = (~clipped)[..., None] * m[..., None]
+    J[..., :n] = g * keep
+    J[..., n : 2 * n] = a * g * z / sig * keep
+    J[..., 2 * n : 3 * n] = a * g * z * z / sig * keep
+    if lay.nk == 1:
+        J[..., 3 * n] = A * logg
+    elif lay.nk:
+        dk = A * logg
+        kxs, kys, order = knots
+        i = np.clip(np.searchsorted(kxs, x, side="right") - 1, -1, n - 1)
+        for idx in np.ndindex(x.shape):  # small grids only (E_S bins)
+            ii = i[idx]
+            if dk[idx] == 0:
+                continue
+            if ii < 0:
+                J[(*idx, 3 * n + order[0])] += dk[idx]
+            elif ii >= n - 1:
+                J[(*idx, 3 * n + order[-1])] += dk[idx]
+            else:
+                h = kxs[ii + 1] - kxs[ii]
+                i0, i1 = order[ii], order[ii + 1]
+                if h < 1e-9:
+                    J[(*idx, 3 * n + i1)] += dk[idx]
+                    continue
+                u = (x[idx] - kxs[ii]) / h
+                slope = (kys[ii + 1] - kys[ii]) / h
+                J[(*idx, 3 * n + i0)] += dk[idx] * (1 - u)
+                J[(*idx, 3 * n + i1)] += dk[idx] * u
+                J[(*idx, n + i0)] -= dk[idx] * slope * (1 - u)
+                J[(*idx, n + i1)] -= dk[idx] * slope * u
+    return A, J
+
+
+def _knots(theta: np.ndarray, lay: Layout):
+    """K(x) knots (sorted centres, their K, the Gaussian of each knot) for per-Gaussian exponents."""
+    n = lay.n
+    mu, k = theta[n : 2 * n], theta[3 * n : 4 * n]
+    order = np.argsort(mu, kind="stable")
+    return mu[order], k[order], order
+
+
+class VisibilityEnergy:
+    """The energy of one optimisation problem, set up once on the device and evaluated many times.
+
+    Args:
+        volume: the volume.
+        tf: the user's TF ``A0`` (its opacity must be a `GaussianMixture`, or pass ``gaussians`` to fit one).
+        views: placed `View`s (marched together: an omni-directional set when several).
+        width, height: rays per view.
+        weights: (b1, b2, b3) of E_S, E_V, E_C (>= 0, not all 0).
+        importance: see `importance_table`.
+        visibility: "transmittance" (paper eq. 10) or "contribution" (VH mass).
+        satisfaction: "data" (voxel-weighted, default) or "uniform".
+        modulation: "none", "global" (one k) or "per-gaussian" (K(x) linear between the centres, one K_i each).
+        boxes: {parameter spec: (lo, hi)} for E_C (see `Layout.select`).
+        freeze: parameter specs kept at their initial values.
+        gaussians: fit this many Gaussians to a non-Gaussian TF as the starting point.
+        settings: `MarchSettings` (step, early termination; sampling is "array", TF evaluation analytic).
+        device: Warp device (None: CUDA when present).
+    """
+
+    def __init__(
+        self,
+        volume: Volume,
+        tf: TransferFunction,
+        views: Sequence[View],
+        width: int,
+        height: int,
+        *,
+        weights: Sequence[float] = (1.0, 1.0, 1.0),
+        importance=None,
+        visibility: str = "transmittance",
+        satisfaction: str = "data",
+        modulation: str = "none",
+        boxes: dict | None = None,
+        freeze: Sequence[str] = (),
+        gaussians: int | None = None,
+        settings: MarchSettings | None = None,
+        device=None,
+    ):
+        settings = settings or MarchSettings()
+        _check_choice(visibility, VISIBILITY, "visibility")
+        _check_choice(satisfaction, SATISFACTION, "satisfaction")
+        _check_choice(modulation, MODULATION, "modulation")
+        w = np.asarray(weights, dtype=np.float64).ravel()
+        if w.size != 3 or not np.isfinite(w).all() or w.min() < 0 or not w.max() > 0:
+            raise ValueError(f"weights must be three finite numbers b1, b2, b3 >= 0, not all 0, got {weights!r}")
+        if tf.opacity_2d is not None:
+            raise ValueError("tf: 2D opacity tables are not optimised; use a 1D Gaussian-mixture TF")
+        if not views:
+            raise ValueError("views must hold at least one View")
+        self.volume, self.tf0, self.views = volume, tf, list(views)
+        self.width, self.height = int(width), int(height)
+        self.weights = tuple(float(v) for v in w)
+        self.visibility, self.satisfaction, self.modulation = visibility, satisfaction, modulation
+        self.settings = settings
+        mix = tf.opacity
+        if gaussians is not None:
+            mix = fit_gaussians(tf.opacity, gaussians)
+        elif not isinstance(mix, GaussianMixture):
+            raise ValueError("tf: the opacity must be a Gaussian mixture (eq. 13); pass gaussians=N to fit one")
+        n = mix.a.size
+        self.layout = lay = Layout(n, modulation)
+        k0 = tf.gradient_exponent
+        k0 = float(k0) if isinstance(k0, int | float) else 0.0
+        theta = np.concatenate([mix.a, mix.mu, mix.sigma, np.full(lay.nk, k0)])
+        self.lower, self.upper = lay.bounds()
+        self.theta0 = np.clip(theta, self.lower, self.upper)
+
+        self.free = np.ones(lay.size, bool)
+        for spec in freeze:
+            self.free[lay.select(spec)] = False
+        if not self.free.any():
+            raise ValueError("freeze: every parameter is frozen; nothing to optimise")
+        self.box_lo, self.box_hi = np.full(lay.size, -np.inf), np.full(lay.size, np.inf)
+        for spec, rng in (boxes or {}).items():
+            try:
+                lo, hi = (float(v) for v in rng)
+            except (TypeError, ValueError):
+                raise ValueError(f"box {spec!r} must be (lo, hi), got {rng!r}") from None
+            idx = lay.select(spec)
+            if not (lo <= hi) or hi < self.lower[idx].max() or lo > self.upper[idx].min():
+                raise ValueError(
+                    f"box {spec!r} = [{lo:g}, {hi:g}] is infeasible: need lo <= hi inside the parameter's bounds "
+                    f"[{self.lower[idx].max():g}, {self.upper[idx].min():g}]"
+                )
+            self.box_lo[idx], self.box_hi[idx] = lo, hi
+
+        self.importance = importance_table(volume, tf, importance)
+        self._setup_device(device)
+        self._setup_satisfaction()
+        self.evaluations = 0
+        self.grad_evaluations = 0
+
+    # --- set-up ------------------------------------------------------------------------------------------------
+
+    def _setup_device(self, device):
+        dev = self.device = resolve_device(device)
+        volume, tf, lay = self.volume, self.tf0, self.layout
+        vol = self.classified = classified(volume, tf)
+        res = self.res = volume_resources(volume, dev)
+        spacing = np.asarray(volume.spacing)
+        self.unit = tf.unit_distance if tf.unit_distance is not None else float(spacing.min())
+        self.ds = self.settings.step * float(spacing.min())
+        self.gmax = res.gradient_max if lay.nk else 1.0
+        n_rays = len(self.views) * self.width * self.height
+        self.workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_rays))
+        n_rep = CUDA_REPLICAS if dev.is_cuda else 1
+        rows = n_rep if dev.is_cuda else self.workers
+        p = self.params = mk.MarchParams()
+        lo, hi = volume.box
+        p.origin, p.inv_spacing = wp.vec3(*volume.origin), wp.vec3(*(1.0 / spacing))
+        p.box_lo, p.box_hi = wp.vec3(*lo), wp.vec3(*hi)
+        p.value_lo, p.value_scale = vol.value_range[0], vol.value_scale
+        p.gmag_scale = 1.0 / self.gmax
+        p.ds, p.inv_unit = self.ds, 1.0 / self.unit
+        p.ert, p.max_steps = self.settings.early_termination, MAX_STEPS
+        p.width, p.height = self.width, self.height
+        p.n_rep, p.brick = n_rep, BRICK
+        vp = np.zeros(len(self.views), dtype=mk.ViewParams.numpy_dtype())
+        for i, v in enumerate(self.views):
+            vp[i] = (v.eye, v.forward, v.right, v.up, v.half_width, v.half_height, int(v.orthographic))
+        self._views = wp.array(vp, dtype=mk.ViewParams, device=dev)
+        self._worker = []
+        for wk in range(self.workers):
+            pw = mk.MarchParams()
+            for name in mk.MarchParams.vars:
+                setattr(pw, name, getattr(p, name))
+            pw.ray_offset, pw.rep_base = n_rays * wk // self.workers, (0 if dev.is_cuda else wk)
+            self._worker.append((pw, n_rays * (wk + 1) // self.workers - pw.ray_offset))
+        n_max = max(8, 1 << (lay.n - 1).bit_length())
+        kmode = {"none": ak.K_NONE, "global": ak.K_GLOBAL, "per-gaussian": ak.K_PER_GAUSSIAN}[lay.modulation]
+        vmode = ak.VIS_TRANSMITTANCE if self.visibility == "transmittance" else ak.VIS_CONTRIBUTION
+        self.flags = ak.AdjointFlags(vol_dtype=res.array.dtype, modulation=kmode, visibility=vmode, n_max=n_max)
+        self.kernel = ak.adjoint_kernel(self.flags)
+        if self.workers > 1:
+            wp.load_module(self.kernel.module, device=dev)
+        self.n_cols = ak.COL_PARAMS + lay.size
+        self._acc = wp.zeros((rows, self.n_cols), dtype=wp.float64, device=dev)
+        self._sum = wp.zeros(self.n_cols, dtype=wp.float64, device=dev)
+        self._importance = wp.array(self.importance.astype(np.float32), dtype=float, device=dev)
+        self._gmag = res.gradient_magnitude if lay.nk else _dummy(dev, float, 3)
+        self._array = res.array
+        # bricks: value ranges in x, and where the importance is non-zero (fixed)
+        rng = res.brick_ranges
+        self._brick_lo = np.clip((rng[..., 0] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
+        self._brick_hi = np.clip((rng[..., 1] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
+        m = IMPORTANCE_SIZE - 1
+        cnt = np.concatenate([[0], np.cumsum(self.importance > 0)])
+        i_lo = np.clip(np.floor(self._brick_lo * m).astype(np.int64), 0, m)
+        i_hi = np.clip(np.ceil(self._brick_hi * m).astype(np.int64), 0, m)
+        self._w_bricks = cnt[i_hi + 1] - cnt[i_lo] > 0
+        self._mask_key = None
+        self._mask = None
+        # the normalisation: the energy terms of a transparent TF (one launch, no early termination can happen)
+        zero = self.theta0.copy()
+        zero[lay.group("a")] = 0.0
+        self._norm_d = self._norm_rays = 1.0
+        raw = self._launch(zero, want_grad=False)
+        self._norm_d = raw[ak.COL_NORM] if raw[ak.COL_NORM] > 0 else 1.0
+        self._norm_rays = raw[ak.COL_RAYS] if raw[ak.COL_RAYS] > 0 else 1.0
+        if not raw[ak.COL_NORM] > 0:
+            raise ValueError("importance: no ray meets any important value from these views")
+
+    def _setup_satisfaction(self):
+        lay = self.layout
+        nb = SATISFACTION_BINS
+        gb = SATISFACTION_GRADIENT_BINS if (lay.nk or self.tf0.uses_gradient) else 0
+        x = (np.arange(nb) + 0.5) / nb
+        if gb:
+            gmax = self.res.gradient_max
+            gc = (np.arange(gb) + 0.5) / gb
+            if self.satisfaction == "data":
+                _, h = data_histograms(self.classified, self.res.gradient_magnitude_host, nb, gb, gmax)
+            else:
+                h = np.ones((nb, gb))
+            xx, gg = np.meshgrid(x, gc, indexing="ij")
+        else:
+            if self.satisfaction == "data":
+                h, _ = data_histograms(self.classified, None, nb, None, 1.0)
+            else:
+                h = np.ones(nb)
+            xx, gg = x, None
+        keep = h > 0
+        self._sx = xx[keep]
+        self._sg = gg[keep] if gg is not None else None
+        self._sw = h[keep] / h.sum()
+        self._sa0 = self.tf0.opacity_at(self._sx, self._sg if self.tf0.uses_gradient else None)
+
+    # --- evaluation --------------------------------------------------------------------------------------------
+
+    def _brick_mask(self, theta: np.ndarray) -> wp.array:
+        n = self.layout.n
+        mu, sig = theta[n : 2 * n], theta[2 * n : 3 * n]
+        key = (mu.tobytes(), sig.tobytes())
+        if key != self._mask_key:
+            reach = sig * GAUSS_CUTOFF_SIGMAS * (1.0 + SUPPORT_PAD) + 1e-6
+            mask = self._w_bricks.copy()
+            for m_i, r_i in zip(mu, reach):
+                mask |= (self._brick_lo <= m_i + r_i) & (self._brick_hi >= m_i - r_i)
+            self._mask = wp.array(mask.astype(np.uint8), dtype=wp.uint8, device=self.device)
+            self._mask_key = key
+        return self._mask
+
+    def _launch(self, theta: np.ndarray, want_grad: bool) -> np.ndarray:
+        """Raw sums of the adjoint kernel at theta (float64, columns as `warpvh.kernels.adjoint`)."""
+        lay, dev = self.layout, self.device
+        n = lay.n
+        a, mu, sig = theta[:n], theta[n : 2 * n], theta[2 * n : 3 * n]
+        gauss = wp.array(np.stack([a, mu, 1.0 / sig], axis=1).astype(np.float32), dtype=wp.vec3, device=dev)
+        if lay.nk == n and lay.modulation == "per-gaussian":
+            kx, ky, order = _knots(theta, lay)
+            knots = [wp.array(kx.astype(np.float32), dtype=float, device=dev),
+                     wp.array(ky.astype(np.float32), dtype=float, device=dev),
+                     wp.array(order.astype(np.int32), dtype=int, device=dev)]  # fmt: skip
+        else:
+            knots = [_dummy(dev, float), _dummy(dev, float), _dummy(dev, int)]
+        q = ak.AdjointParams()
+        q.n_gauss, q.want_grad = n, int(want_grad)
+        k_global = float(theta[3 * n]) if lay.nk == 1 else 0.0
+        mask = self._brick_mask(theta)
+        self._acc.zero_()
+        inputs_tail = [self._array, self._gmag, mask, gauss, self._importance, *knots]
+
+        def run(wk: int):
+            pw, count = self._worker[wk]
+            pw.k_global = k_global
+            wp.launch(self.kernel, dim=count, inputs=[self._views, pw, q, *inputs_tail], outputs=[self._acc],
+                      device=dev)  # fmt: skip
+
+        _run_workers(run, self.workers)
+        self._sum.zero_()
+        wp.launch(sum_replicas_kernel, dim=self.n_cols, inputs=[self._acc, wp.float64(1.0)], outputs=[self._sum],
+                  device=dev)  # fmt: skip
+        return self._sum.numpy()  # sync point
+
+    def visibility_term(self, theta: np.ndarray, grad: bool = True) -> tuple[float, np.ndarray | None]:
+        """E_V and its gradient (full layout) at theta."""
+        raw = self._launch(theta, grad)
+        norm = self._norm_d if self.visibility == "transmittance" else self._norm_rays
+        g = raw[ak.COL_PARAMS :] / norm if grad else None
+        return float(raw[ak.COL_ENERGY] / norm), g
+
+    def satisfaction_term(self, theta: np.ndarray, grad: bool = True):
+        """E_S and its gradient (host, float64)."""
+        if grad:
+            A, J = model(theta, self.layout, self._sx, self._sg, jac=True)
+        else:
+            A, J = model(theta, self.layout, self._sx, self._sg), None
+        r = A - self._sa0
+        e = float((self._sw * r * r).sum())
+        return e, (2.0 * (self._sw * r) @ J if grad else None)
+
+    def context_term(self, theta: np.ndarray, grad: bool = True):
+        """E_C and its gradient."""
+        below = np.where(theta < self.box_lo, self.box_lo - theta, 0.0)
+        above = np.where(theta > self.box_hi, theta - self.box_hi, 0.0)
+        return float((below**2).sum() + (above**2).sum()), (2.0 * (above - below) if grad else None)
+
+    def __call__(self, theta: np.ndarray, grad: bool = True) -> tuple[float, np.ndarray | None, Parts]:
+        """E, dE/dtheta (full layout, frozen entries zeroed; None without ``grad``) and the parts."""
+        theta = np.asarray(theta, dtype=np.float64)
+        b1, b2, b3 = self.weights
+        es, gs = self.satisfaction_term(theta, grad) if b1 else (0.0, None)
+        ev, gv = self.visibility_term(theta, grad) if b2 else (0.0, None)
+        ec, gc = self.context_term(theta, grad)
+        total = b1 * es + b2 * ev + b3 * ec
+        self.evaluations += 1
+        g = None
+        if grad:
+            self.grad_evaluations += 1
+            g = np.zeros(self.layout.size)
+            for b, gi in ((b1, gs), (b2, gv), (b3, gc)):
+                if b and gi is not None:
+                    g += b * gi
+            g[~self.free] = 0.0
+        return total, g, Parts(total, es, ev, ec)
+
+    # --- results -------------------------------------------------------------------------------------------------
+
+    def to_tf(self, theta: np.ndarray, name: str | None = None) -> TransferFunction:
+        """The TF of theta (colour, unit distance and value range of the user's TF)."""
+        lay = self.layout
+        n = lay.n
+        th = np.clip(np.asarray(theta, np.float64), self.lower, self.upper)
+        mix = GaussianMixture(th[:n], th[n : 2 * n], th[2 * n : 3 * n])
+        k = None
+        if lay.nk == 1:
+            k = float(th[3 * n])
+        elif lay.nk:
+            kx, ky, _ = _knots(th, lay)
+            k = PiecewiseLinear(kx, ky, name="gradient_exponent", hi=K_MAX)
+        return replace(self.tf0, opacity=mix, gradient_exponent=k, name=name or f"{self.tf0.name}-optimized",
+                       _digest=[])  # fmt: skip
+
+    def describe(self) -> dict:
+        return {"weights": list(self.weights), "visibility": self.visibility, "satisfaction": self.satisfaction,
+                "modulation": self.modulation, "gaussians": self.layout.n, "parameters": self.layout.size,
+                "free": int(self.free.sum()), "views": len(self.views), "rays": [self.width, self.height],
+                "step": self.settings.step, "early_termination": self.settings.early_termination,
+                "device": str(self.device)}  # fmt: skip
+
+
+def _check_choice(value, choices, name):
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+
+
+def _run_workers(fn, workers: int):
+    """Run ``fn(w)`` for every worker (threads on the CPU: Warp's CPU launch releases the GIL)."""
+    if workers == 1:
+        fn(0)
+        return
+    errors: list[BaseException] = []
+
+    def body(w):
+        try:
+            fn(w)
+        except BaseException as e:  # re-raised in the caller's thread
+            errors.append(e)
+
+    threads = [threading.Thread(target=body, args=(w,)) for w in range(workers)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+
+
+def _dummy(dev, dtype, ndim: int = 1):
+    from warpvh._resources import dummy
+
+    return dummy(dev, dtype, ndim)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# float64 reference
+
+
+def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
+    """An independent float64 NumPy evaluation of the energy of ``energy`` at theta (no early termination).
+
+    Samples, trilinear values, gradient magnitudes and the importance table follow the kernels' conventions;
+    nothing is shared with them. Slow: for tiny scenes in tests.
+    """
+    from warpvh.reference import _box, _trilinear, gradient
+
+    theta = np.asarray(theta, dtype=np.float64)
+    lay = energy.layout
+    volume = energy.volume
+    vol = energy.classified
+    data = volume.data.astype(np.float64)
+    gmag = np.linalg.norm(gradient(volume), axis=-1) if lay.nk else None
+    spacing = np.asarray(volume.spacing, np.float64)
+    origin = np.asarray(volume.origin, np.float64)
+    lo_b, hi_b = volume.box
+    table_x = np.linspace(0.0, 1.0, IMPORTANCE_SIZE)
+    e_raw = 0.0
+    for view in energy.views:
+        o, d = view.rays(energy.width, energy.height)
+        t0, t1 = _box(o, d, lo_b, hi_b)
+        length = t1 - t0
+        hit = length > 0
+        n = np.where(hit, np.ceil(np.where(hit, length, 0) / energy.ds), 0).astype(np.int64)
+        T = np.ones(o.shape[0])
+        for k in range(int(n.max()) if n.size else 0):
+            r = np.nonzero(k < n)[0]
+            ta = t0[r] + k * energy.ds
+            seg = np.minimum(energy.ds, t1[r] - ta)
+            f = (o[r] + (ta + 0.5 * seg)[:, None] * d[r] - origin) / spacing
+            x = np.clip((_trilinear(data, f) - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
+            gn = np.clip(_trilinear(gmag, f) / energy.gmax, 0.0, 1.0) if lay.nk else None
+            a = np.clip(model(theta, lay, x, gn), 0.0, _F32_ALPHA_MAX)
+            w = np.interp(x, table_x, energy.importance)
+            rr = seg / energy.unit
+            lt = rr * np.log1p(-a)
+            if energy.visibility == "transmittance":
+                e_raw -= float((w * rr * T[r]).sum())
+            else:
+                e_raw -= float((w * T[r] * -np.expm1(lt)).sum())
+            T[r] = T[r] * np.exp(lt)
+    norm = energy._norm_d if energy.visibility == "transmittance" else energy._norm_rays
+    ev = e_raw / norm
+    es, _ = energy.satisfaction_term(theta, grad=False)
+    ec, _ = energy.context_term(theta, grad=False)
+    b1, b2, b3 = energy.weights
+    return Parts(b1 * es + b2 * ev + b3 * ec, es, ev, ec)

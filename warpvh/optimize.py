@@ -1,0 +1,458 @@
+"""Visibility-driven transfer functions (paper section 4): minimise the energy of `warpvh.energy` with exact
+gradients.
+
+Optimisers (all respect the parameter bounds by projection, all log energy per iteration and per second):
+
+- ``"sd"``: projected steepest descent (paper eq. 14 with ``Lambda = -grad E``);
+- ``"cg"``: projected nonlinear conjugate gradient, Polak-Ribiere+ (``beta = max(0, ...)``), restarted to steepest
+  descent when the direction is not a descent direction, when successive gradients are far from orthogonal
+  (Powell's test) or when progress stalls (paper section 4.3's resetting mechanism);
+- ``"lbfgs"``: scipy's L-BFGS-B with our gradient (needs scipy).
+
+SD and CG use a backtracking Armijo line search along the projected path with a quadratic-interpolation step.
+All of them work in scaled coordinates (amplitudes and exponents as they are, centres and widths in units of each
+Gaussian's initial width) so that one step moves every parameter by a comparable amount: this is what keeps
+delta-like Gaussians (sigma -> 1e-6) and weights that differ by 1e6 well conditioned.
+
+`refine` is the single-direction refinement of section 4.4: the minimum of ``E(theta0 + t * dtheta)``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from warpvh.camera import Camera, View
+from warpvh.energy import Parts, VisibilityEnergy
+from warpvh.engine import MarchSettings, _check_inputs, _check_size
+from warpvh.tf import TransferFunction
+from warpvh.volume import Volume
+
+log = logging.getLogger("warpvh")
+
+METHODS = ("cg", "sd", "lbfgs")
+#: Armijo sufficient-decrease constant.
+ARMIJO_C1 = 1e-4
+#: Largest first step, in scaled units (inf-norm): no parameter moves more than this before the energy's scale
+#: along the search directions is known.
+MAX_STEP = 0.25
+#: Largest later step, in scaled units (inf-norm).
+MAX_JUMP = 4.0
+#: Backtracking halvings before a line search gives up.
+MAX_BACKTRACKS = 30
+#: Powell's restart test: restart CG when |g_k . g_{k-1}| >= this * |g_k|^2 (the gradient barely turned: the
+#: conjugate direction made little progress). Powell's 0.2 restarted nearly every iteration on our problems.
+POWELL_RESTART = 1.0
+#: Iterations whose relative decrease stays below tol this many times in a row stop the optimiser.
+STALL_ITERATIONS = 2
+#: Smallest scale of a centre or width (scaled units never get finer than this).
+MIN_SCALE = 1e-6
+
+
+@dataclass
+class Iteration:
+    """One logged iteration (iteration 0 is the starting point)."""
+
+    iteration: int
+    energy: float
+    satisfaction: float
+    visibility: float
+    context: float
+    gradient_norm: float  # inf-norm of the projected gradient, scaled units
+    step: float  # inf-norm of the parameter change, scaled units
+    seconds: float  # since the start
+    evaluations: int  # energy evaluations so far
+    restart: bool = False
+
+
+@dataclass
+class OptimizationResult:
+    """What `optimize` / `minimize` / `refine` return."""
+
+    tf: TransferFunction
+    theta: np.ndarray
+    theta0: np.ndarray
+    method: str
+    reason: str
+    converged: bool
+    iterations: list[Iteration]
+    seconds: float
+    evaluations: int
+    gradient_evaluations: int
+    problem: dict = field(default_factory=dict)
+    parameter_names: list[str] = field(default_factory=list)
+
+    @property
+    def energy(self) -> float:
+        return self.iterations[-1].energy
+
+    @property
+    def energies(self) -> np.ndarray:
+        return np.array([it.energy for it in self.iterations])
+
+    def to_dict(self) -> dict:
+        return {"method": self.method, "reason": self.reason, "converged": self.converged, "seconds": self.seconds,
+                "evaluations": self.evaluations, "gradient_evaluations": self.gradient_evaluations,
+                "energy_initial": self.iterations[0].energy, "energy_final": self.energy,
+                "problem": self.problem, "parameters": self.parameter_names,
+                "theta0": self.theta0.tolist(), "theta": self.theta.tolist(),
+                "iterations": [asdict(it) for it in self.iterations], "tf": self.tf.to_dict()}  # fmt: skip
+
+    def log_csv(self) -> str:
+        """The convergence log as CSV (one row per iteration)."""
+        buf = io.StringIO()
+        names = list(Iteration.__dataclass_fields__)
+        wr = csv.writer(buf, lineterminator="\n")
+        wr.writerow(names)
+        for it in self.iterations:
+            wr.writerow([getattr(it, k) for k in names])
+        return buf.getvalue()
+
+    def log_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2) + "\n"
+
+
+class _Scaled:
+    """The energy over the free parameters in scaled coordinates u = theta[free] / scale (what the optimisers see)."""
+
+    def __init__(self, energy: VisibilityEnergy, theta0: np.ndarray):
+        self.e = energy
+        lay = energy.layout
+        self.theta0 = np.asarray(theta0, np.float64).copy()
+        scale = np.ones(lay.size)
+        sig0 = np.maximum(self.theta0[lay.group("sigma")], MIN_SCALE)
+        scale[lay.group("mu")] = sig0
+        scale[lay.group("sigma")] = sig0
+        self.free = energy.free
+        self.scale = scale[self.free]
+        self.lo = energy.lower[self.free] / self.scale
+        self.hi = energy.upper[self.free] / self.scale
+        self.u0 = self.project(self.theta0[self.free] / self.scale)
+        self.t_start = time.perf_counter()
+
+    def theta(self, u: np.ndarray) -> np.ndarray:
+        th = self.theta0.copy()
+        th[self.free] = u * self.scale
+        return th
+
+    def project(self, u: np.ndarray) -> np.ndarray:
+        return np.clip(u, self.lo, self.hi)
+
+    def __call__(self, u: np.ndarray, grad: bool = True):
+        e, g, parts = self.e(self.theta(u), grad=grad)
+        return e, (g[self.free] * self.scale if grad else None), parts
+
+    def projected_gradient(self, u: np.ndarray, g: np.ndarray) -> np.ndarray:
+        pg = g.copy()
+        pg[(u <= self.lo) & (g > 0)] = 0.0
+        pg[(u >= self.hi) & (g < 0)] = 0.0
+        return pg
+
+
+def _line_search(f: _Scaled, u, e0, g0, d, t0):
+    """Backtracking Armijo search along the projected path P(u + t d); returns (t, u, e, g, parts) or None."""
+    t = t0
+    for _ in range(MAX_BACKTRACKS):
+        un = f.project(u + t * d)
+        du = un - u
+        slope = float(g0 @ du)
+        if not slope < 0:  # the projection killed the descent
+            t *= 0.5
+            continue
+        e, g, parts = f(un)
+        if np.isfinite(e) and e <= e0 + ARMIJO_C1 * slope:
+            return t, un, e, g, parts
+        # quadratic interpolation of e(s) = e0 + slope s + c s^2 on s in [0, 1] (the projected segment)
+        curv = e - e0 - slope if np.isfinite(e) else np.inf
+        s = -slope / (2.0 * curv) if curv > 0 and np.isfinite(curv) else 0.5
+        t *= float(np.clip(s, 0.1, 0.5))
+    return None
+
+
+def minimize(
+    energy: VisibilityEnergy,
+    *,
+    method: str = "cg",
+    max_iter: int = 50,
+    tol: float = 1e-5,
+    theta0: np.ndarray | None = None,
+    callback: Callable[[Iteration], None] | None = None,
+) -> OptimizationResult:
+    """Minimise ``energy`` from ``theta0`` (default: the user's TF).
+
+    Args:
+        energy: the problem (`VisibilityEnergy`).
+        method: "cg" (default), "sd" or "lbfgs".
+        max_iter: iterations at most.
+        tol: stop when the relative decrease of the energy stays below ``tol`` for `STALL_ITERATIONS`
+            iterations in a row (or the projected gradient vanishes).
+        theta0: starting parameters (full layout).
+        callback: called with every logged `Iteration`.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if not (isinstance(max_iter, int | np.integer) and max_iter >= 0):
+        raise ValueError(f"max_iter must be an integer >= 0, got {max_iter!r}")
+    if not (np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"tol must be a number >= 0, got {tol!r}")
+    th0 = energy.theta0 if theta0 is None else np.asarray(theta0, np.float64)
+    f = _Scaled(energy, th0)
+    ev0, gev0 = energy.evaluations, energy.grad_evaluations
+    if method == "lbfgs":
+        u, reason, converged, its = _lbfgs(f, max_iter, tol, callback)
+    else:
+        u, reason, converged, its = _descent(f, method, max_iter, tol, callback)
+    theta = f.theta(u)
+    return OptimizationResult(tf=energy.to_tf(theta), theta=theta, theta0=f.theta0, method=method, reason=reason,
+                              converged=converged, iterations=its, seconds=time.perf_counter() - f.t_start,
+                              evaluations=energy.evaluations - ev0,
+                              gradient_evaluations=energy.grad_evaluations - gev0, problem=energy.describe(),
+                              parameter_names=energy.layout.names())  # fmt: skip
+
+
+def _record(f: _Scaled, its: list, k: int, parts: Parts, pg, step: float, restart: bool, callback) -> Iteration:
+    it = Iteration(k, parts.total, parts.satisfaction, parts.visibility, parts.context,
+                   float(np.abs(pg).max()) if pg.size else 0.0, step, time.perf_counter() - f.t_start,
+                   f.e.evaluations, restart)  # fmt: skip
+    its.append(it)
+    if callback is not None:
+        callback(it)
+    return it
+
+
+def _descent(f: _Scaled, method: str, max_iter: int, tol: float, callback):
+    u = f.u0
+    e, g, parts = f(u)
+    its: list[Iteration] = []
+    pg = f.projected_gradient(u, g)
+    _record(f, its, 0, parts, pg, 0.0, False, callback)
+    if not np.isfinite(e):
+        return u, "stopped: the starting energy is not finite", False, its
+    d = -pg
+    t_prev = None
+    stalls = 0
+    pg_old = None
+    restart = True
+    slope_prev = 0.0
+    for k in range(1, max_iter + 1):
+        if not np.abs(pg).max() > 0:
+            return u, "converged: the projected gradient is zero", True, its
+        d = np.where(pg == 0, 0.0, d)  # keep active bounds
+        if not float(pg @ d) < 0:
+            d, restart = -pg, True
+        dmax = float(np.abs(d).max())
+        slope = float(pg @ d)
+        t0 = MAX_STEP / dmax
+        if t_prev is not None:  # expect the same first-order decrease as last time (Nocedal & Wright eq. 3.60)
+            t0 = min(MAX_JUMP / dmax, max(t0, 2.0 * t_prev * slope_prev / slope))
+        slope_prev = slope
+        ls = _line_search(f, u, e, g, d, t0)
+        if ls is None and not restart:  # a CG direction that does not work: fall back to steepest descent
+            d, restart = -pg, True
+            ls = _line_search(f, u, e, g, d, MAX_STEP / float(np.abs(d).max()))
+        if ls is None:
+            return u, "stopped: the line search found no decrease (flat to float precision)", False, its
+        t_prev, un, en, gn, parts = ls
+        step = float(np.abs(un - u).max())
+        decrease = e - en
+        u, e, g = un, en, gn
+        pg_old, pg = pg, f.projected_gradient(u, g)
+        _record(f, its, k, parts, pg, step, restart, callback)
+        stalls = stalls + 1 if decrease <= tol * max(abs(e), 1e-300) else 0
+        if stalls >= STALL_ITERATIONS:
+            return u, f"converged: relative decrease below tol={tol:g} for {STALL_ITERATIONS} iterations", True, its
+        restart = False
+        if method == "sd":
+            d = -pg
+            continue
+        denom = float(pg_old @ pg_old)
+        beta = max(0.0, float(pg @ (pg - pg_old)) / denom) if denom > 0 else 0.0
+        if (abs(float(pg @ pg_old)) >= POWELL_RESTART * float(pg @ pg) or beta == 0.0
+                or k % max(pg.size, 1) == 0):  # fmt: skip
+            d, restart = -pg, True
+        else:
+            d = -pg + beta * d
+    return u, f"stopped: max_iter={max_iter} reached", False, its
+
+
+def _lbfgs(f: _Scaled, max_iter: int, tol: float, callback):
+    try:
+        from scipy.optimize import minimize as sp_minimize
+    except ImportError:
+        raise ImportError("method 'lbfgs' needs scipy (pip install scipy)") from None
+    its: list[Iteration] = []
+    last: dict = {}
+
+    def fun(u):
+        e, g, parts = f(u)
+        last.update(u=u.copy(), g=g, parts=parts)
+        return e, g
+
+    _e0, g0, parts0 = f(f.u0)
+    _record(f, its, 0, parts0, f.projected_gradient(f.u0, g0), 0.0, False, callback)
+    prev = [f.u0]
+
+    def cb(uk):
+        parts = last["parts"] if np.array_equal(last.get("u"), uk) else f(uk)[2]
+        g = last["g"] if np.array_equal(last.get("u"), uk) else f(uk)[1]
+        _record(f, its, len(its), parts, f.projected_gradient(uk, g), float(np.abs(uk - prev[0]).max()), False,
+                callback)  # fmt: skip
+        prev[0] = uk.copy()
+
+    res = sp_minimize(fun, f.u0, jac=True, method="L-BFGS-B", bounds=list(zip(f.lo, f.hi)), callback=cb,
+                      options={"maxiter": max_iter, "ftol": tol, "gtol": 0.0})  # fmt: skip
+    u = f.project(res.x)
+    ok = bool(res.success)
+    return u, ("converged: " if ok else "stopped: ") + f"L-BFGS-B: {res.message}", ok, its
+
+
+def refine(
+    energy: VisibilityEnergy,
+    direction: str | np.ndarray,
+    *,
+    theta0: np.ndarray | None = None,
+    steps: int = 16,
+    t_max: float | None = None,
+    bisections: int = 12,
+) -> OptimizationResult:
+    """Single-direction refinement (section 4.4): the first local minimum of ``E(theta0 + t * dtheta)``, t >= 0.
+
+    Args:
+        energy: the problem.
+        direction: a parameter spec ("a2", "sigma", ...: downhill along those parameters) or a full-layout vector.
+        theta0: the start (default: the user's TF).
+        steps: scan points over [0, t_max] (the paper's t in [1..n]).
+        t_max: the scan range in parameter units (default: up to the bounds, at most 1 per parameter unit).
+        bisections: refinements of the bracketed minimum on the exact directional derivative.
+    """
+    lay = energy.layout
+    th0 = (energy.theta0 if theta0 is None else np.asarray(theta0, np.float64)).copy()
+    t_start = time.perf_counter()
+    ev0, gev0 = energy.evaluations, energy.grad_evaluations
+    e0, g0, p0 = energy(th0)
+    if isinstance(direction, str):
+        d = np.zeros(lay.size)
+        idx = lay.select(direction)
+        d[idx] = -np.sign(g0[idx])
+    else:
+        d = np.asarray(direction, np.float64).copy()
+        if d.shape != (lay.size,) or not np.isfinite(d).all():
+            raise ValueError(f"direction must be a finite vector of {lay.size} parameters")
+    d[~energy.free] = 0.0
+    its = [Iteration(0, e0, p0.satisfaction, p0.visibility, p0.context, float(np.abs(g0).max()), 0.0,
+                     time.perf_counter() - t_start, 1)]  # fmt: skip
+    if not np.abs(d).max() > 0:
+        return _refined(energy, th0, th0, its, "stopped: the direction is zero", False, t_start, ev0, gev0)
+    # largest t keeping theta0 + t d inside the bounds
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(d > 0, (energy.upper - th0) / d, np.where(d < 0, (energy.lower - th0) / d, np.inf))
+    t_hi = float(room.min())
+    if t_max is not None:
+        t_hi = min(t_hi, float(t_max))
+    elif not np.isfinite(t_hi):
+        t_hi = 1.0 / float(np.abs(d).max())
+    if not t_hi > 0:
+        return _refined(energy, th0, th0, its, "stopped: at a bound along the direction", False, t_start, ev0, gev0)
+    ts = np.linspace(0.0, t_hi, steps + 1)
+    es = [e0]
+    slopes = [float(g0 @ d)]
+    best = 0
+    for i, t in enumerate(ts[1:], start=1):
+        e, g, p = energy(th0 + t * d)
+        es.append(e)
+        slopes.append(float(g @ d))
+        step = float(t * np.abs(d).max())
+        its.append(Iteration(i, e, p.satisfaction, p.visibility, p.context, float(np.abs(g).max()), step,
+                             time.perf_counter() - t_start, energy.evaluations - ev0))  # fmt: skip
+        if e < es[best]:
+            best = i
+        elif e > es[best]:
+            break  # past the first local minimum
+    # bracket [ts[best-1], ts[best+1]]: bisect on the sign of the exact directional derivative
+    lo, hi = ts[max(best - 1, 0)], ts[min(best + 1, len(es) - 1)]
+    t_best, e_best = ts[best], es[best]
+    for _ in range(bisections if hi > lo else 0):
+        mid = 0.5 * (lo + hi)
+        e, g, p = energy(th0 + mid * d)
+        if e < e_best:
+            t_best, e_best = mid, e
+        if float(g @ d) > 0:
+            hi = mid
+        else:
+            lo = mid
+    th = np.clip(th0 + t_best * d, energy.lower, energy.upper)
+    e, g, p = energy(th)
+    step = float(t_best * np.abs(d).max())
+    its.append(Iteration(len(its), e, p.satisfaction, p.visibility, p.context, float(np.abs(g).max()), step,
+                         time.perf_counter() - t_start, energy.evaluations - ev0))  # fmt: skip
+    reason = (
+        "converged: minimum along the direction"
+        if 0 < t_best < t_hi
+        else ("stopped: no decrease along the direction" if t_best == 0 else "stopped: minimum at the end of the range")
+    )
+    return _refined(energy, th0, th, its, reason, 0 < t_best < t_hi, t_start, ev0, gev0)
+
+
+def _refined(energy, th0, th, its, reason, ok, t_start, ev0, gev0) -> OptimizationResult:
+    return OptimizationResult(tf=energy.to_tf(th), theta=th, theta0=th0, method="refine", reason=reason, converged=ok,
+                              iterations=its, seconds=time.perf_counter() - t_start,
+                              evaluations=energy.evaluations - ev0, gradient_evaluations=energy.grad_evaluations - gev0,
+                              problem=energy.describe(), parameter_names=energy.layout.names())  # fmt: skip
+
+
+def optimize(
+    volume: Volume,
+    tf: TransferFunction,
+    camera: Camera | View | Sequence[Camera | View] | None = None,
+    *,
+    rays: int | tuple[int, int] = 128,
+    weights: Sequence[float] = (1.0, 1.0, 1.0),
+    method: str = "cg",
+    max_iter: int = 50,
+    tol: float = 1e-5,
+    importance=None,
+    visibility: str = "transmittance",
+    satisfaction: str = "data",
+    modulation: str = "none",
+    boxes: dict | None = None,
+    freeze: Sequence[str] = (),
+    gaussians: int | None = None,
+    settings: MarchSettings | None = None,
+    device=None,
+    callback: Callable[[Iteration], None] | None = None,
+    **setting_overrides,
+) -> OptimizationResult:
+    """Optimise the opacity of ``tf`` for the visibility of important values seen by ``camera`` (section 4).
+
+    Args:
+        volume: the volume.
+        tf: the user's TF (``A0``): a Gaussian mixture, or any TF with ``gaussians=N`` to fit one as the start.
+        camera: a `Camera`/`View` or a list of them (a viewpoint set: the energy sums over all); default Camera().
+        rays: rays per view, an int (square) or (width, height).
+        weights: (b1, b2, b3) of satisfaction, visibility and context (eq. 12).
+        method: "cg", "sd" or "lbfgs".
+        max_iter, tol: see `minimize`.
+        importance, visibility, satisfaction, modulation, boxes, freeze, gaussians: see `VisibilityEnergy`.
+        settings: `MarchSettings`; keyword overrides (``step=...``) build one.
+        device: "cpu", "cuda:N" or None.
+        callback: called with every `Iteration`.
+
+    Returns:
+        An `OptimizationResult` (``.tf`` is the optimised TF).
+    """
+    settings = settings or MarchSettings(**setting_overrides)
+    cams = [Camera()] if camera is None else list(camera) if isinstance(camera, list | tuple) else [camera]
+    _check_inputs(volume, tf, cams)
+    width, height = _check_size(rays, "rays")
+    views = [c if isinstance(c, View) else c.place(volume, width, height) for c in cams]
+    energy = VisibilityEnergy(volume, tf, views, width, height, weights=weights, importance=importance,
+                              visibility=visibility, satisfaction=satisfaction, modulation=modulation, boxes=boxes,
+                              freeze=freeze, gaussians=gaussians, settings=settings, device=device)  # fmt: skip
+    return minimize(energy, method=method, max_iter=max_iter, tol=tol, callback=callback)
