@@ -3,12 +3,12 @@
 Deliberately plain (what one would write first with PyTorch): per chunk of rays, every sample point of every
 ray is materialised, the value and gradient magnitude are fetched with one trilinear ``grid_sample``, the
 Gaussian TF is evaluated, opacity is corrected exactly for the segment length, transmittance comes from
-``torch.cumprod`` and visibility is ``scatter_add_``-ed into the 1D and 2D bins. It follows warpvh's
-conventions (see the ``warpvh`` docstring): segments of length ``ds`` over the chord through the box of
-voxel centres (the last one shorter), midpoint samples, ``1 - (1 - a)^(seg / unit)``, ``bin(x) = min(floor(x
-n), n - 1)``, gradients by central differences in world units (one-sided at the border). No early ray
-termination and no empty-space skipping. Only torch and numpy are imported (no warp), so it runs anywhere
-torch does.
+``torch.cumprod`` and visibility is ``scatter_add_``-ed into the 1D and 2D bins (float64: float32 bins stop
+absorbing single samples once they hold a few 1e4). It follows warpvh's conventions (see the ``warpvh``
+docstring): segments of length ``ds`` over the chord through the box of voxel centres (the last one shorter),
+midpoint samples, ``1 - (1 - a)^(seg / unit)``, ``bin(x) = min(floor(x n), n - 1)``, gradients by central
+differences in world units (one-sided at the border). No early ray termination and no empty-space skipping.
+Only torch and numpy are imported (no warp), so it runs anywhere torch does.
 """
 
 from __future__ import annotations
@@ -94,8 +94,10 @@ class TorchVH:
         """
         dev = self.device
         o_all, d_all = (self._tensor(v) for v in (origins, directions))
-        vh = torch.zeros(bins, dtype=torch.float32, device=dev)
-        vh2d = torch.zeros(bins * gradient_bins, dtype=torch.float32, device=dev)
+        # float64 bins: a float32 bin stops absorbing the ~1e-3 contributions of single samples once it holds
+        # a few 1e4 (its ulp exceeds them), which on 256^3 / 512^2 rays lost ~25% of the visibility
+        vh = torch.zeros(bins, dtype=torch.float64, device=dev)
+        vh2d = torch.zeros(bins * gradient_bins, dtype=torch.float64, device=dev)
         ds = float(step_world)
         for start in range(0, o_all.shape[0], chunk):
             o, d = o_all[start : start + chunk], d_all[start : start + chunk]
@@ -121,9 +123,9 @@ class TorchVH:
             alpha = -torch.expm1(lt)
             trans = torch.cumprod(torch.exp(lt), dim=1)
             t_before = torch.cat([torch.ones_like(trans[:, :1]), trans[:, :-1]], dim=1)
-            vis = (t_before * alpha).reshape(-1)
+            vis = (t_before * alpha).reshape(-1).double()
             xb = (x * bins).long().clamp(0, bins - 1)
             gb = ((gm / self.gradient_max).clamp(0.0, 1.0) * gradient_bins).long().clamp(0, gradient_bins - 1)
             vh.scatter_add_(0, xb.reshape(-1), vis)
             vh2d.scatter_add_(0, (xb * gradient_bins + gb).reshape(-1), vis)
-        return vh.double().cpu().numpy(), vh2d.double().cpu().numpy().reshape(bins, gradient_bins)
+        return vh.cpu().numpy(), vh2d.cpu().numpy().reshape(bins, gradient_bins)
