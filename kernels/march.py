@@ -49,6 +49,7 @@ class MarchFlags:
     skip: bool = False
     rays: int = RAYS_CAMERA  # camera rays, or radial rays towards a centre (spherical) or an axis (cylindrical)
     deterministic: bool = False  # fixed-point int64 bins: bit-identical run to run on any device
+    hist_f64: bool = False  # float64 bins (CPU: one row per core, so bins grow large; float32 would drop adds)
 
     @property
     def needs_gmag(self) -> bool:
@@ -223,7 +224,7 @@ def march_kernel(flags: MarchFlags):
     NEED_GMAG_VALUE = MOD != MOD_NONE or TF2D or (H2 and MODE != HIST_FRACTIONAL)
     HIST = H1 or H2
     RAYS = flags.rays
-    HIST_T = wp.int64 if flags.deterministic else float
+    HIST_T = wp.int64 if flags.deterministic else wp.float64 if flags.hist_f64 else float
     TEX_PAIR = flags.texture_pair
 
     def march(

@@ -61,6 +61,11 @@ def accumulate(hist: wp.array2d(dtype=float), rep: int, b: int, v: float):
 
 
 @wp.func
+def accumulate(hist: wp.array2d(dtype=wp.float64), rep: int, b: int, v: float):  # noqa: F811 (overload)
+    wp.atomic_add(hist, rep, b, wp.float64(v))
+
+
+@wp.func
 def accumulate(hist: wp.array2d(dtype=wp.int64), rep: int, b: int, v: float):  # noqa: F811 (overload)
     wp.atomic_add(hist, rep, b, wp.int64(wp.float64(v) * FIXED_SCALE + wp.float64(0.5)))
 

@@ -28,7 +28,8 @@ TF_EVAL = ("analytic", "table")
 EARLY_TERMINATION = 1e-4
 #: Upper bound on samples per ray (steps are stretched beyond it, and the result says so).
 MAX_STEPS = 1 << 20
-#: Histogram replicas on CUDA (a ray adds to replica ray % n), chosen so that hot bins do not serialise.
+#: Histogram replicas on CUDA (a ray adds to replica ray % n), chosen so that hot bins do not serialise and
+#: no float32 bin grows so large that one sample's visibility rounds away (CPU bins are float64).
 CUDA_REPLICAS_1D = 1024
 CUDA_REPLICAS_2D = 32
 #: Threads per block of the march on CUDA.
@@ -210,6 +211,7 @@ class Marcher:
             skip=settings.skip_empty,
             rays=RAYS[rays],
             deterministic=settings.deterministic,
+            hist_f64=not dev.is_cuda,
         )
         self.kernel = mk.march_kernel(flags)
 
@@ -247,7 +249,7 @@ class Marcher:
         views_wp = wp.array(vp, dtype=mk.ViewParams, device=dev)
 
         f32, vec3 = wp.float32, wp.vec3
-        acc = wp.int64 if flags.deterministic else f32
+        acc = wp.int64 if flags.deterministic else wp.float64 if flags.hist_f64 else f32
         rows, rows2 = (n_rep, n_rep2) if dev.is_cuda else (self.workers, self.workers)
         self.out_hist = wp.zeros((rows, p.nbins), dtype=acc, device=dev) if flags.hist_1d else None
         self.out_hist2d = wp.zeros((rows2, p.nbins * p.gbins), dtype=acc, device=dev) if flags.hist_2d else None
