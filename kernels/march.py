@@ -49,6 +49,7 @@ class MarchFlags:
     skip: bool = False
     rays: int = RAYS_CAMERA  # camera rays, or radial rays towards a centre (spherical) or an axis (cylindrical)
     deterministic: bool = False  # fixed-point int64 bins: bit-identical run to run on any device
+    fast_math: bool = False  # CUDA fast-math (approximate exp/log/div); its error is in benchmarks/RESULTS.md
     hist_f64: bool = False  # float64 bins (CPU: one row per core, so bins grow large; float32 would drop adds)
 
     @property
@@ -450,4 +451,5 @@ def march_kernel(flags: MarchFlags):
             out_rgba[ray] = wp.vec4(rgb[0], rgb[1], rgb[2], 1.0 - T)
             out_depth[ray] = depth
 
-    return wp.kernel(enable_backward=False, module="unique")(march)
+    options = {"fast_math": True} if flags.fast_math else None
+    return wp.kernel(enable_backward=False, module="unique", module_options=options)(march)

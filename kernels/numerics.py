@@ -40,15 +40,15 @@ FIXED_SCALE = wp.constant(wp.float64(4294967296.0))
 def segment_opacity(lt: float) -> wp.vec2:
     """(alpha, transparency) = (-expm1(lt), exp(lt)) of a segment's log-transparency lt <= 0, one exp at most."""
     if lt > -EXPM1_SERIES:
-        x = lt
-        s = 1.0 + x / 9.0
-        s = 1.0 + x / 8.0 * s
-        s = 1.0 + x / 7.0 * s
-        s = 1.0 + x / 6.0 * s
-        s = 1.0 + x / 5.0 * s
-        s = 1.0 + x / 4.0 * s
-        s = 1.0 + x / 3.0 * s
-        s = 1.0 + x / 2.0 * s
+        x = lt  # Horner form of x (1 + x/2 (1 + x/3 (... (1 + x/9)))), by reciprocals (no divisions)
+        s = 1.0 + x * 0.11111111
+        s = 1.0 + x * 0.125 * s
+        s = 1.0 + x * 0.14285715 * s
+        s = 1.0 + x * 0.16666667 * s
+        s = 1.0 + x * 0.2 * s
+        s = 1.0 + x * 0.25 * s
+        s = 1.0 + x * 0.33333334 * s
+        s = 1.0 + x * 0.5 * s
         em1 = x * s
         return wp.vec2(-em1, 1.0 + em1)
     tr = wp.exp(lt)

@@ -49,6 +49,7 @@ class MarchSettings:
             filtering on CUDA with 8-bit fractional weights) or "auto" (array: see benchmarks/RESULTS.md).
         tf_eval: "analytic" evaluates the TF exactly per sample; "table" looks it up in ``table_size`` entries.
         skip_empty: skip bricks the TF maps to zero opacity (exact: the same samples are taken).
+        fast_math: compile with CUDA fast math (approximate transcendentals and division); no effect on CPU.
         deterministic: bit-identical histograms run to run on every device: bins accumulate in int64 fixed
             point (2^-32 resolution), whose sums do not depend on the order of the atomic adds.
     """
@@ -60,6 +61,7 @@ class MarchSettings:
     table_size: int = TABLE_SIZE
     skip_empty: bool = True
     deterministic: bool = False
+    fast_math: bool = False
 
     def __post_init__(self):
         if not (isinstance(self.step, int | float) and np.isfinite(self.step) and self.step > 0):
@@ -212,6 +214,7 @@ class Marcher:
             rays=RAYS[rays],
             deterministic=settings.deterministic,
             hist_f64=not dev.is_cuda,
+            fast_math=settings.fast_math and dev.is_cuda,
         )
         self.kernel = mk.march_kernel(flags)
 
