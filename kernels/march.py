@@ -17,7 +17,7 @@ from typing import Any
 import warp as wp
 
 from .numerics import GAUSS_CUTOFF, accumulate, log_transparency, segment_opacity, value_bin
-from .sampling import nearest, texture_value, trilinear, trilinear_vec3
+from .sampling import nearest, texture_value, trilinear, trilinear_vector
 
 OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE = 0, 1, 2
 MOD_NONE, MOD_GLOBAL, MOD_TABLE = 0, 1, 2
@@ -57,13 +57,10 @@ class MarchFlags:
         return self.hist_2d or self.modulation != MOD_NONE or self.tf_2d
 
     @property
-    def texture_pair(self) -> bool:
-        """Value and gradient magnitude come from one two-channel float texture."""
-        return (
-            self.texture
-            and self.hist_mode != HIST_NEAREST
-            and (self.hist_2d or self.modulation != MOD_NONE or self.tf_2d)
-        )
+    def pair(self) -> bool:
+        """Value and gradient magnitude come from one (value, |gradient|) float32 vec2 array or 2-channel
+        texture: one fetch per corner instead of two (the 2D histogram's main cost)."""
+        return self.hist_mode != HIST_NEAREST and self.needs_gmag
 
     @property
     def needs_grad(self) -> bool:
@@ -211,7 +208,8 @@ def flush(hist: Any, rep: int, b: int, v: float):
 @cache
 def march_kernel(flags: MarchFlags):
     """The march kernel specialised for ``flags``. One thread marches one ray."""
-    VOL_T = wp.Texture3D if flags.texture else wp.array3d(dtype=flags.vol_dtype)
+    PAIR = flags.pair
+    VOL_T = wp.Texture3D if flags.texture else wp.array3d(dtype=wp.vec2 if PAIR else flags.vol_dtype)
     TEX = flags.texture
     OPACITY = flags.opacity
     MOD = flags.modulation
@@ -226,7 +224,6 @@ def march_kernel(flags: MarchFlags):
     HIST = H1 or H2
     RAYS = flags.rays
     HIST_T = wp.int64 if flags.deterministic else wp.float64 if flags.hist_f64 else float
-    TEX_PAIR = flags.texture_pair
 
     def march(
         views: wp.array(dtype=ViewParams),
@@ -334,8 +331,12 @@ def march_kernel(flags: MarchFlags):
                     continue
             # classification value (and gradient magnitude)
             g = float(0.0)
-            if wp.static(TEX_PAIR):  # one fetch of the (value, gradient magnitude) texture
+            if wp.static(PAIR and TEX):  # one fetch of the (value, gradient magnitude) texture
                 vg = wp.texture_sample(vol, wp.vec3(f[0] + 0.5, f[1] + 0.5, f[2] + 0.5), dtype=wp.vec2)
+                val = vg[0]
+                g = vg[1]
+            elif wp.static(PAIR):
+                vg = trilinear_vector(vol, f)
                 val = vg[0]
                 g = vg[1]
             elif wp.static(MODE == HIST_NEAREST):
@@ -345,7 +346,7 @@ def march_kernel(flags: MarchFlags):
             else:
                 val = trilinear(vol_array, f)
             x = wp.clamp((val - p.value_lo) * p.value_scale, 0.0, 1.0)
-            if wp.static(NEED_GMAG_VALUE and not TEX_PAIR):
+            if wp.static(NEED_GMAG_VALUE and not PAIR):
                 if wp.static(MODE == HIST_NEAREST):
                     g = nearest(gmag_array, f)
                 else:
@@ -424,7 +425,7 @@ def march_kernel(flags: MarchFlags):
             if wp.static(RENDER):
                 c = color_lookup(color_table, x)
                 if wp.static(SHADE):
-                    gv3 = trilinear_vec3(grad, f)
+                    gv3 = trilinear_vector(grad, f)
                     gl = wp.length(gv3)
                     lit = float(1.0)
                     spec = float(0.0)

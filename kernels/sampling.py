@@ -47,8 +47,8 @@ def trilinear(vol: Any, f: wp.vec3) -> float:
 
 
 @wp.func
-def trilinear_vec3(vol: wp.array3d(dtype=wp.vec3), f: wp.vec3) -> wp.vec3:
-    """Trilinear interpolation of a vec3 array3d at index f (clamped)."""
+def trilinear_vector(vol: Any, f: wp.vec3):
+    """Trilinear interpolation of a vector-valued array3d (vec2, vec3) at index f (clamped)."""
     g = clamp_index(f, vol)
     c = cell_of(g, vol)
     i = c[0]

@@ -83,15 +83,18 @@ class VolumeResources:
     def gradient_magnitude(self) -> wp.array:
         return self._gradients()[1]
 
+    def _pair_host(self) -> np.ndarray:
+        return np.stack([self.volume.data.astype(np.float32), self.gradient_magnitude_host], axis=-1)
+
+    @property
+    def value_gradient(self) -> wp.array:
+        """(value in data units, gradient magnitude) as a vec2 array3d: one load per corner gives both."""
+        return self._get("value_gmag", lambda: wp.array(self._pair_host(), dtype=wp.vec2, device=self.device))
+
     @property
     def value_gradient_texture(self) -> wp.Texture3D:
-        """Two-channel float texture (value in data units, gradient magnitude): one fetch gives both."""
-
-        def make():
-            pair = np.stack([self.volume.data.astype(np.float32), self.gradient_magnitude_host], axis=-1)
-            return _texture(pair, self.device)
-
-        return self._get("value_gmag_texture", make)
+        """The same as a two-channel float texture."""
+        return self._get("value_gmag_texture", lambda: _texture(self._pair_host(), self.device))
 
     @property
     def gradient_magnitude_host(self) -> np.ndarray:

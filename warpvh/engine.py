@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import threading
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 from typing import Literal
 
@@ -263,11 +264,14 @@ class Marcher:
         table = settings.table_size if flags.opacity == mk.OPACITY_TABLE else 0
         bricks = _brick_mask(res, vol, tf, dev, table) if flags.skip else dummy(dev, wp.uint8, 3)
         gmag = res.gradient_magnitude if flags.needs_gmag else dummy(dev, f32, 3)
-        if flags.texture_pair:
+        if flags.pair:
             p.tex_scale = 1.0
+            source = res.value_gradient_texture if texture else res.value_gradient
+        else:
+            source = res.texture if texture else res.array
         self.inputs = [
             views_wp, p,
-            (res.value_gradient_texture if flags.texture_pair else res.texture) if texture else res.array, res.array,
+            source, res.array,
             gmag,
             res.gradient if flags.needs_grad else dummy(dev, vec3, 3),
             bricks, *_tf_arrays(tf, flags, settings, dev),
@@ -400,10 +404,20 @@ def _tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettin
 
 
 def _brick_mask(res, vol: Volume, tf: TransferFunction, dev, table_size: int = 0) -> wp.array:
-    """uint8 per brick: 1 where the TF gives some value in the brick's range a non-zero opacity."""
-    rng = res.brick_ranges
-    pad = 1.0 / (table_size - 1) if table_size else 0.0  # a table spreads non-zero entries by one cell
-    lo = np.clip((rng[..., 0] - vol.value_range[0]) * vol.value_scale - pad, 0.0, 1.0)
-    hi = np.clip((rng[..., 1] - vol.value_range[0]) * vol.value_scale + pad, 0.0, 1.0)
-    visible = tf.opacity.interval_max(lo, hi) > 0.0
-    return wp.array(visible.astype(np.uint8), dtype=wp.uint8, device=dev)
+    """uint8 per brick: 1 where the TF gives some value in the brick's range a non-zero opacity (cached per TF)."""
+
+    def make():
+        rng = res.brick_ranges
+        pad = 1.0 / (table_size - 1) if table_size else 0.0  # a table spreads non-zero entries by one cell
+        lo = np.clip((rng[..., 0] - vol.value_range[0]) * vol.value_scale - pad, 0.0, 1.0)
+        hi = np.clip((rng[..., 1] - vol.value_range[0]) * vol.value_scale + pad, 0.0, 1.0)
+        visible = tf.opacity.interval_max(lo, hi) > 0.0
+        return wp.array(visible.astype(np.uint8), dtype=wp.uint8, device=dev)
+
+    masks = res._get("brick_masks", OrderedDict)  # the last few TFs (an optimiser changes it every step)
+    key = (tf.digest, vol.value_range, table_size)
+    if key not in masks:
+        masks[key] = make()
+        if len(masks) > 8:
+            masks.popitem(last=False)
+    return masks[key]
