@@ -20,27 +20,36 @@ Conventions (followed everywhere):
 
 __version__ = "0.1.0"
 
-from warpvh.camera import AXIS_VIEWS, Camera, View
-from warpvh.engine import Image, MarchSettings, VisibilityHistogram
-from warpvh.histogram import visibility_histogram
-from warpvh.render import render
-from warpvh.tf import ColorMap, GaussianMixture, PiecewiseLinear, TransferFunction, gaussians, piecewise
-from warpvh.volume import Volume
+import importlib
 
-__all__ = [
-    "AXIS_VIEWS",
-    "Camera",
-    "ColorMap",
-    "GaussianMixture",
-    "Image",
-    "MarchSettings",
-    "PiecewiseLinear",
-    "TransferFunction",
-    "View",
-    "VisibilityHistogram",
-    "Volume",
-    "gaussians",
-    "piecewise",
-    "render",
-    "visibility_histogram",
-]
+# Names are imported on first use, so that `warpvh --help` does not load Warp.
+_EXPORTS = {
+    "AXIS_VIEWS": "warpvh.camera",
+    "Camera": "warpvh.camera",
+    "View": "warpvh.camera",
+    "Image": "warpvh.engine",
+    "MarchSettings": "warpvh.engine",
+    "VisibilityHistogram": "warpvh.engine",
+    "visibility_histogram": "warpvh.histogram",
+    "render": "warpvh.render",
+    "ColorMap": "warpvh.tf",
+    "GaussianMixture": "warpvh.tf",
+    "PiecewiseLinear": "warpvh.tf",
+    "TransferFunction": "warpvh.tf",
+    "gaussians": "warpvh.tf",
+    "piecewise": "warpvh.tf",
+    "Volume": "warpvh.volume",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'warpvh' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))
