@@ -265,9 +265,19 @@ def make_settings(step: float):
         return MarchSettings(step=step)
 
 
-def check_device(device):
+def check_device(device, allow_all: bool = False):
+    """The device name to use; "cuda:all" only where ``allow_all`` (then every CUDA device must be there)."""
     from warpvh._resources import resolve_device
 
+    if device == "cuda:all":
+        if not allow_all:
+            raise click.BadParameter("cuda:all spreads the views of --omni over every GPU; name one device here",
+                                     param_hint="'--device'")  # fmt: skip
+        from warpvh.distributed import resolve_devices
+
+        with library_errors(param_hint="'--device'"):
+            resolve_devices(device)
+        return device
     with library_errors(param_hint="'--device'"):
         return str(resolve_device(device))
 
@@ -277,3 +287,144 @@ def volume_summary(volume) -> dict:
     return {"name": volume.name, "path": meta.get("path"), "format": meta.get("format"), "dims": list(volume.dims),
             "dtype": str(volume.data.dtype), "spacing": list(volume.spacing), "origin": list(volume.origin),
             "data_range": list(volume.data_range), "value_range": list(volume.value_range)}  # fmt: skip
+
+
+# --- view-independent histograms ---------------------------------------------------------------------------
+
+_CAMERA_PLACEMENT = ("view", "azimuth", "elevation", "distance")
+
+
+def _given(ctx, name: str) -> bool:
+    src = ctx.get_parameter_source(name)
+    return src is not None and src.name == "COMMANDLINE"
+
+
+def check_independent(ctx, opts: dict) -> str | None:
+    """Usage checks of --omni/--radial/--hybrid and their companions; returns "omni", "radial", "hybrid" or None."""
+    omni, radial, hybrid = opts["omni"], opts["radial"], opts["hybrid"]
+    kind = "omni" if omni else "hybrid" if hybrid else "radial" if radial else None
+    if omni and (radial or hybrid):
+        raise click.UsageError("--omni cannot be combined with --radial or --hybrid")
+    rules = [
+        ("views", omni, "--views needs --omni"),
+        ("hemisphere", omni == "sphere", "--hemisphere needs --omni sphere"),
+        ("heights", omni == "cylinder", "--heights needs --omni cylinder"),
+        ("center", radial and not hybrid, "--center needs --radial (the hybrid VH has its own centres)"),
+        ("shard", omni, "--shard needs --omni"),
+        ("scheduler", omni, "--scheduler needs --omni"),
+    ]
+    for name, ok, msg in rules:
+        if _given(ctx, name) and not ok:
+            raise click.UsageError(msg)
+    if opts["shard"] and opts["scheduler"]:
+        raise click.UsageError("--shard and --scheduler are two ways of splitting the views; pick one")
+    if kind is not None:
+        for name in _CAMERA_PLACEMENT:
+            if _given(ctx, name):
+                raise click.UsageError(f"--{name} places one camera; --{kind} histograms do not use it")
+    return kind
+
+
+def independent_histogram(kind: str, vol, tf, opts: dict, *, rays, bins, gbins, mode, settings, device):
+    """The one library call of ``warpvh histogram --omni/--radial/--hybrid`` (not sharded)."""
+    from warpvh import independent
+
+    kw = dict(rays=rays, bins=bins, gradient_bins=gbins, mode=mode, settings=settings)
+    if kind == "radial":
+        return independent.radial_histogram(vol, tf, opts["radial"], opts["center"], device=device, **kw)
+    if kind == "hybrid":
+        return independent.hybrid_histogram(vol, tf, opts["hybrid"], opts["radial"] or "spherical", device=device,
+                                            **kw)  # fmt: skip
+    views = make_viewset(opts)
+    if opts["scheduler"]:
+        from dataclasses import replace
+
+        from warpvh.distributed import dask_histogram
+
+        det = replace(settings, deterministic=True)
+        return dask_histogram(vol, tf, views, scheduler=opts["scheduler"], device=None, **{**kw, "settings": det})
+    return independent.omni_histogram(vol, tf, views, device=device, **kw)
+
+
+def make_viewset(opts: dict):
+    from warpvh import viewsets
+
+    with library_errors():
+        if opts["omni"] == "cylinder":
+            return viewsets.cylinder(opts["views"] or 64, opts["heights"], orthographic=opts["orthographic"],
+                                     fov=opts["fov"], zoom=opts["zoom"])  # fmt: skip
+        return viewsets.sphere(opts["views"] or 64, hemisphere=opts["hemisphere"], orthographic=opts["orthographic"],
+                               fov=opts["fov"], zoom=opts["zoom"])  # fmt: skip
+
+
+@contextlib.contextmanager
+def shard_errors():
+    """Shard files that do not fit (another job, duplicates, gaps, not a shard) are file problems: exit 1."""
+    from warpvh.shards import ShardError
+
+    try:
+        yield
+    except ShardError as e:
+        raise OutputError(one_line(e)) from None
+
+
+def write_shard(ctx, vol, tf, views, shard, output: Path, overwrite: bool, opts: dict, *, as_json: bool, t0: float,
+                device, **kw):  # fmt: skip
+    """``warpvh histogram --omni ... --shard I/N -o OUT``: compute the shard unless OUT already holds it."""
+    import time
+
+    from warpvh import shards
+
+    index, count = shard
+    with library_errors(), shard_errors():
+        if overwrite:
+            shards.write_shard(shards.compute_shard(vol, tf, views, index, count, device=device, **kw), output)
+            computed = True
+        else:
+            _, computed = shards.run_shard(vol, tf, views, index, count, output, device=device, **kw)
+    seconds = time.perf_counter() - t0
+    meta = shards.read_shard(output).meta
+    summary = {"command": "histogram", "output": str(output), "shard": [index, count], "computed": computed,
+               "n_views": meta["n_views"], "views_total": meta["views_total"], "job": meta["job"],
+               "seconds": seconds}  # fmt: skip
+    what = "wrote" if computed else "kept (already computed for this job)"
+    emit(ctx, summary, as_json, f"{what} shard {index}/{count} in {output} ({meta['n_views']} of "
+                                f"{meta['views_total']} views, {seconds:.2f} s)")  # fmt: skip
+
+
+def render_sweep(ctx, volume: Path, output: Path, views: int, hemisphere: bool, image_format: str, *, size, step,
+                 shading, background, device, overwrite: bool, as_json: bool, opts: dict):  # fmt: skip
+    """``warpvh render --views N -o DIR``: one image per viewpoint and a Cinema database (Spec D)."""
+    import time
+
+    for name in _CAMERA_PLACEMENT:
+        if _given(ctx, name):
+            raise click.UsageError(f"--{name} places one camera; --views renders a sphere of viewpoints")
+    if output.exists() and not overwrite:
+        raise OutputError(f"{output}: already exists; pass --overwrite to replace it")
+    if not output.parent.is_dir():
+        raise OutputError(f"{output.parent}: output directory does not exist")
+    setup_warp(ctx)
+    settings, dev = make_settings(step), check_device(device)
+    with library_errors():
+        from warpvh import viewsets
+
+        vs = viewsets.sphere(views, hemisphere=hemisphere, orthographic=opts["orthographic"], fov=opts["fov"],
+                             zoom=opts["zoom"])  # fmt: skip
+    with Progress(ctx, 2, "render") as bar:
+        vol = read_volume(volume, opts)
+        tf = load_tf(opts)
+        check_tf_fits(tf, vol)
+        bar.step("read")
+        from warpvh.cinema import render_sweep as sweep
+
+        t0 = time.perf_counter()
+        with library_errors():
+            csv_path = sweep(vol, tf, vs, output, size=size, shading=shading, background=background,
+                             image_format=image_format, settings=settings, overwrite=overwrite, device=dev)  # fmt: skip
+        seconds = time.perf_counter() - t0
+        bar.step("written")
+    summary = {"command": "render", "output": str(output), "database": str(csv_path), "views": len(vs),
+               "volume": volume_summary(vol), "tf": opts["tf_spec"], "seconds": seconds}  # fmt: skip
+    w, h = size
+    emit(ctx, summary, as_json, f"wrote {len(vs)} {w}x{h} images and {csv_path} ({dev}, {seconds:.2f} s)")

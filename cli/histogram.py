@@ -10,6 +10,7 @@ from warpvh.cli.options import (
     camera_options,
     cb_size,
     device_opt,
+    independent_options,
     json_opt,
     output_opt,
     overwrite_opt,
@@ -28,6 +29,7 @@ FIGURE_EXTENSIONS = (".png", ".pdf", ".svg")  # warpvh.plot.FIGURE_EXTENSIONS
 @tf_options
 @output_opt("Histogram file: .npz or .json (1D and 2D, with every setting) or .csv (1D only).")
 @camera_options
+@independent_options
 @click.option("--rays", default="256x256", show_default=True, callback=cb_size, metavar="WxH", help="Ray grid.")
 @click.option("--bins", type=int, default=256, show_default=True, help="Value bins.")
 @click.option("--gradient-bins", type=int, default=64, show_default=True, help="Gradient-magnitude bins (2D).")
@@ -67,24 +69,37 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
     The 1D histogram sums, per value bin, how much each sample contributes to the image (T * alpha);
     the 2D one also bins the gradient magnitude. Plots need matplotlib (pip install 'warpvh[plot]').
 
+    View-independent histograms (paper section 3.3): --omni sums the VHs of --views viewpoints (the camera
+    options --orthographic/--perspective, --fov and --zoom apply to each; --rays is per view); --radial
+    marches rays inward from the bounding sphere or cylinder (--rays is azimuth x polar angle or height);
+    --hybrid K sums radial VHs about K centres. --shard I/N computes one part of an --omni job; merge the
+    parts with `warpvh merge`.
+
     \b
     Examples:
       warpvh histogram ../shared/data/tooth.nrrd -t tooth --view -y -o tooth-vh.npz --plot tooth-vh.png
       warpvh histogram ../shared/data/cthead_256x256x113_uint16_be.raw -t ct-skin-muscle-bone \\
           --view +y --no-2d --bins 128 -o head-vh.csv
+      warpvh histogram ../shared/data/tooth.nrrd -t tooth --omni sphere --views 256 -o tooth-ovh.npz
+      warpvh histogram ../shared/data/tooth.nrrd -t tooth --hybrid 8 -o tooth-hybrid.npz
+      warpvh histogram ../shared/data/tooth.nrrd -t tooth --omni sphere --views 4096 \\
+          --shard $SLURM_ARRAY_TASK_ID/64 -o parts/tooth.$SLURM_ARRAY_TASK_ID.npz
     """
     import time
 
     from warpvh.cli.helpers import (
         Progress,
         check_device,
+        check_independent,
         check_output,
         check_tf_fits,
         emit,
+        independent_histogram,
         library_errors,
         load_tf,
         make_camera,
         make_settings,
+        make_viewset,
         read_volume,
         setup_warp,
         staged_outputs,
@@ -98,7 +113,11 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
         no_2d = True
     if no_2d and plot2d_path is not None:
         raise click.UsageError("--plot-2d needs the 2D histogram; drop --no-2d")
-    check_output(output, overwrite, HISTOGRAM_EXTENSIONS)
+    kind, shard = check_independent(ctx, opts), opts["shard"]
+    if shard and (plot_path is not None or plot2d_path is not None):
+        raise click.UsageError("--shard writes a partial result; plot the merged histogram instead")
+    # a shard that is already there for the same job is kept (reruns resume), so it is not an overwrite
+    check_output(output, overwrite or bool(shard), (".npz",) if shard else HISTOGRAM_EXTENSIONS)
     outputs = [output]
     for path, opt in ((plot_path, "--plot"), (plot2d_path, "--plot-2d")):
         if path is not None:
@@ -117,7 +136,8 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
 
         with library_errors():
             require()
-    camera, settings, dev = make_camera(opts), make_settings(step), check_device(device)
+    camera, settings = make_camera(opts), make_settings(step)
+    dev = check_device(device, allow_all=kind == "omni" and not shard and not opts["scheduler"])
     with Progress(ctx, 4, "histogram") as bar:
         vol = read_volume(volume, opts)
         tf = load_tf(opts)
@@ -127,9 +147,35 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
         from warpvh.histogram_io import write_histogram
 
         t0 = time.perf_counter()
+        if shard:
+            from warpvh.cli.helpers import write_shard
+
+            write_shard(
+                ctx,
+                vol,
+                tf,
+                make_viewset(opts),
+                shard,
+                output,
+                overwrite,
+                opts,
+                rays=rays,
+                bins=bins,
+                gradient_bins=gbins,
+                mode=mode,
+                settings=settings,
+                device=dev,
+                as_json=as_json,
+                t0=t0,
+            )
+            return
         with library_errors():
-            h = warpvh.visibility_histogram(vol, tf, camera, rays=rays, bins=bins, gradient_bins=gbins, mode=mode,
-                                            settings=settings, device=dev)  # fmt: skip
+            if kind is None:
+                h = warpvh.visibility_histogram(vol, tf, camera, rays=rays, bins=bins, gradient_bins=gbins, mode=mode,
+                                                settings=settings, device=dev)  # fmt: skip
+            else:
+                h = independent_histogram(kind, vol, tf, opts, rays=rays, bins=bins, gbins=gbins, mode=mode,
+                                          settings=settings, device=dev)  # fmt: skip
         seconds = time.perf_counter() - t0
         bar.step("computed")
         meta = {"volume_path": str(volume), "volume_name": vol.name, "tf_spec": opts["tf_spec"],

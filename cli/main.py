@@ -9,6 +9,7 @@ from warpvh.cli.demo import demo
 from warpvh.cli.gen import gen
 from warpvh.cli.histogram import histogram
 from warpvh.cli.info import info
+from warpvh.cli.merge import merge
 from warpvh.cli.optimize import optimize
 from warpvh.cli.options import quiet_opt, verbose_opt
 from warpvh.cli.render import render
@@ -63,4 +64,5 @@ cli.add_command(render)
 cli.add_command(histogram)
 cli.add_command(gen)
 cli.add_command(demo)
+cli.add_command(merge)
 cli.add_command(optimize)

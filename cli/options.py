@@ -23,7 +23,7 @@ GEN_DTYPES = ("float32", "uint16", "uint8", "int16")
 #: Named backgrounds for ``--background`` (linear RGBA).
 BACKGROUNDS = {"transparent": (0.0, 0.0, 0.0, 0.0), "black": (0.0, 0.0, 0.0, 1.0), "white": (1.0, 1.0, 1.0, 1.0)}
 
-_DEVICE_RE = re.compile(r"^(auto|cpu|cuda(:\d+)?)$")
+_DEVICE_RE = re.compile(r"^(auto|cpu|cuda(:\d+|:all)?)$")
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
 
@@ -87,10 +87,10 @@ def cb_background(ctx, param, value):
 
 
 def cb_device(ctx, param, value):
-    """auto | cpu | cuda | cuda:N -> None (auto) or the Warp device name (availability checked later)."""
+    """auto | cpu | cuda | cuda:N | cuda:all -> None (auto) or the device name (availability checked later)."""
     value = value.strip().lower()
     if not _DEVICE_RE.match(value):
-        raise click.BadParameter(f"expected auto, cpu, cuda or cuda:N, got {value!r}", param=param)
+        raise click.BadParameter(f"expected auto, cpu, cuda, cuda:N or cuda:all, got {value!r}", param=param)
     return None if value == "auto" else value
 
 
@@ -103,8 +103,9 @@ device_opt = click.option(
     default="auto",
     show_default=True,
     callback=cb_device,
-    metavar="auto|cpu|cuda[:N]",
-    help="Where the kernels run (auto: the first CUDA device if present, else the CPU).",
+    metavar="auto|cpu|cuda[:N]|cuda:all",
+    help="Where the kernels run (auto: the first CUDA device if present, else the CPU; cuda:all: every GPU, "
+    "for --omni).",
 )
 json_opt = click.option("--json", "as_json", is_flag=True, help="Print a machine-readable JSON summary on stdout.")
 overwrite_opt = click.option("--overwrite", is_flag=True, help="Replace output files that already exist.")
@@ -175,3 +176,61 @@ def camera_options(f):
 
 step_opt = click.option("--step", type=float, default=0.5, show_default=True,
                         help="Sample spacing along rays, in units of the smallest voxel spacing.")  # fmt: skip
+
+
+# --- view-independent histograms, shards, sweeps -----------------------------------------------------------
+
+#: `warpvh.viewsets.KINDS` keys as the CLI names them.
+OMNI_KINDS = ("sphere", "cylinder")
+#: `warpvh.independent.RADIAL_KINDS`.
+RADIAL_KINDS = ("spherical", "cylindrical")
+_SHARD_RE = re.compile(r"^\s*(\d+)\s*/\s*(\d+)\s*$")
+
+
+def cb_shard(ctx, param, value):
+    """``I/N`` with 0 <= I < N -> (I, N)."""
+    if value is None:
+        return None
+    m = _SHARD_RE.match(value)
+    if not m or not int(m[1]) < int(m[2]):
+        raise click.BadParameter(f"expected I/N with 0 <= I < N (I counted from 0), got {value!r}", param=param)
+    return int(m[1]), int(m[2])
+
+
+def cb_positive(ctx, param, value):
+    if value is not None and value < 1:
+        raise click.BadParameter(f"must be a positive integer, got {value}", param=param)
+    return value
+
+
+views_opt = click.option("--views", type=int, callback=cb_positive, metavar="N",
+                         help="Number of viewpoints (--omni sphere: N views; cylinder: N azimuths per height) "
+                              "[default: 64].")  # fmt: skip
+hemisphere_opt = click.option("--hemisphere", is_flag=True, help="Sphere views: only the upper half (elevation >= 0).")
+
+
+def independent_options(f):
+    """View-independent histograms (paper section 3.3) and how to spread their views."""
+    opts = [
+        click.option("--omni", type=click.Choice(OMNI_KINDS),
+                     help="Omni-directional VH: the sum over views on a sphere (Fibonacci) or a cylinder."),
+        views_opt,
+        hemisphere_opt,
+        click.option("--heights", type=int, default=1, show_default=True, callback=cb_positive,
+                     help="--omni cylinder: rings of views at this many heights."),
+        click.option("--radial", type=click.Choice(RADIAL_KINDS),
+                     help="Radial VH: rays from the bounding sphere/cylinder inward, Jacobian-weighted."),
+        click.option("--center", callback=cb_triple, metavar="X,Y,Z",
+                     help="--radial: centre in world units [default: the volume centre]."),
+        click.option("--hybrid", type=int, callback=cb_positive, metavar="K",
+                     help="Hybrid VH: the sum of radial VHs about K = m^3 centres (8: the octant centres); "
+                          "spherical unless --radial cylindrical."),
+        click.option("--shard", callback=cb_shard, metavar="I/N",
+                     help="--omni: compute shard I of N only and write a partial result (.npz) to -o; an -o of "
+                          "the same job is kept (reruns resume). Merge with `warpvh merge`."),
+        click.option("--scheduler", metavar="ADDRESS",
+                     help="--omni: run on a dask cluster (tcp://host:8786; needs warpvh[dask])."),
+    ]  # fmt: skip
+    for opt in reversed(opts):
+        f = opt(f)
+    return f

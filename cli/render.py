@@ -8,11 +8,13 @@ from warpvh.cli.options import (
     cb_background,
     cb_size,
     device_opt,
+    hemisphere_opt,
     json_opt,
     output_opt,
     overwrite_opt,
     step_opt,
     tf_options,
+    views_opt,
     volume_arg,
     volume_options,
 )
@@ -23,8 +25,20 @@ IMAGE_EXTENSIONS = (".exr", ".png")  # warpvh.image_io.IMAGE_EXTENSIONS
 @click.command(short_help="Render a volume to an EXR or PNG image.")
 @volume_arg
 @tf_options
-@output_opt("Image file: .exr (float RGBA premultiplied, Z, transmittance, metadata) or .png (8-bit sRGB).")
+@output_opt(
+    "Image file: .exr (float RGBA premultiplied, Z, transmittance, metadata) or .png (8-bit sRGB); "
+    "with --views, the Cinema database folder to create."
+)
 @camera_options
+@views_opt
+@hemisphere_opt
+@click.option(
+    "--image-format",
+    type=click.Choice(["png", "exr"]),
+    default="png",
+    show_default=True,
+    help="--views: format of the database's images.",
+)
 @click.option("--size", default="512x512", show_default=True, callback=cb_size, metavar="WxH", help="Image size.")
 @step_opt
 @click.option("--shading/--no-shading", default=True, show_default=True, help="Blinn-Phong shading (headlight).")
@@ -46,7 +60,7 @@ IMAGE_EXTENSIONS = (".exr", ".png")  # warpvh.image_io.IMAGE_EXTENSIONS
 @json_opt
 @click.pass_context
 def render(ctx, volume, output, size, step, shading, background, depth, transmittance, device, overwrite, as_json,
-           **opts):  # fmt: skip
+           views, hemisphere, image_format, **opts):  # fmt: skip
     """Render VOLUME under the transfer function -t to an image (-o).
 
     \b
@@ -54,6 +68,10 @@ def render(ctx, volume, output, size, step, shading, background, depth, transmit
       warpvh render ../shared/data/cthead_256x256x113_uint16_be.raw -t ct-bone --view +y -o head.png
       warpvh render ../shared/data/engine_256x256x128_uint8.raw.gz -t engine --azimuth 30 --elevation 20 \\
           --background black --size 800x600 -o engine.exr
+      warpvh render ../shared/data/tooth.nrrd -t tooth --views 100 --size 256 -o tooth.cdb
+
+    With --views N, renders N viewpoints of a Fibonacci sphere (--hemisphere: the upper half) into a Cinema
+    database (Spec D: data.csv with phi,theta,FILE, and the images) that Cinema viewers open.
     """
     import time
 
@@ -73,6 +91,28 @@ def render(ctx, volume, output, size, step, shading, background, depth, transmit
         volume_summary,
     )
 
+    if views is not None:
+        from warpvh.cli.helpers import render_sweep
+
+        render_sweep(
+            ctx,
+            volume,
+            output,
+            views,
+            hemisphere,
+            image_format,
+            size=size,
+            step=step,
+            shading=shading,
+            background=background,
+            device=device,
+            overwrite=overwrite,
+            as_json=as_json,
+            opts=opts,
+        )
+        return
+    if hemisphere:
+        raise click.UsageError("--hemisphere needs --views")
     check_output(output, overwrite, IMAGE_EXTENSIONS)
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step), check_device(device)

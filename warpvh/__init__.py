@@ -39,6 +39,9 @@ _EXPORTS = {
     "gaussians": "warpvh.tf",
     "piecewise": "warpvh.tf",
     "Volume": "warpvh.volume",
+    "omni_histogram": "warpvh.independent",
+    "radial_histogram": "warpvh.independent",
+    "hybrid_histogram": "warpvh.independent",
 }
 __all__ = sorted(_EXPORTS)
 

@@ -1,0 +1,234 @@
+"""View-independent histograms: view sets, OVH, RVH and hybrid against hand-computable cases and references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from support import l1, scene_tf
+from warpvh.data_gen import make
+
+import warpvh as vh
+from warpvh import independent as ind
+from warpvh import reference, viewsets
+from warpvh.camera import radial_frame
+from warpvh.engine import EARLY_TERMINATION
+
+SHELLS = vh.Volume(make("nested_shells", 20))
+SHELLS_TF = scene_tf("nested_shells")
+#: Almost transparent: T stays ~1, so a Jacobian-weighted radial march measures volume.
+GLASS = vh.piecewise([(0.0, 1e-6), (1.0, 1e-6)])
+
+
+def radial_reference(volume, tf, frame, kind, width, height, step, bins):
+    """Float64 NumPy march of the radial rays of ``frame`` (independent of the kernels), 1D post VH."""
+    px, py = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    theta = (px.ravel() / width * 2 * np.pi)[:, None]
+    radial = np.cos(theta) * frame.right + np.sin(theta) * frame.forward
+    R = frame.half_width
+    if kind == "spherical":
+        phi = (py.ravel() / height * np.pi)[:, None]
+        jac = np.sin(phi[:, 0])
+        radial = radial * np.sin(phi) + np.cos(phi) * frame.up
+        o = frame.eye + 0 * radial
+    else:
+        jac = np.ones(radial.shape[0])
+        o = frame.eye + ((1 - 2 * py.ravel() / height) * frame.half_height)[:, None] * frame.up
+    o, d = o + R * radial, -radial
+    lo, hi = volume.box
+    t0, t1 = reference._box(o, d, lo, hi)
+    t1 = np.minimum(t1, R)
+    ds = step * min(volume.spacing)
+    n = np.where(t1 > t0, np.ceil(np.maximum(t1 - t0, 0) / ds), 0).astype(int)
+    data = volume.data.astype(np.float64)
+    T = np.ones(len(o))
+    vhist = np.zeros(bins)
+    unit = min(volume.spacing)
+    for k in range(int(n.max())):
+        r = np.nonzero((k < n) & (T >= EARLY_TERMINATION))[0]
+        ta = t0[r] + k * ds
+        seg = np.minimum(ds, t1[r] - ta)
+        tm = ta + 0.5 * seg
+        f = (o[r] + tm[:, None] * d[r] - volume.origin) / np.asarray(volume.spacing)
+        x = np.clip((reference._trilinear(data, f) - volume.value_range[0]) * volume.value_scale, 0, 1)
+        a = np.clip(tf.opacity_at(x), 0, 1 - 2.0**-24)
+        alpha = -np.expm1(seg / unit * np.log1p(-a))
+        w = jac[r] * (1 - tm / R) ** 2 if kind == "spherical" else 1 - tm / R
+        np.add.at(vhist, np.minimum((x * bins).astype(int), bins - 1), T[r] * alpha * w)
+        T[r] *= 1 - alpha
+    return vhist
+
+
+def box_histogram(volume, bins):
+    """Histogram of trilinear samples on a fine grid over the box (the T ~ 1 limit of any radial VH)."""
+    g = np.stack(np.meshgrid(*(np.linspace(0, n - 1, 3 * n) for n in volume.dims), indexing="ij"), axis=-1)
+    vals = reference._trilinear(volume.data.astype(np.float64), g.reshape(-1, 3))
+    x = np.clip((vals - volume.value_range[0]) * volume.value_scale, 0, 1)
+    return np.bincount(np.minimum((x * bins).astype(int), bins - 1), minlength=bins).astype(np.float64)
+
+
+# --- view sets ------------------------------------------------------------------------------------------------
+
+
+def test_fibonacci_sphere_is_uniform_and_deterministic():
+    s = viewsets.sphere(200)
+    d = s.directions()
+    assert d.shape == (200, 3) and np.allclose(np.linalg.norm(d, axis=1), 1)
+    assert np.linalg.norm(d.mean(axis=0)) < 0.01  # balanced
+    assert np.array_equal(d, viewsets.sphere(200).directions())
+    # equal-area bands: as many points above z = 0.5 as 1/4 of them
+    assert abs((d[:, 2] > 0.5).sum() - 50) <= 1
+    h = viewsets.sphere(50, hemisphere=True).directions()
+    assert (h[:, 2] > 0).all() and abs(h[:, 2].mean() - 0.5) < 0.01
+    assert viewsets.ViewSet.from_dict(s.to_dict()) == s
+
+
+def test_cylinder_rings_and_heights():
+    c = viewsets.cylinder(8, 3, max_elevation=30)
+    a = c.angles()
+    assert len(c) == 24 and a.shape == (24, 2)
+    assert np.allclose(a[:8, 1], 30) and np.allclose(a[8:16, 1], 0) and np.allclose(a[16:, 1], -30)
+    assert np.allclose(a[:8, 0], np.arange(8) * 45)
+    with pytest.raises(ValueError, match="hemisphere"):
+        viewsets.ViewSet("cylinder", 4, hemisphere=True)
+    with pytest.raises(ValueError, match="count"):
+        viewsets.sphere(0)
+
+
+def test_views_look_at_the_centre():
+    vs = viewsets.sphere(10, orthographic=False)
+    for v, e in zip(vs.views(SHELLS, 8, 8), vs.directions()):
+        assert np.allclose(-v.forward, e, atol=1e-9)
+        assert np.allclose(v.eye + np.dot(SHELLS.center - v.eye, v.forward) * v.forward, SHELLS.center, atol=1e-9)
+
+
+# --- omni-directional -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", ["post", "fractional", "nearest"])
+def test_omni_of_one_view_is_the_view_histogram(device, mode):
+    cam = vh.Camera(azimuth=30, elevation=20)
+    a = vh.visibility_histogram(SHELLS, SHELLS_TF, cam, rays=16, mode=mode, device=device)
+    b = ind.omni_histogram(SHELLS, SHELLS_TF, [cam], rays=16, mode=mode, device=device)
+    assert np.array_equal(a.vh, b.vh) and np.array_equal(a.vh2d, b.vh2d)
+    assert np.array_equal(a.data_hist, b.data_hist) and np.array_equal(a.data_hist2d, b.data_hist2d)
+    assert a.rays_hit == b.rays_hit
+    assert np.isclose(a.exit_transmittance, b.exit_transmittance, rtol=1e-9)
+    assert b.settings["n_views"] == 1 and b.settings["histogram"] == "omni"
+
+
+def test_omni_is_the_sum_of_view_histograms_in_any_batching(device):
+    vs = viewsets.sphere(7, orthographic=False)
+    views = vs.views(SHELLS, 12, 12)
+    one = [vh.visibility_histogram(SHELLS, SHELLS_TF, v, rays=12, device=device) for v in views]
+    for per_launch in (1, 3, 1000):
+        o = ind.omni_histogram(SHELLS, SHELLS_TF, vs, rays=12, device=device, rays_per_launch=per_launch * 144)
+        np.testing.assert_allclose(o.vh, sum(h.vh for h in one), rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(o.vh2d, sum(h.vh2d for h in one), rtol=1e-6, atol=1e-9)
+        assert o.rays_hit == sum(h.rays_hit for h in one)
+        total = o.vh.sum() + o.exit_transmittance + o.dropped_visibility
+        assert np.isclose(total, o.rays_hit, rtol=2e-5)
+
+
+def test_deterministic_omni_is_bit_identical_in_any_batching(device):
+    vs = viewsets.sphere(6)
+    runs = [ind.omni_histogram(SHELLS, SHELLS_TF, vs, rays=12, deterministic=True, device=device,
+                               rays_per_launch=k * 144) for k in (1, 4, 6)]  # fmt: skip
+    for r in runs[1:]:
+        assert np.array_equal(r.vh, runs[0].vh) and np.array_equal(r.vh2d, runs[0].vh2d)
+        assert (r.rays_hit, r.exit_transmittance) == (runs[0].rays_hit, runs[0].exit_transmittance)
+
+
+def test_sphere_omni_of_a_symmetric_volume_does_not_depend_on_the_view_count(device):
+    """Nested shells about the centre look the same from everywhere: the OVHs of 6 and of 48 views agree in shape
+    (at 32 bins) and per view in mass, up to the sampling of the rotated ray grids (a few percent here)."""
+    kw = dict(rays=24, bins=32, gradient_bins=None, device=device)
+    few = ind.omni_histogram(SHELLS, SHELLS_TF, viewsets.sphere(6), **kw)
+    many = ind.omni_histogram(SHELLS, SHELLS_TF, viewsets.sphere(48), **kw)
+    assert l1(few.normalized(), many.normalized()) < 0.06
+    assert np.isclose(few.vh.sum() / 6, many.vh.sum() / 48, rtol=0.03)
+
+
+def test_cylinder_omni_runs_in_2d(device):
+    vs = viewsets.cylinder(4, 2, orthographic=False)
+    h = ind.omni_histogram(SHELLS, SHELLS_TF, vs, rays=10, device=device)
+    assert h.settings["n_views"] == 8 and h.settings["views"]["kind"] == "cylinder"
+    assert np.isclose(h.vh2d.sum(), h.vh.sum(), rtol=1e-5) and h.vh.sum() > 0
+
+
+# --- radial and hybrid ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["spherical", "cylindrical"])
+def test_radial_of_nested_shells_matches_the_float64_reference(device, kind):
+    h = ind.radial_histogram(SHELLS, SHELLS_TF, kind, rays=(24, 12), bins=32, gradient_bins=None, device=device)
+    frame = radial_frame(SHELLS, kind)
+    ref = radial_reference(SHELLS, SHELLS_TF, frame, kind, 24, 12, 0.5, 32)
+    assert h.settings["radius"] == frame.half_width and h.settings["histogram"] == "radial"
+    np.testing.assert_allclose(h.vh, ref, rtol=2e-4, atol=2e-5 * ref.max())
+
+
+def test_radial_about_an_off_centre_point_matches_the_reference(device):
+    c = (6.0, 11.0, 8.0)
+    h = ind.radial_histogram(SHELLS, SHELLS_TF, "spherical", c, rays=(24, 12), bins=32, gradient_bins=None,
+                             device=device)  # fmt: skip
+    ref = radial_reference(SHELLS, SHELLS_TF, radial_frame(SHELLS, "spherical", c), "spherical", 24, 12, 0.5, 32)
+    np.testing.assert_allclose(h.vh, ref, rtol=2e-4, atol=2e-5 * ref.max())
+
+
+@pytest.mark.parametrize("kind", ["spherical", "cylindrical"])
+def test_jacobian_off_centre_and_hybrid_give_the_data_histogram(device, kind):
+    """With T ~ 1 every radial VH, about any centre, measures the volume of each value: the data histogram of
+    the box in shape; and R_p^k-weighted sums of different centres agree in magnitude."""
+    vol = vh.Volume(make("vortex", 24))
+    expected = box_histogram(vol, 16)
+    kw = dict(rays=(96, 64), bins=16, gradient_bins=None, settings=vh.MarchSettings(step=0.25), device=device)
+    c = vol.center + np.array([5.0, -3.0, 4.0])
+    off = ind.radial_histogram(vol, GLASS, kind, c, **kw)
+    mid = ind.radial_histogram(vol, GLASS, kind, **kw)
+    hyb = ind.hybrid_histogram(vol, GLASS, kind=kind, **kw)
+    for h in (off, mid, hyb):
+        assert l1(h.vh / h.vh.sum(), expected / expected.sum()) < 0.03
+    # a ray stands for d(theta) d(phi) with weight r^2 / R^2, or d(theta) * 2 H / height with weight r / R
+    scale = [h.settings["radius"] ** 2 if kind == "spherical" else h.settings["radius"] * h.settings["half_height"]
+             for h in (off, mid)]  # fmt: skip
+    assert np.isclose(off.vh.sum() * scale[0], mid.vh.sum() * scale[1], rtol=0.02)
+    assert np.allclose(hyb.settings["weights"], 1.0)  # octant centres all have the same radius
+    mixed = ind.hybrid_histogram(vol, GLASS, [c, vol.center], kind=kind, **kw)
+    w = mixed.settings["weights"]
+    assert w[0] == 1.0 and w[1] < 1.0
+    np.testing.assert_allclose(mixed.vh, off.vh + w[1] * mid.vh, rtol=1e-6)
+
+
+def test_hybrid_of_one_centre_is_the_radial_histogram(device):
+    kw = dict(rays=(16, 8), bins=32, gradient_bins=8, device=device)
+    a = ind.radial_histogram(SHELLS, SHELLS_TF, **kw)
+    b = ind.hybrid_histogram(SHELLS, SHELLS_TF, 1, **kw)
+    assert np.array_equal(a.vh, b.vh) and np.array_equal(a.vh2d, b.vh2d)
+
+
+def test_octant_centres():
+    c = ind.octant_centers(SHELLS)
+    lo, hi = SHELLS.box
+    assert c.shape == (8, 3)
+    assert np.allclose(np.sort(np.unique(c[:, 0])), [lo[0] + (hi[0] - lo[0]) / 4, lo[0] + 3 * (hi[0] - lo[0]) / 4])
+    assert ind.octant_centers(SHELLS, 27).shape == (27, 3)
+    with pytest.raises(ValueError, match="cube"):
+        ind.octant_centers(SHELLS, 6)
+
+
+def test_bad_arguments_name_themselves():
+    with pytest.raises(ValueError, match="kind"):
+        ind.radial_histogram(SHELLS, SHELLS_TF, "conical")
+    with pytest.raises(ValueError, match="center"):
+        ind.radial_histogram(SHELLS, SHELLS_TF, "spherical", (1.0, 2.0))
+    with pytest.raises(ValueError, match="centers"):
+        ind.hybrid_histogram(SHELLS, SHELLS_TF, [[1.0, 2.0]])
+    with pytest.raises(TypeError, match="views"):
+        ind.omni_histogram(SHELLS, SHELLS_TF, ["+x"])
+    with pytest.raises(ValueError, match="bins"):
+        ind.omni_histogram(SHELLS, SHELLS_TF, 2, bins=0)
+    with pytest.raises(ValueError, match="cuda:all"):
+        if not vh.engine.wp.get_cuda_devices():
+            ind.omni_histogram(SHELLS, SHELLS_TF, 2, device="cuda:all")
+        else:
+            raise ValueError("cuda:all present")

@@ -1,0 +1,121 @@
+"""Image sweeps over a view set, written as a Cinema database (Spec D) that existing Cinema viewers open.
+
+The database is a folder holding ``data.csv`` (a header ``phi,theta,FILE``, then one row per view: azimuth and
+elevation in degrees, as in `warpvh.viewsets`, and the image path relative to the folder) and the images
+``image/NNNNNN.png`` (or ``.exr``). Views are rendered in batches (one launch marches many views). The whole
+folder is built next to its destination under a hidden temporary name and renamed into place at the end, so
+an interrupted sweep never leaves a half-written database.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from warpvh.engine import Image, Marcher, MarchSettings, _check_inputs, _check_size
+from warpvh.tf import TransferFunction
+from warpvh.viewsets import ViewSet
+from warpvh.volume import Volume
+
+#: Rays rendered by one launch (whole views, at least one per launch).
+RAYS_PER_LAUNCH = 1 << 22
+CINEMA_COLUMNS = ("phi", "theta", "FILE")
+IMAGE_FORMATS = ("png", "exr")
+
+
+def render_sweep(
+    volume: Volume,
+    tf: TransferFunction,
+    views: ViewSet,
+    directory: str | os.PathLike,
+    *,
+    size: int | tuple[int, int] = 256,
+    shading: bool = True,
+    background=(0.0, 0.0, 0.0, 0.0),
+    image_format: str = "png",
+    settings: MarchSettings | None = None,
+    overwrite: bool = False,
+    device=None,
+    rays_per_launch: int = RAYS_PER_LAUNCH,
+) -> Path:
+    """Render every view of ``views`` into the Cinema database ``directory``.
+
+    Args:
+        volume, tf: what to render.
+        views: a `ViewSet` (`warpvh.viewsets.sphere`, ``cylinder``).
+        directory: the database folder to create (conventionally ``NAME.cdb``).
+        size: image size, an int (square) or (width, height).
+        shading, background, settings, device: as for `warpvh.render`.
+        image_format: "png" (8-bit sRGB) or "exr" (float RGBA, depth, transmittance).
+        overwrite: replace an existing ``directory``.
+        rays_per_launch: rays per launch (whole views).
+
+    Returns:
+        The path of ``data.csv``.
+
+    Raises:
+        FileExistsError: ``directory`` exists and ``overwrite`` is False.
+        FileNotFoundError: its parent folder does not exist.
+    """
+    from warpvh.image_io import write_image
+
+    settings = settings or MarchSettings()
+    _check_inputs(volume, tf, [])
+    if not isinstance(views, ViewSet):
+        raise TypeError(f"views must be a warpvh.viewsets.ViewSet, got {type(views).__name__}")
+    if image_format not in IMAGE_FORMATS:
+        raise ValueError(f"image_format must be one of {IMAGE_FORMATS}, got {image_format!r}")
+    width, height = _check_size(size, "size")
+    bg = np.asarray(background, dtype=np.float32).ravel()
+    if bg.size == 3:
+        bg = np.append(bg, 1.0).astype(np.float32)
+    if bg.size != 4 or not np.isfinite(bg).all() or bg.min() < 0 or bg.max() > 1:
+        raise ValueError(f"background must be 3 or 4 numbers in [0, 1], got {background!r}")
+    target = Path(directory)
+    if target.exists() and not overwrite:
+        raise FileExistsError(f"{target}: already exists; pass overwrite=True to replace it")
+    if not target.parent.is_dir():
+        raise FileNotFoundError(f"{target.parent}: no such directory")
+
+    angles = views.angles()
+    placed = views.views(volume, width, height)
+    per_launch = max(1, rays_per_launch // (width * height))
+    stage = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp"))
+    try:
+        (stage / "image").mkdir()
+        rows = []
+        for start in range(0, len(placed), per_launch):
+            chunk = placed[start : start + per_launch]
+            m = Marcher(volume, tf, chunk, width, height, settings=settings, render=True, shading=shading,
+                        device=device)  # fmt: skip
+            m.launch()
+            out = m.result()  # sync point, once per launch
+            for j in range(len(chunk)):
+                i = start + j
+                t = out.transmittance[j]
+                rgba = (out.rgba[j] + t[..., None] * bg).astype(np.float32)
+                meta = {**out.settings, "view": i, "azimuth": float(angles[i, 0]), "elevation": float(angles[i, 1]),
+                        "volume": volume.digest, "tf": tf.digest}  # fmt: skip
+                img = Image(rgba=rgba, depth=out.depth[j], transmittance=t, settings=meta)
+                name = f"image/{i:06d}.{image_format}"
+                write_image(img, stage / name)
+                rows.append((f"{angles[i, 0]:.6f}", f"{angles[i, 1]:.6f}", name))
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(CINEMA_COLUMNS)
+        w.writerows(rows)
+        (stage / "data.csv").write_text(buf.getvalue())
+        os.chmod(stage, 0o755)  # mkdtemp makes 0700 folders
+        if target.exists():
+            shutil.rmtree(target) if target.is_dir() else target.unlink()
+        os.replace(stage, target)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    return target / "data.csv"
