@@ -258,11 +258,13 @@ def make_camera(opts: dict):
                              zoom=opts["zoom"])  # fmt: skip
 
 
-def make_settings(step: float):
+def make_settings(step: float, jitter: bool = False):
+    """Settings for --step; renders pass ``jitter`` (a seeded per-ray start offset against banding)."""
     from warpvh.engine import MarchSettings
+    from warpvh.render import RENDER_JITTER
 
     with library_errors(param_hint="'--step'"):
-        return MarchSettings(step=step)
+        return MarchSettings(step=step, jitter=RENDER_JITTER if jitter else 0)
 
 
 def check_device(device, allow_all: bool = False):
@@ -393,7 +395,7 @@ def write_shard(ctx, vol, tf, views, shard, output: Path, overwrite: bool, opts:
 
 
 def render_sweep(ctx, volume: Path, output: Path, views: int, hemisphere: bool, image_format: str, *, size, step,
-                 shading, background, device, overwrite: bool, as_json: bool, opts: dict):  # fmt: skip
+                 jitter, shading, background, device, overwrite: bool, as_json: bool, opts: dict):  # fmt: skip
     """``warpvh render --views N -o DIR``: one image per viewpoint and a Cinema database (Spec D)."""
     import time
 
@@ -405,7 +407,7 @@ def render_sweep(ctx, volume: Path, output: Path, views: int, hemisphere: bool, 
     if not output.parent.is_dir():
         raise OutputError(f"{output.parent}: output directory does not exist")
     setup_warp(ctx)
-    settings, dev = make_settings(step), check_device(device)
+    settings, dev = make_settings(step, jitter), check_device(device)
     with library_errors():
         from warpvh import viewsets
 

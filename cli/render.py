@@ -43,6 +43,12 @@ IMAGE_EXTENSIONS = (".exr", ".png")  # warpvh.image_io.IMAGE_EXTENSIONS
 @step_opt
 @click.option("--shading/--no-shading", default=True, show_default=True, help="Blinn-Phong shading (headlight).")
 @click.option(
+    "--jitter/--no-jitter",
+    default=True,
+    show_default=True,
+    help="Start each ray at a seeded random offset within one step: noise instead of wood-grain banding.",
+)
+@click.option(
     "--background",
     default="transparent",
     show_default=True,
@@ -59,8 +65,8 @@ IMAGE_EXTENSIONS = (".exr", ".png")  # warpvh.image_io.IMAGE_EXTENSIONS
 @overwrite_opt
 @json_opt
 @click.pass_context
-def render(ctx, volume, output, size, step, shading, background, depth, transmittance, device, overwrite, as_json,
-           views, hemisphere, image_format, **opts):  # fmt: skip
+def render(ctx, volume, output, size, step, shading, jitter, background, depth, transmittance, device, overwrite,
+           as_json, views, hemisphere, image_format, **opts):  # fmt: skip
     """Render VOLUME under the transfer function -t to an image (-o).
 
     \b
@@ -103,6 +109,7 @@ def render(ctx, volume, output, size, step, shading, background, depth, transmit
             image_format,
             size=size,
             step=step,
+            jitter=jitter,
             shading=shading,
             background=background,
             device=device,
@@ -115,7 +122,7 @@ def render(ctx, volume, output, size, step, shading, background, depth, transmit
         raise click.UsageError("--hemisphere needs --views")
     check_output(output, overwrite, IMAGE_EXTENSIONS)
     setup_warp(ctx)
-    camera, settings, dev = make_camera(opts), make_settings(step), check_device(device)
+    camera, settings, dev = make_camera(opts), make_settings(step, jitter), check_device(device)
     with Progress(ctx, 4, "render") as bar:
         vol = read_volume(volume, opts)
         tf = load_tf(opts)

@@ -94,6 +94,7 @@ class MarchParams:
     ds: float  # step in world units
     inv_unit: float  # 1 / opacity unit distance
     ert: float  # early ray termination threshold on T (0 disables)
+    jitter: int  # seed of the per-ray start offset (0: none)
     max_steps: int
     width: int
     height: int
@@ -291,8 +292,18 @@ def march_kernel(flags: MarchFlags):
                 out_depth[ray] = 0.0
             return
 
-        n = wp.min(int(wp.ceil(length / p.ds)), p.max_steps)
-        ds = wp.where(n == p.max_steps, length / float(n), p.ds)  # capped: stretch the steps to cover L
+        # jitter: the first segment is shortened by a per-ray offset in [0, ds) (against wood-grain banding);
+        # segments still tile the chord exactly
+        off = float(0.0)
+        if p.jitter != 0:
+            rng = wp.rand_init(p.jitter, ray)
+            off = wp.randf(rng) * p.ds
+        n = int(wp.ceil((length + off) / p.ds))
+        ds = p.ds
+        if n > p.max_steps:  # capped: stretch the steps to cover L
+            n = p.max_steps
+            ds = length / float(n)
+            off = 0.0
         rep = p.rep_base + tid % p.n_rep
         rep2 = p.rep_base + tid % p.n_rep2
         T = float(1.0)
@@ -308,8 +319,8 @@ def march_kernel(flags: MarchFlags):
         df = wp.cw_mul(d, p.inv_spacing)
         i = int(0)
         while i < n:
-            ta = t[0] + float(i) * ds
-            seg = wp.min(ds, t[1] - ta)
+            ta = t[0] + wp.max(float(i) * ds - off, 0.0)
+            seg = wp.min(t[0] + float(i + 1) * ds - off, t[1]) - ta
             tm = ta + 0.5 * seg
             f = f0 + df * tm
             if wp.static(SKIP):
@@ -327,7 +338,7 @@ def march_kernel(flags: MarchFlags):
                     tb = slab(o[0], d[0], blo[0], bhi[0], tb)
                     tb = slab(o[1], d[1], blo[1], bhi[1], tb)
                     tb = slab(o[2], d[2], blo[2], bhi[2], tb)
-                    i = wp.max(i + 1, int(wp.floor((tb[1] - t[0]) / ds + 0.5)))
+                    i = wp.max(i + 1, int(wp.floor((tb[1] - t[0] + off) / ds + 0.5)))
                     continue
             # classification value (and gradient magnitude)
             g = float(0.0)

@@ -85,7 +85,7 @@ def test_matches_float64_reference(device, mode, camera):
 def test_render_matches_reference(device):
     tf = vh.TransferFunction(SHELLS_TF.opacity, color=vh.ColorMap([0, 0.5, 1], [[1, 0, 0], [0, 1, 0], [0, 0, 1]]))
     cam = vh.Camera(azimuth=-40, elevation=10)
-    img = vh.render(SHELLS, tf, cam, size=(16, 12), shading=True, step=0.5, device=device)
+    img = vh.render(SHELLS, tf, cam, size=(16, 12), shading=True, step=0.5, jitter=0, device=device)
     ref = reference.march(SHELLS, tf, cam.place(SHELLS, 16, 12), 16, 12, step=0.5, render=True, shading=True)
     np.testing.assert_allclose(img.rgba, ref["rgba"], atol=2e-3)
     assert np.isfinite(img.depth).all() and img.depth.max() > 0
@@ -188,3 +188,19 @@ def test_radial_jacobian_gives_the_opacity_weighted_data_histogram(device, kind)
     x = np.clip((vals - vol.value_range[0]) * vol.value_scale, 0, 1)
     expected = np.bincount(np.minimum((x * 16).astype(int), 15), minlength=16)
     assert l1(out.vh / out.vh.sum(), expected / expected.sum()) < 0.03
+
+
+def test_jittered_rays_keep_the_closed_form_and_the_bookkeeping(device):
+    vol = vh.Volume(np.ones((5, 6, 9), np.float32), spacing=(0.5, 1.0, 1.0))
+    tf = vh.piecewise([(0.0, 0.3), (1.0, 0.3)])
+    cam = vh.Camera(view="+x", orthographic=True)
+    h = vh.visibility_histogram(vol, tf, cam, rays=16, early_termination=0.0, step=0.37, jitter=7, device=device)
+    np.testing.assert_allclose(h.vh.sum() / h.rays_hit, -np.expm1(4.0 / 0.5 * np.log1p(-0.3)), rtol=1e-5)  # L / unit
+    a = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, jitter=3, device=device)
+    b = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, jitter=3, device=device)
+    plain = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, device=device)
+    assert conserved(a) and np.array_equal(a.vh, b.vh) and not np.array_equal(a.vh, plain.vh)
+    # on this stiff scene (narrow peaks on partial-volume edges) jitter trades banding bias for noise: the
+    # jittered VH is closer to the converged one (measured L1 0.32 vs 0.54 at step 0.5)
+    fine = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, step=0.05, device=device)
+    assert l1(a.vh, fine.vh) < 0.8 * l1(plain.vh, fine.vh)

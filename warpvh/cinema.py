@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from warpvh.engine import Image, Marcher, MarchSettings, _check_inputs, _check_size
+from warpvh.render import RENDER_JITTER
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import ViewSet
 from warpvh.volume import Volume
@@ -65,7 +66,7 @@ def render_sweep(
     """
     from warpvh.image_io import write_image
 
-    settings = settings or MarchSettings()
+    settings = settings or MarchSettings(jitter=RENDER_JITTER)
     _check_inputs(volume, tf, [])
     if not isinstance(views, ViewSet):
         raise TypeError(f"views must be a warpvh.viewsets.ViewSet, got {type(views).__name__}")

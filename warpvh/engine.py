@@ -50,6 +50,8 @@ class MarchSettings:
             filtering on CUDA with 8-bit fractional weights) or "auto" (array: see benchmarks/RESULTS.md).
         tf_eval: "analytic" evaluates the TF exactly per sample; "table" looks it up in ``table_size`` entries.
         skip_empty: skip bricks the TF maps to zero opacity (exact: the same samples are taken).
+        jitter: seed (> 0) of a per-ray random offset of the first sample, in [0, step): trades the wood-grain
+            banding of regular sampling for noise; 0 (default) samples every ray from its entry point.
         fast_math: compile with CUDA fast math (approximate transcendentals and division); no effect on CPU.
         deterministic: bit-identical histograms run to run on every device: bins accumulate in int64 fixed
             point (2^-32 resolution), whose sums do not depend on the order of the atomic adds.
@@ -63,6 +65,7 @@ class MarchSettings:
     skip_empty: bool = True
     deterministic: bool = False
     fast_math: bool = False
+    jitter: int = 0
 
     def __post_init__(self):
         if not (isinstance(self.step, int | float) and np.isfinite(self.step) and self.step > 0):
@@ -73,6 +76,8 @@ class MarchSettings:
             raise ValueError(f"sampling must be one of {SAMPLING}, got {self.sampling!r}")
         if self.tf_eval not in TF_EVAL:
             raise ValueError(f"tf_eval must be one of {TF_EVAL}, got {self.tf_eval!r}")
+        if not (isinstance(self.jitter, int) and 0 <= self.jitter < 1 << 31):
+            raise ValueError(f"jitter must be an integer seed in [0, 2^31), got {self.jitter!r}")
         if not (isinstance(self.table_size, int) and 2 <= self.table_size <= 1 << 20):
             raise ValueError(f"table_size must be an integer in [2, 2^20], got {self.table_size!r}")
 
@@ -239,6 +244,7 @@ class Marcher:
         p.ds = ds
         p.inv_unit = 1.0 / unit
         p.ert = settings.early_termination
+        p.jitter = settings.jitter
         p.max_steps = MAX_STEPS
         p.width, p.height = width, height
         p.nbins, p.gbins = max(bins, 1), max(gradient_bins, 1)

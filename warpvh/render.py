@@ -10,6 +10,9 @@ from warpvh.histogram import _describe
 from warpvh.tf import TransferFunction
 from warpvh.volume import Volume
 
+#: Renders jitter the first sample of each ray by default (seeded: the same image every run).
+RENDER_JITTER = 1
+
 
 def render(
     volume: Volume,
@@ -29,12 +32,13 @@ def render(
         size: image size, an int (square) or (width, height).
         shading: Blinn-Phong shading from gradient normals (headlight).
         background: RGBA composited behind the volume (premultiplied result: rgb + T * bg).
-        settings, device, setting_overrides: as for `visibility_histogram`.
+        settings, device, setting_overrides: as for `visibility_histogram`; unless ``settings`` is given, rays
+            start at a seeded random offset (``jitter=1``) against wood-grain banding; ``jitter=0`` turns it off.
 
     Returns:
         An `Image` with ``rgba`` (H, W, 4) float32 premultiplied, ``depth`` and ``transmittance`` (H, W).
     """
-    settings = settings or MarchSettings(**setting_overrides)
+    settings = settings or MarchSettings(**{"jitter": RENDER_JITTER, **setting_overrides})
     camera = camera if camera is not None else Camera()
     _check_inputs(volume, tf, [camera])
     width, height = _check_size(size, "size")
