@@ -107,9 +107,12 @@ def test_views_look_at_the_centre():
 @pytest.mark.parametrize("mode", ["post", "fractional", "nearest"])
 def test_omni_of_one_view_is_the_view_histogram(device, mode):
     cam = vh.Camera(azimuth=30, elevation=20)
-    a = vh.visibility_histogram(SHELLS, SHELLS_TF, cam, rays=16, mode=mode, device=device)
-    b = ind.omni_histogram(SHELLS, SHELLS_TF, [cam], rays=16, mode=mode, device=device)
+    # deterministic (int64) bins: exact on every device; float32 atomics on CUDA add in any order
+    a = vh.visibility_histogram(SHELLS, SHELLS_TF, cam, rays=16, mode=mode, deterministic=True, device=device)
+    b = ind.omni_histogram(SHELLS, SHELLS_TF, [cam], rays=16, mode=mode, deterministic=True, device=device)
     assert np.array_equal(a.vh, b.vh) and np.array_equal(a.vh2d, b.vh2d)
+    c = ind.omni_histogram(SHELLS, SHELLS_TF, [cam], rays=16, mode=mode, device=device)
+    np.testing.assert_allclose(c.vh, a.vh, rtol=1e-5, atol=1e-9)
     assert np.array_equal(a.data_hist, b.data_hist) and np.array_equal(a.data_hist2d, b.data_hist2d)
     assert a.rays_hit == b.rays_hit
     assert np.isclose(a.exit_transmittance, b.exit_transmittance, rtol=1e-9)
@@ -200,7 +203,7 @@ def test_jacobian_off_centre_and_hybrid_give_the_data_histogram(device, kind):
 
 
 def test_hybrid_of_one_centre_is_the_radial_histogram(device):
-    kw = dict(rays=(16, 8), bins=32, gradient_bins=8, device=device)
+    kw = dict(rays=(16, 8), bins=32, gradient_bins=8, deterministic=True, device=device)
     a = ind.radial_histogram(SHELLS, SHELLS_TF, **kw)
     b = ind.hybrid_histogram(SHELLS, SHELLS_TF, 1, **kw)
     assert np.array_equal(a.vh, b.vh) and np.array_equal(a.vh2d, b.vh2d)

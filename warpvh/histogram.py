@@ -102,9 +102,11 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
     edges = np.linspace(lo, hi if hi > lo else lo + 1.0, bins + 1)
     gmax = out.settings["gradient_max"]
     res = volume_resources(volume, resolve_device(device))
-    data_hist, data_hist2d = data_histograms(
-        vol, res.gradient_magnitude_host if gradient_bins else None, bins, gradient_bins, gmax
+    cached = res._get(  # a pass over every voxel on the host: once per value range and binning
+        ("data_histograms", vol.value_range, bins, gradient_bins, gmax),
+        lambda: data_histograms(vol, res.gradient_magnitude_host if gradient_bins else None, bins, gradient_bins, gmax),
     )
+    data_hist, data_hist2d = (None if h is None else h.copy() for h in cached)
     state = out.state
     return VisibilityHistogram(
         vh=out.vh,
