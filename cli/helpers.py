@@ -261,7 +261,7 @@ def make_camera(opts: dict):
 def make_settings(step: float, jitter: bool = False):
     """Settings for --step; renders pass ``jitter`` (a seeded per-ray start offset against banding)."""
     from warpvh.engine import MarchSettings
-    from warpvh.render import RENDER_JITTER
+    from warpvh.rendering import RENDER_JITTER
 
     with library_errors(param_hint="'--step'"):
         return MarchSettings(step=step, jitter=RENDER_JITTER if jitter else 0)

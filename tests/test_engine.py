@@ -204,3 +204,11 @@ def test_jittered_rays_keep_the_closed_form_and_the_bookkeeping(device):
     # jittered VH is closer to the converged one (measured L1 0.32 vs 0.54 at step 0.5)
     fine = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, step=0.05, device=device)
     assert l1(a.vh, fine.vh) < 0.8 * l1(plain.vh, fine.vh)
+
+
+def test_package_names_resolve_to_the_api():
+    import importlib
+
+    importlib.import_module("warpvh.rendering")
+    importlib.import_module("warpvh.histogram")
+    assert callable(vh.render) and callable(vh.visibility_histogram) and callable(vh.omni_histogram)

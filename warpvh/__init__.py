@@ -31,7 +31,7 @@ _EXPORTS = {
     "MarchSettings": "warpvh.engine",
     "VisibilityHistogram": "warpvh.engine",
     "visibility_histogram": "warpvh.histogram",
-    "render": "warpvh.render",
+    "render": "warpvh.rendering",
     "ColorMap": "warpvh.tf",
     "GaussianMixture": "warpvh.tf",
     "PiecewiseLinear": "warpvh.tf",

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from warpvh.engine import Image, Marcher, MarchSettings, _check_inputs, _check_size
-from warpvh.render import RENDER_JITTER
+from warpvh.rendering import RENDER_JITTER
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import ViewSet
 from warpvh.volume import Volume
