@@ -255,7 +255,7 @@ def make_camera(opts: dict):
     with library_errors():
         return warpvh.Camera(azimuth=opts["azimuth"], elevation=opts["elevation"], distance=opts["distance"],
                              fov=opts["fov"], orthographic=opts["orthographic"], view=opts["view"],
-                             zoom=opts["zoom"])  # fmt: skip
+                             zoom=opts["zoom"], roll=opts["roll"])  # fmt: skip
 
 
 def make_settings(step: float, jitter: bool = False):

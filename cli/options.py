@@ -168,6 +168,8 @@ def camera_options(f):
         click.option("--orthographic/--perspective", default=False, show_default=True, help="Projection."),
         click.option("--fov", type=float, default=30.0, show_default=True, help="Vertical field of view, degrees."),
         click.option("--zoom", type=float, default=1.0, show_default=True, help="Magnification (2 shows half)."),
+        click.option("--roll", type=float, default=0.0, show_default=True,
+                     help="Degrees the image turns about the viewing direction (180: upside down)."),
     ]  # fmt: skip
     for opt in reversed(opts):
         f = opt(f)

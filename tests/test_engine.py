@@ -212,3 +212,13 @@ def test_package_names_resolve_to_the_api():
     importlib.import_module("warpvh.rendering")
     importlib.import_module("warpvh.histogram")
     assert callable(vh.render) and callable(vh.visibility_histogram) and callable(vh.omni_histogram)
+
+
+def test_camera_roll_turns_the_image():
+    up = vh.Camera(view="+y").place(SHELLS, 8, 8)
+    turned = vh.Camera(view="+y", roll=180).place(SHELLS, 8, 8)
+    quarter = vh.Camera(view="+y", roll=90).place(SHELLS, 8, 8)
+    np.testing.assert_allclose(turned.up, -up.up, atol=1e-12)
+    np.testing.assert_allclose(turned.right, -up.right, atol=1e-12)
+    np.testing.assert_allclose(quarter.right, up.up, atol=1e-12)
+    np.testing.assert_allclose(turned.forward, up.forward)

@@ -70,6 +70,8 @@ class Camera:
         view: named axis view or None.
         center: look-at point (x, y, z) or None for the volume centre.
         zoom: scales the image plane (2 shows half the extent).
+        roll: degrees the image turns about the viewing direction (counter-clockwise); e.g. 180 turns a named
+            view upside down.
     """
 
     azimuth: float = 0.0
@@ -81,9 +83,10 @@ class Camera:
     view: str | None = None
     center: tuple[float, float, float] | None = None
     zoom: float = 1.0
+    roll: float = 0.0
 
     def __post_init__(self):
-        for name in ("azimuth", "elevation", "fov", "zoom"):
+        for name in ("azimuth", "elevation", "fov", "zoom", "roll"):
             if not np.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
         if not 0.0 < self.fov < 180.0:
@@ -119,6 +122,8 @@ class Camera:
         right = np.cross(forward, up)
         right /= np.linalg.norm(right)
         true_up = np.cross(right, forward)
+        c, s = np.cos(np.radians(self.roll)), np.sin(np.radians(self.roll))
+        right, true_up = c * right + s * true_up, c * true_up - s * right
         return View(eye, forward, right, true_up, hh * aspect, hh, self.orthographic)
 
     def _orbit(self, back: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
