@@ -29,7 +29,18 @@ from functools import cache
 
 import warp as wp
 
-from .march import MarchParams, ViewParams, box_interval, gaussian_mixture, modulation_factor, slab, table_lookup
+from .march import (
+    MarchParams,
+    ViewParams,
+    box_interval,
+    brick_of,
+    brick_span,
+    gaussian_mixture,
+    modulation_factor,
+    ray_direction,
+    ray_origin,
+    table_lookup,
+)
 from .numerics import ALPHA_MAX, GAUSS_CUTOFF, log_transparency, segment_opacity
 from .sampling import trilinear
 
@@ -57,56 +68,6 @@ class AdjointFlags:
 class AdjointParams:
     n_gauss: int
     want_grad: int  # 0: pass 1 only (energy)
-
-
-@wp.func
-def ray_origin(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
-    """Origin of global ray ``ray`` (pixel centres, row 0 at the top), as the march kernel places it."""
-    npix = p.width * p.height
-    pix = ray - (ray // npix) * npix
-    py = pix // p.width
-    px = pix - py * p.width
-    u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
-    v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
-    offs = view.right * (u * view.half_width) + view.up * (v * view.half_height)
-    if view.orthographic != 0:
-        return view.eye + offs
-    return view.eye
-
-
-@wp.func
-def ray_direction(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
-    """Unit direction of global ray ``ray``."""
-    if view.orthographic != 0:
-        return view.forward
-    npix = p.width * p.height
-    pix = ray - (ray // npix) * npix
-    py = pix // p.width
-    px = pix - py * p.width
-    u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
-    v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
-    return wp.normalize(view.forward + view.right * (u * view.half_width) + view.up * (v * view.half_height))
-
-
-@wp.func
-def brick_of(f: wp.vec3, p: MarchParams, bricks: wp.array3d(dtype=wp.uint8)) -> wp.vec3i:
-    return wp.vec3i(
-        wp.clamp(int(f[0]) // p.brick, 0, bricks.shape[2] - 1),
-        wp.clamp(int(f[1]) // p.brick, 0, bricks.shape[1] - 1),
-        wp.clamp(int(f[2]) // p.brick, 0, bricks.shape[0] - 1),
-    )
-
-
-@wp.func
-def brick_span(o: wp.vec3, d: wp.vec3, cb: wp.vec3i, p: MarchParams) -> wp.vec2:
-    """Ray parameters (entry, exit) of brick cb."""
-    bcorner = wp.vec3(float(cb[0]), float(cb[1]), float(cb[2])) * float(p.brick)
-    blo = p.origin + wp.cw_div(bcorner, p.inv_spacing)
-    bhi = blo + wp.cw_div(wp.vec3(float(p.brick)), p.inv_spacing)
-    tb = wp.vec2(-3.4e38, 3.4e38)
-    tb = slab(o[0], d[0], blo[0], bhi[0], tb)
-    tb = slab(o[1], d[1], blo[1], bhi[1], tb)
-    return slab(o[2], d[2], blo[2], bhi[2], tb)
 
 
 @wp.func

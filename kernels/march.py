@@ -136,6 +136,56 @@ def box_interval(o: wp.vec3, d: wp.vec3, lo: wp.vec3, hi: wp.vec3) -> wp.vec2:
 
 
 @wp.func
+def ray_origin(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
+    """Origin of global camera ray ``ray`` (pixel centres, row 0 at the top)."""
+    npix = p.width * p.height
+    pix = ray - (ray // npix) * npix
+    py = pix // p.width
+    px = pix - py * p.width
+    u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
+    v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
+    offs = view.right * (u * view.half_width) + view.up * (v * view.half_height)
+    if view.orthographic != 0:
+        return view.eye + offs
+    return view.eye
+
+
+@wp.func
+def ray_direction(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
+    """Unit direction of global ray ``ray``."""
+    if view.orthographic != 0:
+        return view.forward
+    npix = p.width * p.height
+    pix = ray - (ray // npix) * npix
+    py = pix // p.width
+    px = pix - py * p.width
+    u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
+    v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
+    return wp.normalize(view.forward + view.right * (u * view.half_width) + view.up * (v * view.half_height))
+
+
+@wp.func
+def brick_of(f: wp.vec3, p: MarchParams, bricks: wp.array3d(dtype=wp.uint8)) -> wp.vec3i:
+    return wp.vec3i(
+        wp.clamp(int(f[0]) // p.brick, 0, bricks.shape[2] - 1),
+        wp.clamp(int(f[1]) // p.brick, 0, bricks.shape[1] - 1),
+        wp.clamp(int(f[2]) // p.brick, 0, bricks.shape[0] - 1),
+    )
+
+
+@wp.func
+def brick_span(o: wp.vec3, d: wp.vec3, cb: wp.vec3i, p: MarchParams) -> wp.vec2:
+    """Ray parameters (entry, exit) of brick cb."""
+    bcorner = wp.vec3(float(cb[0]), float(cb[1]), float(cb[2])) * float(p.brick)
+    blo = p.origin + wp.cw_div(bcorner, p.inv_spacing)
+    bhi = blo + wp.cw_div(wp.vec3(float(p.brick)), p.inv_spacing)
+    tb = wp.vec2(-3.4e38, 3.4e38)
+    tb = slab(o[0], d[0], blo[0], bhi[0], tb)
+    tb = slab(o[1], d[1], blo[1], bhi[1], tb)
+    return slab(o[2], d[2], blo[2], bhi[2], tb)
+
+
+@wp.func
 def table_lookup(table: wp.array(dtype=float), x: float) -> float:
     """Linear interpolation of a table sampled at x = i / (n - 1)."""
     n = table.shape[0]
@@ -258,15 +308,8 @@ def march_kernel(flags: MarchFlags):
         px = pix - py * p.width
         jac = float(1.0)  # Jacobian weight of radial samples at r = R: sin(phi) (spherical) or 1 (cylindrical)
         if wp.static(RAYS == RAYS_CAMERA):
-            u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
-            v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
-            offs = view.right * (u * view.half_width) + view.up * (v * view.half_height)
-            o = view.eye
-            d = view.forward
-            if view.orthographic != 0:
-                o = view.eye + offs
-            else:
-                d = wp.normalize(view.forward + offs)
+            o = ray_origin(view, p, ray)
+            d = ray_direction(view, p, ray)
             t = box_interval(o, d, p.box_lo, p.box_hi)
         else:
             # radial rays from the bounding surface (radius R) inward to the centre / axis, t in [0, R]
@@ -324,20 +367,10 @@ def march_kernel(flags: MarchFlags):
             tm = ta + 0.5 * seg
             f = f0 + df * tm
             if wp.static(SKIP):
-                cb = wp.vec3i(
-                    wp.clamp(int(f[0]) // p.brick, 0, bricks.shape[2] - 1),
-                    wp.clamp(int(f[1]) // p.brick, 0, bricks.shape[1] - 1),
-                    wp.clamp(int(f[2]) // p.brick, 0, bricks.shape[0] - 1),
-                )
+                cb = brick_of(f, p, bricks)
                 if bricks[cb[2], cb[1], cb[0]] == wp.uint8(0):
                     # jump to the first sample beyond this brick (same sample positions as without skipping)
-                    bcorner = wp.vec3(float(cb[0]), float(cb[1]), float(cb[2])) * float(p.brick)
-                    blo = p.origin + wp.cw_div(bcorner, p.inv_spacing)
-                    bhi = blo + wp.cw_div(wp.vec3(float(p.brick)), p.inv_spacing)
-                    tb = wp.vec2(-3.4e38, 3.4e38)
-                    tb = slab(o[0], d[0], blo[0], bhi[0], tb)
-                    tb = slab(o[1], d[1], blo[1], bhi[1], tb)
-                    tb = slab(o[2], d[2], blo[2], bhi[2], tb)
+                    tb = brick_span(o, d, cb, p)
                     i = wp.max(i + 1, int(wp.floor((tb[1] - t[0] + off) / ds + 0.5)))
                     continue
             # classification value (and gradient magnitude)

@@ -265,6 +265,8 @@ class VisibilityEnergy:
         device=None,
     ):
         settings = settings or MarchSettings()
+        if settings.jitter:
+            raise ValueError("settings: jitter is not supported here (the adjoint samples every ray from its entry)")
         _check_choice(visibility, VISIBILITY, "visibility")
         _check_choice(satisfaction, SATISFACTION, "satisfaction")
         _check_choice(modulation, MODULATION, "modulation")
