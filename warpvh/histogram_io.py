@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from warpvh.io import _atomic_write
+from warpvh.io import _atomic_write, _output_path
 
 #: File endings `write_histogram` understands.
 HISTOGRAM_EXTENSIONS = (".npz", ".json", ".csv")
@@ -100,16 +100,7 @@ def write_histogram(h, path: str | os.PathLike, *, overwrite: bool = False, meta
         FileExistsError: ``path`` exists and ``overwrite`` is False.
         FileNotFoundError: the destination folder does not exist.
     """
-    path = Path(path)
-    ext = path.suffix.lower()
-    if ext not in HISTOGRAM_EXTENSIONS:
-        raise ValueError(
-            f"{path.name}: cannot write {ext or '(no extension)'!r}; use {', '.join(HISTOGRAM_EXTENSIONS)}"
-        )
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path}: already exists; pass overwrite=True to replace it")
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"{path.parent}: no such directory")
+    path, ext = _output_path(path, HISTOGRAM_EXTENSIONS, overwrite)
     m = histogram_meta(h, meta)
     arrays = {k: np.asarray(getattr(h, k), dtype=np.float64) for k in _ARRAYS if getattr(h, k) is not None}
     if ext == ".npz":

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from warpvh.io import _atomic_write
+from warpvh.io import _atomic_write, _output_path
 
 #: File endings `write_image` understands.
 IMAGE_EXTENSIONS = (".exr", ".png")
@@ -127,16 +127,7 @@ def write_image(
         FileNotFoundError: the destination folder does not exist.
         OSError: the file cannot be written.
     """
-    path = Path(path)
-    ext = path.suffix.lower()
-    if ext not in IMAGE_EXTENSIONS:
-        raise ValueError(
-            f"{path.name}: cannot write {ext or '(no extension)'!r} images; use {', '.join(IMAGE_EXTENSIONS)}"
-        )
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path}: already exists; pass overwrite=True to replace it")
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"{path.parent}: no such directory")
+    path, ext = _output_path(path, IMAGE_EXTENSIONS, overwrite, "images")
     attrs = _metadata(image, metadata)
     rgba = np.asarray(image.rgba, dtype=np.float32)
     if ext == ".exr":

@@ -1034,6 +1034,23 @@ def write_volume(volume: Volume, path: str | os.PathLike, *, overwrite: bool = F
     return path
 
 
+def _output_path(
+    path: str | os.PathLike, extensions: Sequence[str], overwrite: bool, what: str = ""
+) -> tuple[Path, str]:
+    """Check an output file before writing it: a known ending (lower case, returned), ``overwrite`` for an
+    existing file, an existing folder. ``what`` names the kind of file in the error ("images", "plots")."""
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in extensions:
+        noun = f" {what}" if what else ""
+        raise ValueError(f"{path.name}: cannot write {ext or '(no extension)'!r}{noun}; use {', '.join(extensions)}")
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path}: already exists; pass overwrite=True to replace it")
+    if not path.parent.is_dir():
+        raise FileNotFoundError(f"{path.parent}: no such directory")
+    return path, ext
+
+
 def _atomic_write(path: Path, write, by_name: bool = False) -> None:
     """Call ``write`` on a temporary file next to ``path`` (an open binary file, or its name if ``by_name``),
     then rename it over ``path``; the temporary file is removed on failure."""

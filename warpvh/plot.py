@@ -203,18 +203,9 @@ def save_figure(fig, path: str | os.PathLike, *, overwrite: bool = False, dpi: i
         FileExistsError: ``path`` exists and ``overwrite`` is False.
         FileNotFoundError: the destination folder does not exist.
     """
-    from warpvh.io import _atomic_write
+    from warpvh.io import _atomic_write, _output_path
 
-    path = Path(path)
-    ext = path.suffix.lower()
-    if ext not in FIGURE_EXTENSIONS:
-        raise ValueError(
-            f"{path.name}: cannot write {ext or '(no extension)'!r} plots; use {', '.join(FIGURE_EXTENSIONS)}"
-        )
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path}: already exists; pass overwrite=True to replace it")
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"{path.parent}: no such directory")
+    path, ext = _output_path(path, FIGURE_EXTENSIONS, overwrite, "plots")
     _atomic_write(path, lambda fh: fig.savefig(fh, format=ext[1:], dpi=dpi, metadata=_fig_meta(ext)))
     return path
 
