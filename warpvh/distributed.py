@@ -64,6 +64,26 @@ def resolve_devices(devices) -> list:
     return [resolve_device(d) for d in devices]
 
 
+def run_threads(fn, n: int, names: Sequence[str] | None = None) -> None:
+    """Run ``fn(i)`` for i in range(n), one host thread each (named by ``names``), and wait for all; the first
+    error is re-raised in the caller's thread."""
+    errors: list[BaseException] = []
+
+    def body(i: int) -> None:
+        try:
+            fn(i)
+        except BaseException as e:  # re-raised in the caller's thread
+            errors.append(e)
+
+    threads = [threading.Thread(target=body, args=(i,), name=None if names is None else names[i]) for i in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+
+
 def split(n: int, parts: int) -> list[range]:
     """``parts`` contiguous, deterministic blocks of range(n) whose sizes differ by at most one."""
     return [range(n * i // parts, n * (i + 1) // parts) for i in range(parts)]
@@ -99,23 +119,13 @@ def multi_device(
     for d in {str(d): d for d in devs}.values():  # warm-up: compile/load and upload outside the threads
         march_views(volume, tf, list(views[:1]), 1, 1, device=d, **kw)
     parts: list[Partial | None] = [None] * len(devs)
-    errors: list[BaseException] = []
 
     def run(i: int) -> None:
-        try:
-            if len(blocks[i]):
-                sub = [views[j] for j in blocks[i]]
-                parts[i] = march_views(volume, tf, sub, width, height, device=devs[i], **kw)
-        except BaseException as e:  # re-raised in the caller's thread
-            errors.append(e)
+        if len(blocks[i]):
+            sub = [views[j] for j in blocks[i]]
+            parts[i] = march_views(volume, tf, sub, width, height, device=devs[i], **kw)
 
-    threads = [threading.Thread(target=run, args=(i,), name=f"warpvh-{d}") for i, d in enumerate(devs)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    if errors:
-        raise errors[0]
+    run_threads(run, len(devs), names=[f"warpvh-{d}" for d in devs])
     return sum_partials([p for p in parts if p is not None]), devs
 
 

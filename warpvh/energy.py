@@ -23,7 +23,6 @@ evaluation for tests.
 from __future__ import annotations
 
 import os
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -32,6 +31,7 @@ import warp as wp
 
 from warpvh._resources import BRICK, resolve_device, volume_resources
 from warpvh.camera import View
+from warpvh.distributed import run_threads
 from warpvh.engine import MAX_STEPS, MarchSettings, classified
 from warpvh.histogram import data_histograms
 from warpvh.kernels import adjoint as ak
@@ -539,21 +539,7 @@ def _run_workers(fn, workers: int):
     if workers == 1:
         fn(0)
         return
-    errors: list[BaseException] = []
-
-    def body(w):
-        try:
-            fn(w)
-        except BaseException as e:  # re-raised in the caller's thread
-            errors.append(e)
-
-    threads = [threading.Thread(target=body, args=(w,)) for w in range(workers)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    if errors:
-        raise errors[0]
+    run_threads(fn, workers)
 
 
 def _dummy(dev, dtype, ndim: int = 1):
