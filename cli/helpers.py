@@ -249,6 +249,14 @@ def check_tf_fits(tf, volume):
         raise click.BadParameter(f"{msg}; pick a TF for this data or set --tf-range", param_hint="'--tf'")
 
 
+def read_inputs(path: Path, opts: dict):
+    """The VOLUME argument and the -t TF, checked to fit each other: (volume, tf)."""
+    vol = read_volume(path, opts)
+    tf = load_tf(opts)
+    check_tf_fits(tf, vol)
+    return vol, tf
+
+
 def make_camera(opts: dict):
     import warpvh
 
@@ -414,9 +422,7 @@ def render_sweep(ctx, volume: Path, output: Path, views: int, hemisphere: bool, 
         vs = viewsets.sphere(views, hemisphere=hemisphere, orthographic=opts["orthographic"], fov=opts["fov"],
                              zoom=opts["zoom"])  # fmt: skip
     with Progress(ctx, 2, "render") as bar:
-        vol = read_volume(volume, opts)
-        tf = load_tf(opts)
-        check_tf_fits(tf, vol)
+        vol, tf = read_inputs(volume, opts)
         bar.step("read")
         from warpvh.cinema import render_sweep as sweep
 

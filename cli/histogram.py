@@ -92,15 +92,13 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
         check_device,
         check_independent,
         check_output,
-        check_tf_fits,
         emit,
         independent_histogram,
         library_errors,
-        load_tf,
         make_camera,
         make_settings,
         make_viewset,
-        read_volume,
+        read_inputs,
         setup_warp,
         staged_outputs,
         volume_summary,
@@ -139,9 +137,7 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
     camera, settings = make_camera(opts), make_settings(step)
     dev = check_device(device, allow_all=kind == "omni" and not shard and not opts["scheduler"])
     with Progress(ctx, 4, "histogram") as bar:
-        vol = read_volume(volume, opts)
-        tf = load_tf(opts)
-        check_tf_fits(tf, vol)
+        vol, tf = read_inputs(volume, opts)
         bar.step("read")
         import warpvh
         from warpvh.histogram_io import write_histogram

@@ -165,13 +165,11 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
         Progress,
         check_device,
         check_output,
-        check_tf_fits,
         emit,
         library_errors,
-        load_tf,
         make_camera,
         make_settings,
-        read_volume,
+        read_inputs,
         setup_warp,
         staged_outputs,
         volume_summary,
@@ -199,9 +197,7 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
         raise click.UsageError("-o, its ParaView preset, --log and --plot files must be different")
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step), check_device(device)
-    vol = read_volume(volume, opts)
-    tf = load_tf(opts)
-    check_tf_fits(tf, vol)
+    vol, tf = read_inputs(volume, opts)
 
     from warpvh.optimize import optimize as run_optimize
     from warpvh.tf_io import write_paraview, write_tf

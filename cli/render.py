@@ -85,13 +85,11 @@ def render(ctx, volume, output, size, step, shading, jitter, background, depth, 
         Progress,
         check_device,
         check_output,
-        check_tf_fits,
         emit,
         library_errors,
-        load_tf,
         make_camera,
         make_settings,
-        read_volume,
+        read_inputs,
         setup_warp,
         staged_outputs,
         volume_summary,
@@ -124,9 +122,7 @@ def render(ctx, volume, output, size, step, shading, jitter, background, depth, 
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step, jitter), check_device(device)
     with Progress(ctx, 4, "render") as bar:
-        vol = read_volume(volume, opts)
-        tf = load_tf(opts)
-        check_tf_fits(tf, vol)
+        vol, tf = read_inputs(volume, opts)
         bar.step("read")
         import warpvh
         from warpvh.image_io import write_image
