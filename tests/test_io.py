@@ -267,13 +267,18 @@ def test_npz_keys(tmp_path):
 VTK_FIXTURES = sorted(p.name for p in HERE.glob("io_*.vt[ik]") if p.name != "io_vector.vti")
 
 
-@pytest.mark.parametrize("name", VTK_FIXTURES)
-@pytest.mark.parametrize("use_vtk", [False, True], ids=["fallback", "vtk"])
-def test_vtk_fixtures(name, use_vtk, monkeypatch):
+def _pick_vtk_reader(use_vtk, monkeypatch):
+    """Read with VTK (skip without it) or force the built-in fallback reader."""
     if use_vtk:
         pytest.importorskip("vtk")
     else:
         monkeypatch.setattr(wio, "_import_vtk", lambda: None)
+
+
+@pytest.mark.parametrize("name", VTK_FIXTURES)
+@pytest.mark.parametrize("use_vtk", [False, True], ids=["fallback", "vtk"])
+def test_vtk_fixtures(name, use_vtk, monkeypatch):
+    _pick_vtk_reader(use_vtk, monkeypatch)
     vol = read_volume(HERE / name)
     dtype = np.float32 if name.endswith(".vtk") else np.int16
     assert vol.data.dtype == dtype
@@ -340,10 +345,7 @@ def test_shared_data_matches_sidecar(sidecar, no_vtk):
 @pytest.mark.parametrize("name", ["bonsai.vti", "hydrogen.vti", "ironProt.vtk"])
 @pytest.mark.parametrize("use_vtk", [False, True], ids=["fallback", "vtk"])
 def test_shared_vtk_equals_nrrd_twin(name, use_vtk, monkeypatch):
-    if use_vtk:
-        pytest.importorskip("vtk")
-    else:
-        monkeypatch.setattr(wio, "_import_vtk", lambda: None)
+    _pick_vtk_reader(use_vtk, monkeypatch)
     vol = read_volume(SHARED / name)
     twin = read_volume((SHARED / name).with_suffix(".nrrd"))
     assert vol.data.dtype == twin.data.dtype
