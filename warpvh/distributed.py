@@ -33,7 +33,7 @@ import warp as wp
 
 from warpvh._resources import resolve_device, volume_resources
 from warpvh.camera import View
-from warpvh.engine import MarchSettings, VisibilityHistogram
+from warpvh.engine import MarchSettings, VisibilityHistogram, run_threads
 from warpvh.independent import Partial, _common, finish, march_views, sum_partials
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import ViewSet
@@ -62,26 +62,6 @@ def resolve_devices(devices) -> list:
     if not devices:
         raise ValueError("devices must name at least one device")
     return [resolve_device(d) for d in devices]
-
-
-def run_threads(fn, n: int, names: Sequence[str] | None = None) -> None:
-    """Run ``fn(i)`` for i in range(n), one host thread each (named by ``names``), and wait for all; the first
-    error is re-raised in the caller's thread."""
-    errors: list[BaseException] = []
-
-    def body(i: int) -> None:
-        try:
-            fn(i)
-        except BaseException as e:  # re-raised in the caller's thread
-            errors.append(e)
-
-    threads = [threading.Thread(target=body, args=(i,), name=None if names is None else names[i]) for i in range(n)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    if errors:
-        raise errors[0]
 
 
 def split(n: int, parts: int) -> list[range]:

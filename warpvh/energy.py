@@ -31,8 +31,7 @@ import warp as wp
 
 from warpvh._resources import BRICK, resolve_device, volume_resources
 from warpvh.camera import View
-from warpvh.distributed import run_threads
-from warpvh.engine import MAX_STEPS, MarchSettings, classified
+from warpvh.engine import MAX_STEPS, MarchSettings, classified, run_threads
 from warpvh.histogram import data_histograms
 from warpvh.kernels import adjoint as ak
 from warpvh.kernels import march as mk

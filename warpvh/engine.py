@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import threading
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Literal
 
@@ -311,23 +312,8 @@ class Marcher:
                 h.zero_()
         if self.workers == 1:
             self._launch(0)
-            return
-        errors: list[BaseException] = []
-
-        def run(w: int):
-            try:
-                self._launch(w)
-            except BaseException as e:  # re-raised in the caller's thread
-                errors.append(e)
-
-        # Warp's CPU launch is single-threaded and releases the GIL: one launch per core
-        threads = [threading.Thread(target=run, args=(w,)) for w in range(self.workers)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        if errors:
-            raise errors[0]
+        else:  # Warp's CPU launch is single-threaded and releases the GIL: one launch per core
+            run_threads(self._launch, self.workers)
 
     def _launch(self, w: int) -> None:
         pw, count = self._worker_params[w]
@@ -359,6 +345,26 @@ class Marcher:
             out.rgba = self.out_rgba.numpy().reshape(*self.shape, 4)
             out.depth = self.out_depth.numpy().reshape(self.shape)
         return out
+
+
+def run_threads(fn, n: int, names: Sequence[str] | None = None) -> None:
+    """Run ``fn(i)`` for i in range(n), one host thread each (named by ``names``), and wait for all; the first
+    error is re-raised in the caller's thread."""
+    errors: list[BaseException] = []
+
+    def body(i: int) -> None:
+        try:
+            fn(i)
+        except BaseException as e:  # re-raised in the caller's thread
+            errors.append(e)
+
+    threads = [threading.Thread(target=body, args=(i,), name=None if names is None else names[i]) for i in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
 
 
 def march(volume: Volume, tf: TransferFunction, views: list[View], width: int, height: int, **kwargs) -> MarchResult:
