@@ -1,0 +1,163 @@
+"""Weight sweep of visibility-driven TF optimisation on the real CT head (issue 5, paper fig. 12).
+
+The CT head of ``../shared/data`` (256 x 256 x 113 uint16, spacing 1:1:2 from its sidecar), the
+``ct-skin-muscle-bone`` preset as the user's TF (fitted by 16 Gaussians as the start), importance on bone
+(1900-2600 data units), one view of the face (``Camera(view="+y", roll=180, zoom=1.6)``). For weights
+(b1, b2, b3) from satisfaction to visibility it runs CG with visibility "contribution" (and, as a second row set,
+the paper's "transmittance") and records the bone share of the normalised VH (VH mass in 1900-2600 / total)
+before and after, E_S and E_V after, iterations, wall time and the stop reason. It renders the preset and every
+optimised TF (256 x 256, black background) and assembles one figure per visibility mode.
+
+Writes ``sweep-cthead-<device>.json`` and ``sweep-cthead-<mode>.png`` into ``--out-dir``.
+
+    python benchmarks/sweep_ct_head.py --device cpu --rays 128
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+import warpvh
+from warpvh.energy import VisibilityEnergy
+from warpvh.image_io import to_png_pixels
+from warpvh.io import read_volume
+from warpvh.optimize import minimize
+from warpvh.tf_io import get_tf
+
+REPO = Path(__file__).resolve().parent.parent
+DATA = REPO.parent / "shared" / "data" / "cthead_256x256x113_uint16_be.raw"
+PRESET = "ct-skin-muscle-bone"
+BONE = (1900.0, 2600.0)
+SWEEPS = {
+    "contribution": [(10.0, 1.0, 1.0), (3.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 3.0, 1.0), (1.0, 10.0, 1.0)],
+    "transmittance": [(10.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 10.0, 1.0)],
+}
+
+
+def bone_share(vol, tf, view, rays, device) -> float:
+    """VH mass in the bone interval over the total (256 value bins over the TF's range)."""
+    h = warpvh.visibility_histogram(vol, tf, view, rays=rays, bins=256, gradient_bins=None, device=device)
+    centres = 0.5 * (h.value_edges[1:] + h.value_edges[:-1])
+    return float(h.normalized()[(centres >= BONE[0]) & (centres <= BONE[1])].sum())
+
+
+def render(vol, tf, camera, device) -> np.ndarray:
+    img = warpvh.render(vol, tf, camera, size=256, background=(0.0, 0.0, 0.0), device=device)
+    return to_png_pixels(img.rgba)[..., :3]
+
+
+def wlabel(w) -> str:
+    return "(" + ", ".join(f"{x:g}" for x in w) + ")"
+
+
+def figure(path: Path, mode: str, before, rows) -> int:
+    """One row: the preset render, then the optimised render per weight, bone share under each."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = 1 + len(rows)
+    fig, axes = plt.subplots(1, n, figsize=(2.0 * n, 2.8), dpi=100)
+    panels = [(before["image"], "before (preset)", f"bone share {before['bone_share']:.3f}")]
+    for r in rows:
+        sub = f"bone {r['bone_share_after']:.3f} (x{r['gain']:.1f})\nE_S {r['E_S_after']:.3g}"
+        panels.append((r["image"], f"b = {wlabel(r['weights'])}", sub))
+    for ax, (im, title, sub) in zip(axes, panels):
+        ax.imshow(im, interpolation="nearest")
+        ax.set_title(title, fontsize=8)
+        ax.set_xlabel(sub, fontsize=7)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"CT head, importance on bone {BONE[0]:g}-{BONE[1]:g}, visibility={mode!r}: "
+                 "satisfaction (left) to visibility (right)", fontsize=8)  # fmt: skip
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path.stat().st_size
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--rays", type=int, default=128)
+    ap.add_argument("--out-dir", type=Path, default=REPO / "benchmarks" / "results")
+    ap.add_argument("--max-iter", type=int, default=50)
+    ap.add_argument("--tol", type=float, default=1e-5)
+    ap.add_argument("--gaussians", type=int, default=16)
+    args = ap.parse_args(argv)
+    wp.config.quiet = True
+    wp.init()
+    device = str(wp.get_device(args.device))
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    t_all = time.perf_counter()
+
+    vol = read_volume(DATA)  # dims, dtype, byte order and spacing (1, 1, 2) from the sidecar
+    tf = get_tf(PRESET)
+    camera = warpvh.Camera(view="+y", roll=180, zoom=1.6)
+    view = camera.place(vol, args.rays, args.rays)
+
+    def problem(weights, mode):
+        return VisibilityEnergy(vol, tf, [view], args.rays, args.rays, weights=weights, importance=[BONE],
+                                visibility=mode, gaussians=args.gaussians, device=device)  # fmt: skip
+
+    start_tf = problem((1.0, 1.0, 1.0), "contribution")
+    start_tf = start_tf.to_tf(start_tf.theta0)
+    before = {"bone_share": bone_share(vol, tf, view, args.rays, device), "image": render(vol, tf, camera, device)}
+    start_share = bone_share(vol, start_tf, view, args.rays, device)
+    print(f"[{device}] bone share: preset {before['bone_share']:.4f}, {args.gaussians}-Gaussian start "
+          f"{start_share:.4f}")  # fmt: skip
+    out: dict = {
+        "meta": {"device": device, "platform": platform.platform(), "processor": platform.processor(),
+                 "warp": wp.config.version, "warpvh": warpvh.__version__},
+        "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+        "volume": {"file": str(DATA.name), "shape_zyx": list(vol.data.shape), "spacing": list(vol.spacing),
+                   "value_range": list(vol.value_range)},
+        "tf": PRESET, "bone_interval": BONE, "camera": {"view": "+y", "roll": 180, "zoom": 1.6},
+        "method": "cg",
+        "bone_share_before_preset": before["bone_share"], "bone_share_before_fitted_start": start_share,
+        "sweeps": {},
+    }  # fmt: skip
+    for mode, weights in SWEEPS.items():
+        rows = []
+        for w in weights:
+            e = problem(w, mode)
+            t = time.perf_counter()
+            r = minimize(e, method="cg", max_iter=args.max_iter, tol=args.tol)
+            seconds = time.perf_counter() - t
+            p0, p = r.iterations[0], r.iterations[-1]
+            share = bone_share(vol, r.tf, view, args.rays, device)
+            row = {"weights": w, "bone_share_before": before["bone_share"], "bone_share_after": share,
+                   "gain": share / before["bone_share"] if before["bone_share"] > 0 else float("nan"),
+                   "E_S_before": p0.satisfaction, "E_V_before": p0.visibility, "E_S_after": p.satisfaction,
+                   "E_V_after": p.visibility, "E_C_after": p.context, "energy_before": p0.energy,
+                   "energy_after": p.energy, "iterations": len(r.iterations) - 1, "evaluations": r.evaluations,
+                   "seconds": seconds, "reason": r.reason, "converged": r.converged,
+                   "max_amplitude": float(np.max(r.theta[e.layout.group("a")])), "tf": r.tf.to_dict()}  # fmt: skip
+            print(f"  {mode:13s} b={wlabel(w):13s} bone {before['bone_share']:.4f} -> {share:.4f} "
+                  f"(x{row['gain']:.2f}), E_S {p.satisfaction:.4g}, E_V {p.visibility:.4g}, "
+                  f"{row['iterations']} it, {seconds:.1f} s; {r.reason}", flush=True)  # fmt: skip
+            row["image"] = render(vol, r.tf, camera, device)
+            rows.append(row)
+        png = args.out_dir / f"sweep-cthead-{mode}.png"
+        size = figure(png, mode, before, rows)
+        print(f"  wrote {png} ({size / 1024:.0f} KB)")
+        for row in rows:
+            del row["image"]
+        out["sweeps"][mode] = {"figure": png.name, "figure_bytes": size, "rows": rows}
+    out["total_seconds"] = time.perf_counter() - t_all
+    path = args.out_dir / f"sweep-cthead-{device.replace(':', '')}.json"
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path} (total {out['total_seconds']:.0f} s)")
+    return out
+
+
+if __name__ == "__main__":
+    main()
