@@ -5,9 +5,10 @@ gradient fetch without a 2D histogram, shading or gradient-modulated TF, no imag
 without a histogram, no brick test without empty-space skipping.
 
 Ray r of a launch is global ray ``r + ray_offset``; view ``ray // (width * height)``, pixel ``ray % (...)``.
-Each ray is split into ``ceil(L / ds)`` segments over its chord of length L through the box (the last one
-shorter), sampled at segment midpoints, each segment's opacity corrected for its own length: a homogeneous
-slab gives exactly ``1 - (1 - a)^(L / unit)``.
+Each ray is split into segments of length ds over its chord of length L through the box (the last one, and
+with jitter the first one, shorter), sampled at segment midpoints, each segment's opacity corrected for its own
+length: a homogeneous slab gives exactly ``1 - (1 - a)^(L / unit)``. Radial rays (``rays`` flag) start on the
+bounding sphere or cylinder of a `radial_frame` and end at its centre or axis.
 """
 
 from dataclasses import dataclass
