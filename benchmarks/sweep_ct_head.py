@@ -3,14 +3,17 @@
 The CT head of ``../shared/data`` (256 x 256 x 113 uint16, spacing 1:1:2 from its sidecar), the
 ``ct-skin-muscle-bone`` preset as the user's TF (fitted by 16 Gaussians as the start), importance on bone
 (1900-2600 data units), one view of the face (``Camera(view="+y", roll=180, zoom=1.6)``). For weights
-(b1, b2, b3) from satisfaction to visibility it runs CG with visibility "contribution" (and, as a second row set,
-the paper's "transmittance") and records the bone share of the normalised VH (VH mass in 1900-2600 / total)
-before and after, E_S and E_V after, iterations, wall time and the stop reason. It renders the preset and every
-optimised TF (256 x 256, black background) and assembles one figure per visibility mode.
+b = (b1, 1, 1) with b1 log-spaced from 1e4 (satisfaction) to 1 (visibility) it runs CG with visibility
+"contribution" (and, as a second row set, the paper's "transmittance", b1 = 1000 to 1 and (1, 10, 1)); E_S
+(~1e-3) is ~1e3 x smaller than E_V (~-1), so the trade-off sits at b1 ~ 1e2-1e3. It records the bone share of
+the normalised VH (VH mass in 1900-2600 / total) before and after, E_S and E_V after, iterations, wall time and
+the stop reason. It renders the preset and every
+optimised TF (256 x 256, black background) and assembles one figure per visibility mode. ``--jobs 2`` runs
+the optimisations in two processes (on CPU, Warp runs a kernel on one core).
 
 Writes ``sweep-cthead-<device>.json`` and ``sweep-cthead-<mode>.png`` into ``--out-dir``.
 
-    python benchmarks/sweep_ct_head.py --device cpu --rays 128
+    python benchmarks/sweep_ct_head.py --device cpu --rays 96 --jobs 2
 """
 
 from __future__ import annotations
@@ -35,9 +38,11 @@ REPO = Path(__file__).resolve().parent.parent
 DATA = REPO.parent / "shared" / "data" / "cthead_256x256x113_uint16_be.raw"
 PRESET = "ct-skin-muscle-bone"
 BONE = (1900.0, 2600.0)
+# b1 log-spaced from satisfaction (left) to visibility (right); E_S (~1e-3) is ~1e3 x smaller than E_V (~-1), so
+# the trade-off sits at b1 ~ 1e2-1e3, not around 1.
 SWEEPS = {
-    "contribution": [(10.0, 1.0, 1.0), (3.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 3.0, 1.0), (1.0, 10.0, 1.0)],
-    "transmittance": [(10.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 10.0, 1.0)],
+    "contribution": [(b1, 1.0, 1.0) for b1 in (1e4, 1e3, 5e2, 3e2, 1e2, 10.0, 1.0)],
+    "transmittance": [(1e3, 1.0, 1.0), (1e2, 1.0, 1.0), (10.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 10.0, 1.0)],
 }
 
 
@@ -84,6 +89,51 @@ def figure(path: Path, mode: str, before, rows) -> int:
     return path.stat().st_size
 
 
+_CTX: dict = {}
+
+
+def _context(device: str, rays: int, gaussians: int) -> dict:
+    """Per-process volume, preset, camera and view (built once in each worker)."""
+    key = (device, rays, gaussians)
+    if _CTX.get("key") != key:
+        wp.config.quiet = True
+        wp.init()
+        vol = read_volume(DATA)  # dims, dtype, byte order and spacing (1, 1, 2) from the sidecar
+        camera = warpvh.Camera(view="+y", roll=180, zoom=1.6)
+        _CTX.update(key=key, vol=vol, tf=get_tf(PRESET), camera=camera, view=camera.place(vol, rays, rays))
+    return _CTX
+
+
+def problem(ctx, weights, mode, rays, gaussians, device) -> VisibilityEnergy:
+    return VisibilityEnergy(ctx["vol"], ctx["tf"], [ctx["view"]], rays, rays, weights=weights, importance=[BONE],
+                            visibility=mode, gaussians=gaussians, device=device)  # fmt: skip
+
+
+def run_one(job) -> dict:
+    """One CG optimisation for (mode, weights); returns its row (with the render under "image")."""
+    mode, w, before_share, device, rays, gaussians, max_iter, tol = job
+    ctx = _context(device, rays, gaussians)
+    vol, view = ctx["vol"], ctx["view"]
+    e = problem(ctx, w, mode, rays, gaussians, device)
+    t = time.perf_counter()
+    r = minimize(e, method="cg", max_iter=max_iter, tol=tol)
+    seconds = time.perf_counter() - t
+    p0, p = r.iterations[0], r.iterations[-1]
+    share = bone_share(vol, r.tf, view, rays, device)
+    row = {"visibility": mode, "weights": w, "bone_share_before": before_share, "bone_share_after": share,
+           "gain": share / before_share if before_share > 0 else float("nan"),
+           "E_S_before": p0.satisfaction, "E_V_before": p0.visibility, "E_S_after": p.satisfaction,
+           "E_V_after": p.visibility, "E_C_after": p.context, "energy_before": p0.energy,
+           "energy_after": p.energy, "iterations": len(r.iterations) - 1, "evaluations": r.evaluations,
+           "seconds": seconds, "reason": r.reason, "converged": r.converged,
+           "max_amplitude": float(np.max(r.theta[e.layout.group("a")])), "tf": r.tf.to_dict()}  # fmt: skip
+    print(f"  {mode:13s} b={wlabel(w):13s} bone {before_share:.4f} -> {share:.4f} "
+          f"(x{row['gain']:.2f}), E_S {p.satisfaction:.4g}, E_V {p.visibility:.4g}, "
+          f"{row['iterations']} it, {seconds:.1f} s; {r.reason}", flush=True)  # fmt: skip
+    row["image"] = render(vol, r.tf, ctx["camera"], device)
+    return row
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="cpu")
@@ -92,6 +142,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--max-iter", type=int, default=50)
     ap.add_argument("--tol", type=float, default=1e-5)
     ap.add_argument("--gaussians", type=int, default=16)
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes (CPU: Warp runs a kernel on one core)")
     args = ap.parse_args(argv)
     wp.config.quiet = True
     wp.init()
@@ -99,16 +150,9 @@ def main(argv=None) -> dict:
     args.out_dir.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
 
-    vol = read_volume(DATA)  # dims, dtype, byte order and spacing (1, 1, 2) from the sidecar
-    tf = get_tf(PRESET)
-    camera = warpvh.Camera(view="+y", roll=180, zoom=1.6)
-    view = camera.place(vol, args.rays, args.rays)
-
-    def problem(weights, mode):
-        return VisibilityEnergy(vol, tf, [view], args.rays, args.rays, weights=weights, importance=[BONE],
-                                visibility=mode, gaussians=args.gaussians, device=device)  # fmt: skip
-
-    start_tf = problem((1.0, 1.0, 1.0), "contribution")
+    ctx = _context(device, args.rays, args.gaussians)
+    vol, tf, camera, view = ctx["vol"], ctx["tf"], ctx["camera"], ctx["view"]
+    start_tf = problem(ctx, (1.0, 1.0, 1.0), "contribution", args.rays, args.gaussians, device)
     start_tf = start_tf.to_tf(start_tf.theta0)
     before = {"bone_share": bone_share(vol, tf, view, args.rays, device), "image": render(vol, tf, camera, device)}
     start_share = bone_share(vol, start_tf, view, args.rays, device)
@@ -125,27 +169,18 @@ def main(argv=None) -> dict:
         "bone_share_before_preset": before["bone_share"], "bone_share_before_fitted_start": start_share,
         "sweeps": {},
     }  # fmt: skip
-    for mode, weights in SWEEPS.items():
-        rows = []
-        for w in weights:
-            e = problem(w, mode)
-            t = time.perf_counter()
-            r = minimize(e, method="cg", max_iter=args.max_iter, tol=args.tol)
-            seconds = time.perf_counter() - t
-            p0, p = r.iterations[0], r.iterations[-1]
-            share = bone_share(vol, r.tf, view, args.rays, device)
-            row = {"weights": w, "bone_share_before": before["bone_share"], "bone_share_after": share,
-                   "gain": share / before["bone_share"] if before["bone_share"] > 0 else float("nan"),
-                   "E_S_before": p0.satisfaction, "E_V_before": p0.visibility, "E_S_after": p.satisfaction,
-                   "E_V_after": p.visibility, "E_C_after": p.context, "energy_before": p0.energy,
-                   "energy_after": p.energy, "iterations": len(r.iterations) - 1, "evaluations": r.evaluations,
-                   "seconds": seconds, "reason": r.reason, "converged": r.converged,
-                   "max_amplitude": float(np.max(r.theta[e.layout.group("a")])), "tf": r.tf.to_dict()}  # fmt: skip
-            print(f"  {mode:13s} b={wlabel(w):13s} bone {before['bone_share']:.4f} -> {share:.4f} "
-                  f"(x{row['gain']:.2f}), E_S {p.satisfaction:.4g}, E_V {p.visibility:.4g}, "
-                  f"{row['iterations']} it, {seconds:.1f} s; {r.reason}", flush=True)  # fmt: skip
-            row["image"] = render(vol, r.tf, camera, device)
-            rows.append(row)
+    jobs = [(mode, w, before["bone_share"], device, args.rays, args.gaussians, args.max_iter, args.tol)
+            for mode, weights in SWEEPS.items() for w in weights]  # fmt: skip
+    if args.jobs > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
+            results = list(pool.map(run_one, jobs))
+    else:
+        results = [run_one(job) for job in jobs]
+    for mode in SWEEPS:
+        rows = [row for row in results if row["visibility"] == mode]
         png = args.out_dir / f"sweep-cthead-{mode}.png"
         size = figure(png, mode, before, rows)
         print(f"  wrote {png} ({size / 1024:.0f} KB)")
