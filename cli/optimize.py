@@ -7,14 +7,18 @@ from pathlib import Path
 
 import click
 from warpvh.cli.options import (
+    OMNI_KINDS,
     camera_options,
+    cb_positive,
     cb_size,
     device_opt,
+    hemisphere_opt,
     json_opt,
     output_opt,
     overwrite_opt,
     step_opt,
     tf_options,
+    views_opt,
     volume_arg,
     volume_options,
 )
@@ -126,7 +130,18 @@ def cb_boxes(ctx, param, values):
 )
 @click.option("--gaussians", type=click.IntRange(1, 256), help="Fit this many Gaussians to a non-Gaussian TF first.")
 @camera_options
-@click.option("--rays", default="128x128", show_default=True, callback=cb_size, metavar="WxH", help="Ray grid.")
+@click.option(
+    "--omni",
+    type=click.Choice(OMNI_KINDS),
+    help="E_V over a viewpoint set on a sphere (Fibonacci) or a cylinder instead of one camera (paper section 3.3).",
+)
+@views_opt
+@hemisphere_opt
+@click.option("--heights", type=int, default=1, show_default=True, callback=cb_positive,
+              help="--omni cylinder: rings of views at this many heights.")  # fmt: skip
+@click.option(
+    "--rays", default="128x128", show_default=True, callback=cb_size, metavar="WxH", help="Ray grid (per view)."
+)
 @step_opt
 @click.option(
     "--log",
@@ -152,29 +167,36 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
              **opts):  # fmt: skip
     """Optimise the opacity of the TF -t for VOLUME seen by the camera and write it to -o.
 
-    Minimises b1 E_S + b2 E_V + b3 E_C over a Gaussian mixture (eqs. 9-13) with exact gradients.
+    Minimises b1 E_S + b2 E_V + b3 E_C over a Gaussian mixture (eqs. 9-13) with exact gradients. With --omni,
+    E_V sums over --views viewpoints (the camera options --orthographic/--perspective, --fov and --zoom apply to
+    each; --rays is per view).
 
     \b
     Examples:
       warpvh optimize head.npy -t gaussians-4 -o head-opt.json --importance 0.5,0.7 --visibility contribution
       warpvh optimize ct.raw -t ct-skin-muscle-bone -o opt.json --gaussians 16 --weights 1,10,1 --log conv.csv
+      warpvh optimize head.npy -t gaussians-4 -o head-omni.json --omni sphere --views 16 --visibility contribution
     """
     import time
 
     from warpvh.cli.helpers import (
         Progress,
         check_device,
+        check_independent,
         check_output,
         emit,
         library_errors,
         make_camera,
         make_settings,
+        make_viewset,
         read_inputs,
         setup_warp,
         staged_outputs,
         volume_summary,
     )
 
+    no_radial = {"radial": None, "center": None, "hybrid": None, "shard": None, "scheduler": None}
+    viewset = make_viewset(opts) if check_independent(ctx, {**opts, **no_radial}) else None
     check_output(output, overwrite, (".json",))
     preset = output.with_name(output.stem + ".paraview.json")
     outputs = [output, preset]
@@ -198,6 +220,8 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step), check_device(device)
     vol, tf = read_inputs(volume, opts)
+    views = camera if viewset is None else viewset.views(vol, *rays)
+    n_views = 1 if viewset is None else len(viewset)
 
     from warpvh.optimize import optimize as run_optimize
     from warpvh.tf_io import write_paraview, write_tf
@@ -209,11 +233,13 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
 
         t0 = time.perf_counter()
         with library_errors():
-            r = run_optimize(vol, tf, camera, rays=rays, weights=weights, method=method, max_iter=max_iter, tol=tol,
+            r = run_optimize(vol, tf, views, rays=rays, weights=weights, method=method, max_iter=max_iter, tol=tol,
                              importance=importance or None, visibility=visibility, satisfaction=satisfaction,
                              modulation=gradient_modulation, boxes=boxes, freeze=freeze, gaussians=gaussians,
                              settings=settings, device=dev, callback=step_cb)  # fmt: skip
         seconds = time.perf_counter() - t0
+    if viewset is not None:
+        r.problem["viewset"] = viewset.to_dict()  # the log names the view set (and its n_views)
     with library_errors(), staged_outputs() as stage:
         write_tf(r.tf, stage(output), overwrite=True)
         write_paraview(r.tf, stage(preset), overwrite=True)
@@ -221,22 +247,24 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
             text = r.log_csv() if log_path.suffix.lower() == ".csv" else r.log_json()
             stage(log_path).write_text(text)
         if plots:
-            _plots(vol, tf, r, camera, rays, settings, dev, [stage(p) for p in plots])
+            _plots(vol, tf, r, camera if viewset is None else viewset, rays, settings, dev, [stage(p) for p in plots])
     summary = {"command": "optimize", "outputs": [str(p) for p in outputs], "volume": volume_summary(vol),
                "tf": opts["tf_spec"], "seconds": seconds, "reason": r.reason, "converged": r.converged,
-               "iterations": len(r.iterations) - 1, "evaluations": r.evaluations,
+               "iterations": len(r.iterations) - 1, "evaluations": r.evaluations, "n_views": n_views,
                "energy_initial": r.iterations[0].energy, "energy_final": r.energy, "problem": r.problem}  # fmt: skip
     text = (
         f"wrote {', '.join(map(str, outputs))}: E {r.iterations[0].energy:.6g} -> {r.energy:.6g} in "
-        f"{len(r.iterations) - 1} iterations ({r.evaluations} evaluations, {seconds:.2f} s, {dev}); {r.reason}"
+        f"{len(r.iterations) - 1} iterations ({r.evaluations} evaluations, {n_views} view{'s' * (n_views > 1)}, "
+        f"{seconds:.2f} s, {dev}); {r.reason}"
     )
     emit(ctx, summary, as_json, text)
 
 
 def _plots(vol, tf0, r, camera, rays, settings, dev, paths):
-    """Energy vs iteration (paper fig. 11) and the VH over the TF before and after."""
+    """Energy vs iteration (paper fig. 11) and the VH over the TF before and after (omni-directional for a set)."""
     import warpvh
     from warpvh.plot import _matplotlib, plot_vh, save_figure
+    from warpvh.viewsets import ViewSet
 
     _, Figure = _matplotlib()
     fig = Figure(figsize=(5, 3.5))
@@ -247,5 +275,9 @@ def _plots(vol, tf0, r, camera, rays, settings, dev, paths):
     ax.set_title(f"{r.method}: {r.reason}", fontsize=8)
     save_figure(fig, paths[0], overwrite=True)
     for tf, path, label in ((tf0, paths[1], "before"), (r.tf, paths[2], "after")):
-        h = warpvh.visibility_histogram(vol, tf, camera, rays=rays, gradient_bins=None, settings=settings, device=dev)
+        if isinstance(camera, ViewSet):
+            h = warpvh.omni_histogram(vol, tf, camera, rays=rays, gradient_bins=None, settings=settings, device=dev)
+        else:
+            h = warpvh.visibility_histogram(vol, tf, camera, rays=rays, gradient_bins=None, settings=settings,
+                                            device=dev)  # fmt: skip
         save_figure(plot_vh(h, tf, title=f"Visibility histogram, {label}"), path, overwrite=True)

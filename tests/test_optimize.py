@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from test_adjoint import EXACT, gradient_error, shells_tf
 from warpvh.data_gen import make
 
 import warpvh
@@ -146,6 +147,41 @@ def test_logs(head, device, tmp_path):
     assert d["iterations"][0]["iteration"] == 0 and d["tf"]["format"] == "warpvh-tf"
     rows = r.log_csv().splitlines()
     assert rows[0].startswith("iteration,energy") and len(rows) == len(r.iterations) + 1
+
+
+def two_views(vol, n_rays=RAYS):
+    """Two placed views of a Fibonacci sphere (the omni-directional set of `warpvh.viewsets`)."""
+    from warpvh.viewsets import sphere
+
+    return sphere(2).views(vol, n_rays, n_rays)
+
+
+@pytest.mark.parametrize("visibility", ["transmittance", "contribution"])
+def test_view_set_energy_is_the_sum_over_its_views(device, visibility):
+    """E_V over [v1, v2] is the sum over [v1] and [v2]: raw sums add, and so do the normalisations (the
+    transparent TF's E_V: the importance-weighted path length, or the rays that meet the volume), so
+    E_V(v1, v2) = (n1 E_V(v1) + n2 E_V(v2)) / (n1 + n2). The gradients add the same way."""
+    vol = warpvh.Volume(make("nested_shells", 16))
+    v1, v2 = two_views(vol)
+    kw = dict(importance=[(0.2, 0.7)], visibility=visibility, settings=EXACT, device=device)
+    es = [VisibilityEnergy(vol, shells_tf(), vs, RAYS, RAYS, **kw) for vs in ([v1, v2], [v1], [v2])]
+    norms = [e._norm_d if visibility == "transmittance" else e._norm_rays for e in es]
+    assert norms[0] == pytest.approx(norms[1] + norms[2], rel=1e-12)
+    th = es[0].theta0
+    (ev12, g12), (ev1, g1), (ev2, g2) = (e.visibility_term(th) for e in es)
+    assert ev1 != pytest.approx(ev2)  # the two views see different things
+    assert es[0](th)[2].visibility == ev12
+    assert ev12 * norms[0] == pytest.approx(ev1 * norms[1] + ev2 * norms[2], rel=1e-6)
+    np.testing.assert_allclose(g12 * norms[0], g1 * norms[1] + g2 * norms[2], rtol=1e-5, atol=1e-9 * norms[0])
+
+
+def test_view_set_gradient_matches_finite_differences(device):
+    """The adjoint gradient over a 2-view set against float64 central differences (as in test_adjoint)."""
+    vol = warpvh.Volume(make("nested_shells", 16))
+    e = VisibilityEnergy(vol, shells_tf(), two_views(vol), RAYS, RAYS, weights=(1.0, 1.0, 1.0),
+                         boxes={"a": (0.0, 0.55)}, settings=EXACT, device=device)  # fmt: skip
+    assert len(e.views) == 2
+    assert gradient_error(e, e.theta0.copy()) < 1e-4
 
 
 def test_lbfgs(head, device):
