@@ -26,7 +26,8 @@ PARAM_HINTS = {
     "background": "--background", "device": "--device", "fov": "--fov", "zoom": "--zoom", "distance": "--distance",
     "azimuth": "--azimuth", "elevation": "--elevation", "view": "--view", "mode": "--mode", "dims": "--dims",
     "dtype": "--dtype", "endian": "--endian", "spacing": "--spacing", "origin": "--origin", "nan_as": "--nan-as",
-    "value_range": "--value-range", "seed": "--seed", "name": "SCENE",
+    "value_range": "--value-range", "seed": "--seed", "name": "SCENE", "views": "--views", "roll": "--roll",
+    "center": "--center",
 }  # fmt: skip
 
 

@@ -222,3 +222,13 @@ def test_camera_roll_turns_the_image():
     np.testing.assert_allclose(turned.right, -up.right, atol=1e-12)
     np.testing.assert_allclose(quarter.right, up.up, atol=1e-12)
     np.testing.assert_allclose(turned.forward, up.forward)
+
+
+def test_radial_centre_must_lie_in_the_volume():
+    from warpvh.camera import radial_frame
+
+    lo, hi = SHELLS.box
+    radial_frame(SHELLS, "spherical", center=lo)  # on the box is fine
+    for bad in (hi + 1e-3, (1e40, 0.0, 0.0), (np.nan, 0.0, 0.0)):
+        with pytest.raises(ValueError, match="center"):
+            radial_frame(SHELLS, "cylindrical", center=bad)

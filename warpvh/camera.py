@@ -155,6 +155,9 @@ def radial_frame(volume, kind: str, center=None, axis=(0.0, 0.0, 1.0)) -> View:
     c = volume.center if center is None else np.asarray(center, dtype=np.float64)
     if c.shape != (3,) or not np.isfinite(c).all():
         raise ValueError(f"center must be three finite numbers (x, y, z), got {center!r}")
+    lo, hi = volume.box
+    if np.any(c < lo) or np.any(c > hi):  # the paper's centres lie in the volume domain (eq. 8)
+        raise ValueError(f"center must lie inside the volume's box {lo.tolist()} .. {hi.tolist()}, got {c.tolist()}")
     up = _unit(axis, "axis")
     right = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
     right /= np.linalg.norm(right)

@@ -62,7 +62,7 @@ class ViewSet:
             if not (isinstance(v, int | np.integer) and v >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         if self.count * self.heights > MAX_VIEWS:
-            raise ValueError(f"a view set holds at most {MAX_VIEWS} views, got {self.count * self.heights}")
+            raise ValueError(f"views: a view set holds at most {MAX_VIEWS} views, got {self.count * self.heights}")
         if self.kind == "sphere" and self.heights != 1:
             raise ValueError(f"heights is for cylinders; a sphere has heights=1, got {self.heights!r}")
         if self.kind == "cylinder" and self.hemisphere:
