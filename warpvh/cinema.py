@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from warpvh.engine import Image, Marcher, MarchSettings, _check_inputs, _check_size
-from warpvh.rendering import RENDER_JITTER
+from warpvh.rendering import RENDER_JITTER, check_background
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import ViewSet
 from warpvh.volume import Volume
@@ -73,11 +73,7 @@ def render_sweep(
     if image_format not in IMAGE_FORMATS:
         raise ValueError(f"image_format must be one of {IMAGE_FORMATS}, got {image_format!r}")
     width, height = _check_size(size, "size")
-    bg = np.asarray(background, dtype=np.float32).ravel()
-    if bg.size == 3:
-        bg = np.append(bg, 1.0).astype(np.float32)
-    if bg.size != 4 or not np.isfinite(bg).all() or bg.min() < 0 or bg.max() > 1:
-        raise ValueError(f"background must be 3 or 4 numbers in [0, 1], got {background!r}")
+    bg = check_background(background)
     target = Path(directory)
     if target.exists() and not overwrite:
         raise FileExistsError(f"{target}: already exists; pass overwrite=True to replace it")

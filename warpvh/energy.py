@@ -31,7 +31,7 @@ import warp as wp
 
 from warpvh._resources import BRICK, resolve_device, volume_resources
 from warpvh.camera import View
-from warpvh.engine import MAX_STEPS, MarchSettings, classified, run_threads
+from warpvh.engine import MAX_STEPS, MarchSettings, classified, run_threads, view_table, worker_params
 from warpvh.histogram import data_histograms
 from warpvh.kernels import adjoint as ak
 from warpvh.kernels import march as mk
@@ -344,17 +344,8 @@ class VisibilityEnergy:
         p.ert, p.max_steps = self.settings.early_termination, MAX_STEPS
         p.width, p.height = self.width, self.height
         p.n_rep, p.brick = n_rep, BRICK
-        vp = np.zeros(len(self.views), dtype=mk.ViewParams.numpy_dtype())
-        for i, v in enumerate(self.views):
-            vp[i] = (v.eye, v.forward, v.right, v.up, v.half_width, v.half_height, int(v.orthographic))
-        self._views = wp.array(vp, dtype=mk.ViewParams, device=dev)
-        self._worker = []
-        for wk in range(self.workers):
-            pw = mk.MarchParams()
-            for name in mk.MarchParams.vars:
-                setattr(pw, name, getattr(p, name))
-            pw.ray_offset, pw.rep_base = n_rays * wk // self.workers, (0 if dev.is_cuda else wk)
-            self._worker.append((pw, n_rays * (wk + 1) // self.workers - pw.ray_offset))
+        self._views = view_table(self.views, dev)
+        self._worker = worker_params(p, n_rays, self.workers, dev.is_cuda)
         n_max = max(8, 1 << (lay.n - 1).bit_length())
         kmode = {"none": ak.K_NONE, "global": ak.K_GLOBAL, "per-gaussian": ak.K_PER_GAUSSIAN}[lay.modulation]
         vmode = ak.VIS_TRANSMITTANCE if self.visibility == "transmittance" else ak.VIS_CONTRIBUTION

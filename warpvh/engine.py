@@ -170,6 +170,26 @@ def classified(volume: Volume, tf: TransferFunction) -> Volume:
     return volume.with_value_range(tf.value_range) if tf.value_range is not None else volume
 
 
+def view_table(views, dev) -> wp.array:
+    """The placed `View`s as the kernels' `ViewParams` array."""
+    vp = np.zeros(len(views), dtype=mk.ViewParams.numpy_dtype())
+    for i, v in enumerate(views):
+        vp[i] = (v.eye, v.forward, v.right, v.up, v.half_width, v.half_height, int(v.orthographic))
+    return wp.array(vp, dtype=mk.ViewParams, device=dev)
+
+
+def worker_params(p: mk.MarchParams, n_rays: int, workers: int, is_cuda: bool) -> list:
+    """(params, ray count) per launch: contiguous ray blocks, each CPU worker with its own histogram row."""
+    out = []
+    for w in range(workers):
+        pw = mk.MarchParams()
+        for name in mk.MarchParams.vars:
+            setattr(pw, name, getattr(p, name))
+        pw.ray_offset, pw.rep_base = n_rays * w // workers, (0 if is_cuda else w)
+        out.append((pw, n_rays * (w + 1) // workers - pw.ray_offset))
+    return out
+
+
 class Marcher:
     """One march set up on the device: build once, `launch` any number of times, read back with `result`.
 
@@ -254,10 +274,7 @@ class Marcher:
         p.brick = BRICK
         p.ambient, p.diffuse, p.specular, p.shininess = 0.25, 0.75, 0.35, 24.0
 
-        vp = np.zeros(len(views), dtype=mk.ViewParams.numpy_dtype())
-        for i, v in enumerate(views):
-            vp[i] = (v.eye, v.forward, v.right, v.up, v.half_width, v.half_height, int(v.orthographic))
-        views_wp = wp.array(vp, dtype=mk.ViewParams, device=dev)
+        views_wp = view_table(views, dev)
 
         f32, vec3 = wp.float32, wp.vec3
         acc = wp.int64 if flags.deterministic else wp.float64 if flags.hist_f64 else f32
@@ -294,14 +311,7 @@ class Marcher:
         self.shape = (len(views), height, width)
         self.settings = {**asdict(settings), "unit_distance": unit, "step_world": ds, "gradient_max": gmax,
                          "device": str(dev), "warpvh": __version__}  # fmt: skip
-        # per-worker parameters (CPU: one launch per core, each with its own histogram row)
-        self._worker_params = []
-        for w in range(self.workers):
-            pw = mk.MarchParams()
-            for name in mk.MarchParams.vars:
-                setattr(pw, name, getattr(p, name))
-            pw.ray_offset, pw.rep_base = n_rays * w // self.workers, (0 if dev.is_cuda else w)
-            self._worker_params.append((pw, n_rays * (w + 1) // self.workers - pw.ray_offset))
+        self._worker_params = worker_params(p, n_rays, self.workers, dev.is_cuda)
         if self.workers > 1:
             wp.load_module(self.kernel.module, device=dev)
 

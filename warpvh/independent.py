@@ -41,9 +41,9 @@ from warpvh.engine import (
     VisibilityHistogram,
     _check_inputs,
     _check_size,
+    view_table,
 )
 from warpvh.histogram import assemble, check_bins
-from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import FIXED_SCALE
 from warpvh.kernels.prep import sum_replicas_kernel
 from warpvh.kernels.tally import TALLY_ROWS, add_rows_i64_kernel, ray_tally_kernel
@@ -115,13 +115,6 @@ def sum_partials(parts: Sequence[Partial]) -> Partial:
     return total
 
 
-def _view_array(views: Sequence[View], dev) -> wp.array:
-    vp = np.zeros(len(views), dtype=mk.ViewParams.numpy_dtype())
-    for i, v in enumerate(views):
-        vp[i] = (v.eye, v.forward, v.right, v.up, v.half_width, v.half_height, int(v.orthographic))
-    return wp.array(vp, dtype=mk.ViewParams, device=dev)
-
-
 def march_views(
     volume: Volume,
     tf: TransferFunction,
@@ -159,7 +152,7 @@ def march_views(
                               gradient_bins=gradient_bins, mode=mode, gradient_range=gradient_range, rays=rays,
                               device=dev)  # fmt: skip
         else:
-            marcher.inputs[0] = _view_array(chunk, dev)
+            marcher.inputs[0] = view_table(chunk, dev)
         marcher.launch()
         for reps, total in ((marcher.out_hist, total1), (marcher.out_hist2d, total2)):
             if total is not None:

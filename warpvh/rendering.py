@@ -14,6 +14,16 @@ from warpvh.volume import Volume
 RENDER_JITTER = 1
 
 
+def check_background(background) -> np.ndarray:
+    """RGBA float32 from 3 or 4 numbers in [0, 1] (RGB gets alpha 1)."""
+    bg = np.asarray(background, dtype=np.float32).ravel()
+    if bg.size == 3:
+        bg = np.append(bg, 1.0).astype(np.float32)
+    if bg.size != 4 or not np.isfinite(bg).all() or bg.min() < 0 or bg.max() > 1:
+        raise ValueError(f"background must be 3 or 4 numbers in [0, 1], got {background!r}")
+    return bg
+
+
 def render(
     volume: Volume,
     tf: TransferFunction,
@@ -42,11 +52,7 @@ def render(
     camera = camera if camera is not None else Camera()
     _check_inputs(volume, tf, [camera])
     width, height = _check_size(size, "size")
-    bg = np.asarray(background, dtype=np.float32).ravel()
-    if bg.size == 3:
-        bg = np.append(bg, 1.0).astype(np.float32)
-    if bg.size != 4 or not np.isfinite(bg).all() or bg.min() < 0 or bg.max() > 1:
-        raise ValueError(f"background must be 3 or 4 numbers in [0, 1], got {background!r}")
+    bg = check_background(background)
     view = camera if isinstance(camera, View) else camera.place(volume, width, height)
     out = march(volume, tf, [view], width, height, settings=settings, render=True, shading=shading, device=device)
     t = out.transmittance[0]
