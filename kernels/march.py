@@ -137,32 +137,31 @@ def box_interval(o: wp.vec3, d: wp.vec3, lo: wp.vec3, hi: wp.vec3) -> wp.vec2:
 
 
 @wp.func
-def ray_origin(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
-    """Origin of global camera ray ``ray`` (pixel centres, row 0 at the top)."""
+def pixel_offset(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
+    """Offset of global camera ray ``ray``'s pixel centre on the image plane (row 0 at the top)."""
     npix = p.width * p.height
     pix = ray - (ray // npix) * npix
     py = pix // p.width
     px = pix - py * p.width
     u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
     v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
-    offs = view.right * (u * view.half_width) + view.up * (v * view.half_height)
+    return view.right * (u * view.half_width) + view.up * (v * view.half_height)
+
+
+@wp.func
+def ray_origin(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
+    """Origin of global camera ray ``ray``."""
     if view.orthographic != 0:
-        return view.eye + offs
+        return view.eye + pixel_offset(view, p, ray)
     return view.eye
 
 
 @wp.func
 def ray_direction(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
-    """Unit direction of global ray ``ray``."""
+    """Unit direction of global camera ray ``ray``."""
     if view.orthographic != 0:
         return view.forward
-    npix = p.width * p.height
-    pix = ray - (ray // npix) * npix
-    py = pix // p.width
-    px = pix - py * p.width
-    u = (float(px) + 0.5) / float(p.width) * 2.0 - 1.0
-    v = 1.0 - (float(py) + 0.5) / float(p.height) * 2.0
-    return wp.normalize(view.forward + view.right * (u * view.half_width) + view.up * (v * view.half_height))
+    return wp.normalize(view.forward + pixel_offset(view, p, ray))
 
 
 @wp.func
