@@ -14,6 +14,7 @@ GPU time of the march kernel alone is measured as well (Warp's CUDA activity tim
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import math
 import os
 import re
@@ -137,6 +138,12 @@ def run(args) -> dict:
         gradient_max=base.settings["gradient_max"],
     )
     gmax = base.settings["gradient_max"]
+
+    # a2. the same with the analytic TF ("auto", the default, tabulates a TF whose table error is < TABLE_RTOL)
+    t = C.timed(vh_call(vol, tf, view, nr, replace(dense, tf_eval="analytic"), dev), dev, reps)
+    record(cases, "a2_vh_analytic_tf", t, default_tf_eval=base.settings["tf_eval"],
+           table_error=base.settings["table_error"], l1_vs_a=C.l1(t["last"].vh, base.vh),
+           l1_2d_vs_a=C.l1(t["last"].vh2d, base.vh2d))  # fmt: skip
 
     # b. the same march, no scatter at all (the floor)
     t = C.timed(vh_call(vol, tf, view, nr, dense, dev, bins=0, gbins=0), dev, reps)
@@ -379,6 +386,8 @@ def summary(cases: dict, cuda: bool) -> dict:
     out["vh_1d2d_ms"] = a
     out["vh_1d2d_wall_ms"] = get("a_vh_1d2d")
     out["no_scatter_ms"] = b
+    out["analytic_tf_ms"] = get("a2_vh_analytic_tf", key)
+    out["analytic_tf_l1"] = get("a2_vh_analytic_tf", "l1_vs_a")
     out["vh_over_no_scatter"] = a / b if a and b else None
     out["naive_atomics_ms"] = c
     out["naive_over_vh"] = c / a if a and c else None

@@ -144,14 +144,37 @@ def test_empty_space_skipping_is_exact(device):
 
 
 def test_table_and_texture_paths_are_close(device):
-    analytic = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, device=device)
+    analytic = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, tf_eval="analytic", device=device)
     table = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, tf_eval="table", device=device)
-    texture = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, sampling="texture", device=device)
+    texture = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, sampling="texture", tf_eval="analytic", device=device)
     assert l1(table.vh, analytic.vh) < 5e-3
     # The CPU texture filters in float32; CUDA's hardware uses 8-bit fractional weights, which on these
     # partial-volume edges under narrow peaks moves the VH by L1 ~0.26 (measured on H200): why "auto" is "array".
     assert l1(texture.vh, analytic.vh) < (1e-4 if device == "cpu" else 0.5)
     assert conserved(texture)
+
+
+@pytest.mark.parametrize(
+    "tf, kind",
+    [
+        (SHELLS_TF, "table"),  # smooth peaks (sigma 0.02): table error ~2e-5 of the peak
+        (vh.gaussians([(0.8, 0.5, 1e-4)]), "analytic"),  # narrower than two table cells
+        (vh.piecewise([(0.0, 0.0), (1.0, 0.7)]), "table"),  # linear: the table is exact
+        (vh.piecewise([(0.0, 0.0), (0.25, 0.0), (0.5, 0.7), (1.0, 0.7)]), "analytic"),  # corners between nodes
+        (vh.piecewise([(0.0, 0.0), (0.3, 0.0), (0.3, 0.9), (1.0, 0.9)]), "analytic"),  # a step
+        (vh.piecewise([(0.0, 0.0), (1.0, 0.0)]), "table"),  # transparent: the table is exact
+    ],
+)
+def test_auto_tf_eval_tabulates_only_within_tolerance(device, tf, kind):
+    auto = vh.visibility_histogram(SHELLS, tf, rays=16, device=device)
+    assert auto.settings["tf_eval"] == kind
+    if kind == "table":
+        assert auto.settings["table_error"] <= vh.engine.TABLE_RTOL
+        analytic = vh.visibility_histogram(SHELLS, tf, rays=16, tf_eval="analytic", device=device)
+        assert l1(auto.vh, analytic.vh) < 1e-3
+    else:
+        assert auto.settings["table_error"] is None
+        assert vh.engine.table_error(tf, vh.MarchSettings().table_size) > vh.engine.TABLE_RTOL
 
 
 def test_early_termination_is_accounted(device):

@@ -25,7 +25,10 @@ Mode = Literal["post", "fractional", "nearest"]
 MODES = {"post": mk.HIST_POST, "fractional": mk.HIST_FRACTIONAL, "nearest": mk.HIST_NEAREST}
 SAMPLING = ("auto", "array", "texture")
 RAYS = {"camera": mk.RAYS_CAMERA, "spherical": mk.RAYS_SPHERICAL, "cylindrical": mk.RAYS_CYLINDRICAL}
-TF_EVAL = ("analytic", "table")
+TF_EVAL = ("auto", "analytic", "table")
+#: ``tf_eval="auto"`` uses the table where its linear interpolation stays within this fraction of the TF's peak
+#: opacity (checked on 7 points inside every cell and at every corner of a piecewise TF), else the analytic TF.
+TABLE_RTOL = 1e-4
 #: Default early-ray-termination threshold on the transmittance; what it drops is reported.
 EARLY_TERMINATION = 1e-4
 #: Upper bound on samples per ray (steps are stretched beyond it, and the result says so).
@@ -49,7 +52,10 @@ class MarchSettings:
         early_termination: stop a ray once its transmittance falls below this (0 disables).
         sampling: "array" (hand-written trilinear, float32, same on every device), "texture" (hardware
             filtering on CUDA with 8-bit fractional weights) or "auto" (array: see benchmarks/RESULTS.md).
-        tf_eval: "analytic" evaluates the TF exactly per sample; "table" looks it up in ``table_size`` entries.
+        tf_eval: "analytic" evaluates the TF exactly per sample; "table" looks it up in ``table_size`` entries
+            (linear interpolation); "auto" (default) takes the table where its error is below ``TABLE_RTOL`` of
+            the peak opacity (smooth TFs: the table is ~1.4x faster on CUDA), else the analytic TF (narrow peaks,
+            steps). The result's settings say which was used and the table's measured error.
         skip_empty: skip bricks the TF maps to zero opacity (exact: the same samples are taken).
         jitter: seed (> 0) of a per-ray random offset of the first sample, in [0, step): trades the wood-grain
             banding of regular sampling for noise; 0 (default) samples every ray from its entry point.
@@ -61,7 +67,7 @@ class MarchSettings:
     step: float = 0.5
     early_termination: float = EARLY_TERMINATION
     sampling: str = "auto"
-    tf_eval: str = "analytic"
+    tf_eval: str = "auto"
     table_size: int = TABLE_SIZE
     skip_empty: bool = True
     deterministic: bool = False
@@ -279,8 +285,8 @@ class Marcher:
         f32, vec3 = wp.float32, wp.vec3
         acc = wp.int64 if flags.deterministic else wp.float64 if flags.hist_f64 else f32
         rows, rows2 = (n_rep, n_rep2) if dev.is_cuda else (self.workers, self.workers)
-        self.out_hist = wp.zeros((rows, p.nbins), dtype=acc, device=dev) if flags.hist_1d else None
-        self.out_hist2d = wp.zeros((rows2, p.nbins * p.gbins), dtype=acc, device=dev) if flags.hist_2d else None
+        self.out_hist = wp.empty((rows, p.nbins), dtype=acc, device=dev) if flags.hist_1d else None  # zeroed by launch
+        self.out_hist2d = wp.empty((rows2, p.nbins * p.gbins), dtype=acc, device=dev) if flags.hist_2d else None
         self.out_rgba = wp.empty(n_rays, dtype=wp.vec4, device=dev) if render else None
         self.out_depth = wp.empty(n_rays, dtype=f32, device=dev) if render else None
         self.out_t = wp.empty(n_rays, dtype=f32, device=dev)
@@ -309,8 +315,11 @@ class Marcher:
             self.out_state,
         ]
         self.shape = (len(views), height, width)
-        self.settings = {**asdict(settings), "unit_distance": unit, "step_world": ds, "gradient_max": gmax,
-                         "device": str(dev), "warpvh": __version__}  # fmt: skip
+        tabulated = flags.opacity == mk.OPACITY_TABLE
+        self.settings = {**asdict(settings), "tf_eval": "table" if tabulated else "analytic",
+                         "table_error": table_error(tf, settings.table_size) if tabulated else None,
+                         "unit_distance": unit, "step_world": ds, "gradient_max": gmax, "device": str(dev),
+                         "warpvh": __version__}  # fmt: skip
         self._worker_params = worker_params(p, n_rays, self.workers, dev.is_cuda)
         if self.workers > 1:
             wp.load_module(self.kernel.module, device=dev)
@@ -385,9 +394,38 @@ def march(volume: Volume, tf: TransferFunction, views: list[View], width: int, h
 
 
 def _opacity_kind(tf: TransferFunction, settings: MarchSettings) -> int:
-    if settings.tf_eval == "table":
+    if settings.tf_eval == "table" or (settings.tf_eval == "auto" and table_error(tf, settings.table_size) <= TABLE_RTOL):
         return mk.OPACITY_TABLE
     return mk.OPACITY_GAUSSIANS if isinstance(tf.opacity, GaussianMixture) else mk.OPACITY_PIECEWISE
+
+
+_TABLE_ERRORS: OrderedDict = OrderedDict()
+
+
+def table_error(tf: TransferFunction, n: int) -> float:
+    """Largest |table lookup - opacity| over x in [0, 1], relative to the peak opacity (cached per TF and size).
+
+    Measured at 7 points inside every cell and at the corners of a piecewise TF (where its error peaks); a Gaussian
+    narrower than two cells counts as unresolved (inf).
+    """
+    key = (tf.digest, n)
+    if key not in _TABLE_ERRORS:
+        o = tf.opacity
+        h = 1.0 / (n - 1)
+        if isinstance(o, GaussianMixture) and np.any((o.a > 0) & (o.sigma < 2.0 * h)):
+            err = np.inf
+        else:
+            x = (np.arange(n - 1)[:, None] + np.arange(1, 8)[None, :] / 8.0).ravel() * h
+            if isinstance(o, PiecewiseLinear):
+                x = np.concatenate([x, np.clip(np.concatenate([o.xs, o.xs - 1e-9, o.xs + 1e-9]), 0.0, 1.0)])
+            exact = o(x)
+            peak = max(float(exact.max()), float(o(np.linspace(0.0, 1.0, n)).max()))
+            table = np.interp(x, np.linspace(0.0, 1.0, n), tf.table(n).astype(np.float64))
+            err = float(np.abs(table - exact).max()) / peak if peak > 0 else 0.0
+        _TABLE_ERRORS[key] = err
+        if len(_TABLE_ERRORS) > 64:
+            _TABLE_ERRORS.popitem(last=False)
+    return _TABLE_ERRORS[key]
 
 
 def _sum_replicas(reps: wp.array, dev) -> np.ndarray:
@@ -397,8 +435,21 @@ def _sum_replicas(reps: wp.array, dev) -> np.ndarray:
     return out.numpy()  # sync point
 
 
+_TF_ARRAYS: OrderedDict = OrderedDict()
+
+
 def _tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettings, dev) -> list:
-    """Device arrays of the TF for the kernel variant (dummies for what it does not read)."""
+    """Device arrays of the TF for the kernel variant (dummies for what it does not read), cached for the last
+    few TFs: an optimiser or a view sweep reuses them instead of tabulating and uploading again."""
+    key = (tf.digest, flags.opacity, flags.modulation, flags.tf_2d, flags.render, settings.table_size, str(dev))
+    if key not in _TF_ARRAYS:
+        _TF_ARRAYS[key] = _make_tf_arrays(tf, flags, settings, dev)
+        if len(_TF_ARRAYS) > 16:
+            _TF_ARRAYS.popitem(last=False)
+    return _TF_ARRAYS[key]
+
+
+def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettings, dev) -> list:
     f32 = wp.float32
     table = (
         wp.array(tf.table(settings.table_size), dtype=f32, device=dev)
