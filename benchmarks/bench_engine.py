@@ -14,12 +14,12 @@ GPU time of the march kernel alone is measured as well (Warp's CUDA activity tim
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 import math
 import os
 import re
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np

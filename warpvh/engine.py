@@ -18,6 +18,7 @@ from warpvh.camera import Camera, View
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import FIXED_SCALE
 from warpvh.kernels.prep import sum_replicas_kernel
+from warpvh.kernels.tally import TALLY_ROWS, add_rows_i64_kernel, ray_tally_kernel
 from warpvh.tf import TABLE_SIZE, GaussianMixture, PiecewiseLinear, TransferFunction
 from warpvh.volume import Volume
 
@@ -97,8 +98,11 @@ class MarchResult:
     width: int
     height: int
     n_views: int
-    transmittance: np.ndarray  # (n_views, height, width) float32, final T per ray (1 for misses)
-    state: np.ndarray  # (n_views, height, width) uint8: 0 missed, 1 left the box, 2 terminated early
+    transmittance: np.ndarray | None  # (n_views, height, width) float32, final T per ray (1 for misses)
+    state: np.ndarray | None  # (n_views, height, width) uint8: 0 missed, 1 left the box, 2 terminated early
+    #: (3,) int64 summed on the device: rays that hit the box, fixed-point (FIXED_SCALE) sums of the final T of the
+    #: rays that left it and of those stopped early (set instead of the per-ray arrays by ``result(per_ray=False)``)
+    tally: np.ndarray | None = None
     vh: np.ndarray | None = None  # (nbins,) float64
     vh2d: np.ndarray | None = None  # (nbins, gbins) float64
     rgba: np.ndarray | None = None  # (n_views, height, width, 4) float32, premultiplied
@@ -353,12 +357,26 @@ class Marcher:
         )
         return h1, h2
 
-    def result(self) -> MarchResult:
-        """Read everything back (sync point)."""
+    def add_tally(self, rows: wp.array) -> None:
+        """Add every ray's outcome to ``rows`` ((TALLY_ROWS, 3) int64, see `ray_tally_kernel`) on the device."""
+        wp.launch(ray_tally_kernel, dim=self.n_rays, inputs=[self.out_t, self.out_state], outputs=[rows],
+                  device=self.device)  # fmt: skip
+
+    def tally(self) -> np.ndarray:
+        """The (3,) int64 tally of `MarchResult` (sync point)."""
+        rows = wp.zeros((TALLY_ROWS, 3), dtype=wp.int64, device=self.device)
+        total = wp.zeros(3, dtype=wp.int64, device=self.device)
+        self.add_tally(rows)
+        wp.launch(add_rows_i64_kernel, dim=3, inputs=[rows], outputs=[total], device=self.device)
+        return total.numpy()
+
+    def result(self, per_ray: bool = True) -> MarchResult:
+        """Read everything back (sync point); without ``per_ray`` only the histograms and the tally (fewer bytes)."""
         n, h, w = self.shape
         out = MarchResult(settings=self.settings, width=w, height=h, n_views=n,
-                          transmittance=self.out_t.numpy().reshape(self.shape),
-                          state=self.out_state.numpy().reshape(self.shape))  # fmt: skip
+                          transmittance=self.out_t.numpy().reshape(self.shape) if per_ray else None,
+                          state=self.out_state.numpy().reshape(self.shape) if per_ray else None,
+                          tally=None if per_ray else self.tally())  # fmt: skip
         out.vh, out.vh2d = self.histograms()
         if self.out_rgba is not None:
             out.rgba = self.out_rgba.numpy().reshape(*self.shape, 4)
@@ -386,15 +404,17 @@ def run_threads(fn, n: int, names: Sequence[str] | None = None) -> None:
         raise errors[0]
 
 
-def march(volume: Volume, tf: TransferFunction, views: list[View], width: int, height: int, **kwargs) -> MarchResult:
+def march(volume: Volume, tf: TransferFunction, views: list[View], width: int, height: int, *, per_ray: bool = True,
+          **kwargs) -> MarchResult:  # fmt: skip
     """Core: march ``views`` once with one specialised kernel (see `Marcher`) and read the results back."""
     m = Marcher(volume, tf, views, width, height, **kwargs)
     m.launch()
-    return m.result()
+    return m.result(per_ray)
 
 
 def _opacity_kind(tf: TransferFunction, settings: MarchSettings) -> int:
-    if settings.tf_eval == "table" or (settings.tf_eval == "auto" and table_error(tf, settings.table_size) <= TABLE_RTOL):
+    auto = settings.tf_eval == "auto"
+    if settings.tf_eval == "table" or (auto and table_error(tf, settings.table_size) <= TABLE_RTOL):
         return mk.OPACITY_TABLE
     return mk.OPACITY_GAUSSIANS if isinstance(tf.opacity, GaussianMixture) else mk.OPACITY_PIECEWISE
 

@@ -7,6 +7,7 @@ import numpy as np
 from warpvh._resources import resolve_device, volume_resources
 from warpvh.camera import Camera, View
 from warpvh.engine import (
+    FIXED_SCALE,
     MAX_BINS,
     MAX_BINS_2D,
     MODES,
@@ -91,6 +92,7 @@ def visibility_histogram(
         mode=mode,
         gradient_range=gradient_range,
         device=device,
+        per_ray=False,
     )
     return assemble(volume, tf, out, bins, gradient_bins, mode, device, extra={"camera": _describe(camera, view)})
 
@@ -107,7 +109,12 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
         lambda: data_histograms(vol, res.gradient_magnitude_host if gradient_bins else None, bins, gradient_bins, gmax),
     )
     data_hist, data_hist2d = (None if h is None else h.copy() for h in cached)
-    state = out.state
+    if out.tally is not None:
+        hit, exit_t, dropped = int(out.tally[0]), out.tally[1] / float(FIXED_SCALE), out.tally[2] / float(FIXED_SCALE)
+    else:
+        s = out.state
+        hit = int((s != 0).sum())
+        exit_t, dropped = (out.transmittance[s == k].sum(dtype=np.float64) for k in (1, 2))
     return VisibilityHistogram(
         vh=out.vh,
         vh2d=out.vh2d,
@@ -115,9 +122,9 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
         data_hist2d=data_hist2d,
         value_edges=edges,
         gradient_edges=np.linspace(0.0, gmax, gradient_bins + 1) if gradient_bins else None,
-        rays_hit=int((state != 0).sum()),
-        exit_transmittance=float(out.transmittance[state == 1].sum(dtype=np.float64)),
-        dropped_visibility=float(out.transmittance[state == 2].sum(dtype=np.float64)),
+        rays_hit=hit,
+        exit_transmittance=float(exit_t),
+        dropped_visibility=float(dropped),
         settings={**out.settings, "bins": bins, "gradient_bins": gradient_bins, "mode": mode,
                   "rays": [out.width, out.height], "n_views": out.n_views, "volume": volume.digest,
                   "value_range": list(vol.value_range), "tf": tf.digest, **extra},

@@ -46,7 +46,7 @@ from warpvh.engine import (
 from warpvh.histogram import assemble, check_bins
 from warpvh.kernels.numerics import FIXED_SCALE
 from warpvh.kernels.prep import sum_replicas_kernel
-from warpvh.kernels.tally import TALLY_ROWS, add_rows_i64_kernel, ray_tally_kernel
+from warpvh.kernels.tally import TALLY_ROWS, add_rows_i64_kernel
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import ViewSet, sphere
 from warpvh.volume import Volume
@@ -161,8 +161,7 @@ def march_views(
                 else:
                     wp.launch(sum_replicas_kernel, dim=total.shape[0], inputs=[reps, wp.float64(1.0)],
                               outputs=[total], device=dev)  # fmt: skip
-        wp.launch(ray_tally_kernel, dim=marcher.n_rays, inputs=[marcher.out_t, marcher.out_state],
-                  outputs=[tally_rows], device=dev)  # fmt: skip
+        marcher.add_tally(tally_rows)
     wp.launch(add_rows_i64_kernel, dim=3, inputs=[tally_rows], outputs=[tally], device=dev)
     return Partial(
         vh=total1.numpy() if total1 is not None else None,  # sync point (once per call)
@@ -181,11 +180,9 @@ def finish(volume: Volume, tf: TransferFunction, part: Partial, bins: int, gradi
     """Wrap a `Partial` as a `VisibilityHistogram` (data histograms and edges via `histogram.assemble`)."""
     vh, vh2d = part.histograms()
     out = MarchResult(settings=part.settings, width=part.width, height=part.height, n_views=part.n_views,
-                      transmittance=np.zeros(0, np.float32), state=np.zeros(0, np.uint8), vh=vh,
+                      transmittance=None, state=None, tally=part.tally, vh=vh,
                       vh2d=vh2d.reshape(bins, gradient_bins) if vh2d is not None else None)  # fmt: skip
-    h = assemble(volume, tf, out, bins, gradient_bins, mode, device, extra=extra)
-    return dataclasses.replace(h, rays_hit=int(part.tally[0]), exit_transmittance=float(part.tally[1]) / _FIXED,
-                               dropped_visibility=float(part.tally[2]) / _FIXED)  # fmt: skip
+    return assemble(volume, tf, out, bins, gradient_bins, mode, device, extra=extra)
 
 
 def _common(volume, tf, rays, bins, gradient_bins, mode, gradient_range, settings, overrides):
