@@ -7,6 +7,7 @@ import threading
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from functools import cache
 from typing import Literal
 
 import numpy as np
@@ -180,16 +181,32 @@ def classified(volume: Volume, tf: TransferFunction) -> Volume:
     return volume.with_value_range(tf.value_range) if tf.value_range is not None else volume
 
 
+_VIEW_TABLES: OrderedDict = OrderedDict()
+
+
 def view_table(views, dev) -> wp.array:
-    """The placed `View`s as the kernels' `ViewParams` array."""
-    vp = np.zeros(len(views), dtype=mk.ViewParams.numpy_dtype())
+    """The placed `View`s as the kernels' `ViewParams` array (read only; cached: repeated calls skip the upload)."""
+    vp = np.zeros(len(views), dtype=_view_dtype())
     for i, v in enumerate(views):
         vp[i] = (v.eye, v.forward, v.right, v.up, v.half_width, v.half_height, int(v.orthographic))
-    return wp.array(vp, dtype=mk.ViewParams, device=dev)
+    key = (vp.tobytes(), str(dev))
+    if key not in _VIEW_TABLES:
+        _VIEW_TABLES[key] = wp.array(vp, dtype=mk.ViewParams, device=dev)
+        if len(_VIEW_TABLES) > 32:
+            _VIEW_TABLES.popitem(last=False)
+    return _VIEW_TABLES[key]
+
+
+@cache
+def _view_dtype() -> np.dtype:
+    return mk.ViewParams.numpy_dtype()
 
 
 def worker_params(p: mk.MarchParams, n_rays: int, workers: int, is_cuda: bool) -> list:
     """(params, ray count) per launch: contiguous ray blocks, each CPU worker with its own histogram row."""
+    if workers == 1:
+        p.ray_offset, p.rep_base = 0, 0
+        return [(p, n_rays)]
     out = []
     for w in range(workers):
         pw = mk.MarchParams()
