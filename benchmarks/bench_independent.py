@@ -30,6 +30,7 @@ import argparse
 import re
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -121,6 +122,11 @@ def part_targets(cfg, dev, out: dict, skipped: dict, args) -> None:
     if "gpu_kernel_ms" in t:
         rec["gpu_kernel_ms"] = t["gpu_kernel_ms"]
         rec["kernels_ms"] = t["kernels_ms"]
+    rec["tf_eval"], rec["table_error"] = part.settings["tf_eval"], part.settings["table_error"]
+    analytic = {**core_kw, "settings": replace(settings, tf_eval="analytic")}
+    ta = C.timed(lambda: ind.march_views(vol, tf, views, r, r, device=dev, **analytic), dev, reps)
+    rec["analytic_tf"] = {"wall_ms": ta["ms"], "gpu_kernel_ms": ta.get("gpu_kernel_ms"),
+                          "l1_vs_default": C.l1(part.vh, ta["last"].vh)}  # fmt: skip
     t2 = C.timed(lambda: ind.omni_histogram(vol, tf, vs, rays=r, settings=settings, device=dev), dev, max(2, reps // 2))
     rec["public_call_wall_ms"] = t2["ms"]
     out["ovh_1024"] = rec
