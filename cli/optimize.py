@@ -8,9 +8,11 @@ from pathlib import Path
 import click
 from warpvh.cli.options import (
     OMNI_KINDS,
+    RADIAL_KINDS,
     camera_options,
     cb_positive,
     cb_size,
+    cb_triple,
     device_opt,
     hemisphere_opt,
     json_opt,
@@ -23,7 +25,8 @@ from warpvh.cli.options import (
     volume_options,
 )
 
-#: `warpvh.optimize.METHODS`, `warpvh.energy.MODULATION`, `VISIBILITY`, `SATISFACTION`.
+#: `warpvh.optimize.METHODS`, `warpvh.energy.MODULATION`, `VISIBILITY` (but "target": --target selects it),
+#: `SATISFACTION`.
 METHODS = ("cg", "sd", "lbfgs")
 MODULATION = ("none", "global", "per-gaussian")
 VISIBILITY = ("transmittance", "contribution")
@@ -104,6 +107,20 @@ def cb_boxes(ctx, param, values):
     help="transmittance: sum of w T (paper eq. 10); contribution: sum of w T alpha (the VH mass).",
 )
 @click.option(
+    "--target",
+    "target_spec",
+    metavar="FILE|uniform",
+    help="Target-visibility objective instead of --visibility: E_V = KL(q || p), the divergence of the normalised "
+    "VH p (over the target's value bins, all views) from the distribution q of bin weights in FILE (.npy array, "
+    ".json list or .csv column/row of numbers; normalised), or 'uniform'. Not with --importance.",
+)
+@click.option(
+    "--target-bins",
+    type=click.IntRange(2, 1 << 16),
+    metavar="N",
+    help="--target: value bins (default: the file's length; 64 for uniform).",
+)
+@click.option(
     "--satisfaction",
     type=click.Choice(SATISFACTION),
     default="data",
@@ -140,6 +157,14 @@ def cb_boxes(ctx, param, values):
 @click.option("--heights", type=int, default=1, show_default=True, callback=cb_positive,
               help="--omni cylinder: rings of views at this many heights.")  # fmt: skip
 @click.option(
+    "--radial",
+    type=click.Choice(RADIAL_KINDS),
+    help="E_V over radial rays from the bounding sphere/cylinder inward, Jacobian-weighted (paper eq. 7), instead "
+    "of a camera; --rays is azimuth x polar angle (or height).",
+)
+@click.option("--center", callback=cb_triple, metavar="X,Y,Z",
+              help="--radial: centre in world units [default: the volume centre].")  # fmt: skip
+@click.option(
     "--rays", default="128x128", show_default=True, callback=cb_size, metavar="WxH", help="Ray grid (per view)."
 )
 @step_opt
@@ -162,20 +187,23 @@ def cb_boxes(ctx, param, values):
 @overwrite_opt
 @json_opt
 @click.pass_context
-def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, visibility, satisfaction,
-             gradient_modulation, boxes, freeze, gaussians, rays, step, log_path, plot_dir, device, overwrite, as_json,
-             **opts):  # fmt: skip
+def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, visibility, target_spec, target_bins,
+             satisfaction, gradient_modulation, boxes, freeze, gaussians, rays, step, log_path, plot_dir, device,
+             overwrite, as_json, **opts):  # fmt: skip
     """Optimise the opacity of the TF -t for VOLUME seen by the camera and write it to -o.
 
     Minimises b1 E_S + b2 E_V + b3 E_C over a Gaussian mixture (eqs. 9-13) with exact gradients. With --omni,
     E_V sums over --views viewpoints (the camera options --orthographic/--perspective, --fov and --zoom apply to
-    each; --rays is per view).
+    each; --rays is per view); with --radial, over radial rays about --center. With --target, E_V is the KL
+    divergence of the normalised VH from a target distribution over value bins (Ruiz et al. 2011).
 
     \b
     Examples:
       warpvh optimize head.npy -t gaussians-4 -o head-opt.json --importance 0.5,0.7 --visibility contribution
       warpvh optimize ct.raw -t ct-skin-muscle-bone -o opt.json --gaussians 16 --weights 1,10,1 --log conv.csv
       warpvh optimize head.npy -t gaussians-4 -o head-omni.json --omni sphere --views 16 --visibility contribution
+      warpvh optimize head.npy -t gaussians-4 -o head-flat.json --target uniform --target-bins 32
+      warpvh optimize head.npy -t gaussians-4 -o head-kl.json --target wanted.csv --radial spherical
     """
     import time
 
@@ -195,8 +223,10 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
         volume_summary,
     )
 
-    no_radial = {"radial": None, "center": None, "hybrid": None, "shard": None, "scheduler": None}
-    viewset = make_viewset(opts) if check_independent(ctx, {**opts, **no_radial}) else None
+    kind = check_independent(ctx, {**opts, "hybrid": None, "shard": None, "scheduler": None})
+    viewset = make_viewset(opts) if kind == "omni" else None
+    radial = opts["radial"]
+    target = _target(ctx, target_spec, target_bins)
     check_output(output, overwrite, (".json",))
     preset = output.with_name(output.stem + ".paraview.json")
     outputs = [output, preset]
@@ -220,7 +250,7 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step), check_device(device)
     vol, tf = read_inputs(volume, opts)
-    views = camera if viewset is None else viewset.views(vol, *rays)
+    views = None if radial else camera if viewset is None else viewset.views(vol, *rays)
     n_views = 1 if viewset is None else len(viewset)
 
     from warpvh.optimize import optimize as run_optimize
@@ -234,9 +264,11 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
         t0 = time.perf_counter()
         with library_errors():
             r = run_optimize(vol, tf, views, rays=rays, weights=weights, method=method, max_iter=max_iter, tol=tol,
-                             importance=importance or None, visibility=visibility, satisfaction=satisfaction,
+                             importance=importance or None, visibility=None if target is not None else visibility,
+                             target=target, target_bins=target_bins, satisfaction=satisfaction,
                              modulation=gradient_modulation, boxes=boxes, freeze=freeze, gaussians=gaussians,
-                             settings=settings, device=dev, callback=step_cb)  # fmt: skip
+                             radial=radial, center=opts["center"], settings=settings, device=dev,
+                             callback=step_cb)  # fmt: skip
         seconds = time.perf_counter() - t0
     if viewset is not None:
         r.problem["viewset"] = viewset.to_dict()  # the log names the view set (and its n_views)
@@ -247,21 +279,45 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
             text = r.log_csv() if log_path.suffix.lower() == ".csv" else r.log_json()
             stage(log_path).write_text(text)
         if plots:
-            _plots(vol, tf, r, camera if viewset is None else viewset, rays, settings, dev, [stage(p) for p in plots])
+            seen = ("radial", radial, opts["center"]) if radial else camera if viewset is None else viewset
+            _plots(vol, tf, r, seen, rays, settings, dev, [stage(p) for p in plots])
     summary = {"command": "optimize", "outputs": [str(p) for p in outputs], "volume": volume_summary(vol),
-               "tf": opts["tf_spec"], "seconds": seconds, "reason": r.reason, "converged": r.converged,
+               "tf": opts["tf_spec"], "target": target_spec, "seconds": seconds, "reason": r.reason,
+               "converged": r.converged,
                "iterations": len(r.iterations) - 1, "evaluations": r.evaluations, "n_views": n_views,
                "energy_initial": r.iterations[0].energy, "energy_final": r.energy, "problem": r.problem}  # fmt: skip
+    rays_text = f"{radial} radial rays" if radial else f"{n_views} view{'s' * (n_views > 1)}"
     text = (
         f"wrote {', '.join(map(str, outputs))}: E {r.iterations[0].energy:.6g} -> {r.energy:.6g} in "
-        f"{len(r.iterations) - 1} iterations ({r.evaluations} evaluations, {n_views} view{'s' * (n_views > 1)}, "
-        f"{seconds:.2f} s, {dev}); {r.reason}"
+        f"{len(r.iterations) - 1} iterations ({r.evaluations} evaluations, {rays_text}, {seconds:.2f} s, {dev}); "
+        f"{r.reason}"
     )
     emit(ctx, summary, as_json, text)
 
 
+def _target(ctx, spec: str | None, bins: int | None):
+    """The --target distribution (None without it): 'uniform' or the bin weights of a file, validated."""
+    from warpvh.cli.helpers import _given, library_errors
+
+    if spec is None:
+        if bins is not None:
+            raise click.UsageError("--target-bins needs --target")
+        return None
+    for name, why in (("visibility", "--target replaces --visibility (E_V is the KL divergence)"),
+                      ("importance", "--target weighs the VH bins; --importance is not used with it")):  # fmt: skip
+        if _given(ctx, name):
+            raise click.UsageError(f"{why}: drop --{name}")
+    from warpvh.target import read_target, target_distribution
+
+    with library_errors(param_hint="'--target'"):
+        weights = "uniform" if spec == "uniform" else read_target(Path(spec))
+        target_distribution(weights, bins)
+    return weights
+
+
 def _plots(vol, tf0, r, camera, rays, settings, dev, paths):
-    """Energy vs iteration (paper fig. 11) and the VH over the TF before and after (omni-directional for a set)."""
+    """Energy vs iteration (paper fig. 11) and the VH over the TF before and after (omni-directional for a set,
+    radial for ``("radial", kind, center)``)."""
     import warpvh
     from warpvh.plot import _matplotlib, plot_vh, save_figure
     from warpvh.viewsets import ViewSet
@@ -275,7 +331,10 @@ def _plots(vol, tf0, r, camera, rays, settings, dev, paths):
     ax.set_title(f"{r.method}: {r.reason}", fontsize=8)
     save_figure(fig, paths[0], overwrite=True)
     for tf, path, label in ((tf0, paths[1], "before"), (r.tf, paths[2], "after")):
-        if isinstance(camera, ViewSet):
+        if isinstance(camera, tuple):
+            h = warpvh.radial_histogram(vol, tf, camera[1], camera[2], rays=rays, gradient_bins=None,
+                                        settings=settings, device=dev)  # fmt: skip
+        elif isinstance(camera, ViewSet):
             h = warpvh.omni_histogram(vol, tf, camera, rays=rays, gradient_bins=None, settings=settings, device=dev)
         else:
             h = warpvh.visibility_histogram(vol, tf, camera, rays=rays, gradient_bins=None, settings=settings,

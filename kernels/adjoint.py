@@ -15,13 +15,20 @@ With segment log-transparency ``lt_j = r_j log(1 - a_j)`` (``r_j = seg_j / unit`
 - visibility ``VIS_CONTRIBUTION`` (the VH): ``E_ray = -sum_k w_k T_k alpha_k`` and
   ``dE/dlt_j = T_{j+1} (w_j - R_j)``.
 
-``w`` is the importance, a table over x in [0, 1]. ``dlt/da = -r / (1 - a)`` for ``a < ALPHA_MAX`` (0 where the
+``w`` is the importance, a table over x in [0, 1] (linearly interpolated), or with ``AdjointFlags.target`` one
+weight per value bin (``w = table[bin(x)]``, nb = the table's length); the target flag also writes the raw VH
+``V_b = sum T_k alpha_k`` over the samples of bin b in pass 1 (the exact samples pass 2 recomputes): the energy
+of `warpvh.energy` calls pass 1 alone for V (which also stores each ray's ``L`` and stopping index, 8 bytes a
+ray), then pass 2 alone from the stored state with ``w_b = -dE/dV_b`` for the gradient.
+Radial rays (``AdjointFlags.rays``, as the march kernel's) multiply each sample's ``w`` by the Jacobian
+``sin(phi) r^2 / R^2`` or ``r / R``. ``dlt/da = -r / (1 - a)`` for ``a < ALPHA_MAX`` (0 where the
 forward clamps), and the opacity model is ``a = min(sum_i a_i G_i(x), 1) * (g / g_max)^k`` with each Gaussian
 zero beyond ``GAUSS_CUTOFF`` sigmas, so its parameter derivatives are 0 where the sum is clipped.
 
 Outputs (float64, one row per CPU worker or CUDA replica) are laid out as
-``[E_raw, D_raw, rays, dE/da (n), dE/dmu (n), dE/dsigma (n), dE/dk (0, 1 or n)]`` with ``D_raw = sum w r`` over
-the marched samples (minus the energy of a transparent TF) and ``rays`` the rays that met some importance.
+``[E_raw, D_raw, rays, dE/da (n), dE/dmu (n), dE/dsigma (n), dE/dk (0, 1 or n), V (nb, target only)]`` with
+``D_raw = sum w r`` over the marched samples (minus the energy of a transparent TF) and ``rays`` the rays that
+met some importance.
 """
 
 from dataclasses import dataclass
@@ -30,6 +37,9 @@ from functools import cache
 import warp as wp
 
 from .march import (
+    RAYS_CAMERA,
+    RAYS_CYLINDRICAL,
+    RAYS_SPHERICAL,
     MarchParams,
     ViewParams,
     box_interval,
@@ -41,11 +51,13 @@ from .march import (
     ray_origin,
     table_lookup,
 )
-from .numerics import ALPHA_MAX, GAUSS_CUTOFF, log_transparency, segment_opacity
+from .numerics import ALPHA_MAX, GAUSS_CUTOFF, log_transparency, segment_opacity, value_bin
 from .sampling import trilinear
 
 VIS_TRANSMITTANCE, VIS_CONTRIBUTION = 0, 1
 K_NONE, K_GLOBAL, K_PER_GAUSSIAN = 0, 1, 2
+#: `AdjointParams.passes`: pass 1 (energy), both passes (energy and gradient), pass 2 from the stored ray state.
+PASS_1, PASS_BOTH, PASS_2 = 0, 1, 2
 #: Output columns before the parameter derivatives.
 COL_ENERGY, COL_NORM, COL_RAYS, COL_PARAMS = 0, 1, 2, 3
 #: Pass 2 lands at least this many samples (as a fraction of a step) before a skipped brick's entry point.
@@ -62,12 +74,14 @@ class AdjointFlags:
     modulation: int = K_NONE
     visibility: int = VIS_TRANSMITTANCE
     n_max: int = 8  # accumulator length: the number of Gaussians rounded up to a power of two
+    target: bool = False  # binned importance (one weight per value bin) and the raw per-bin VH (contribution only)
+    rays: int = RAYS_CAMERA  # camera rays, or radial rays (views are `radial_frame`s) with Jacobian weights
 
 
 @wp.struct
 class AdjointParams:
     n_gauss: int
-    want_grad: int  # 0: pass 1 only (energy)
+    passes: int  # PASS_1 (energy), PASS_BOTH or PASS_2 (target kernels only: after a PASS_1 launch)
 
 
 @wp.func
@@ -96,6 +110,40 @@ def knot_value(kx: wp.array(dtype=float), ky: wp.array(dtype=float), x: float, i
     return wp.lerp(ky[i], ky[i + 1], (x - kx[i]) / h)
 
 
+@wp.func
+def radial_ray(view: ViewParams, p: MarchParams, ray: int, spherical: int):
+    """Origin, direction, parameter interval and Jacobian factor sin(phi) (1 for cylinders) of radial ray ``ray``:
+    from the bounding sphere/cylinder of radius R (``view.half_width``) inward to the centre/axis, t in [0, R]
+    (as the march kernel's radial rays)."""
+    npix = p.width * p.height
+    pix = ray - (ray // npix) * npix
+    py = pix // p.width
+    px = pix - py * p.width
+    theta = (float(px) + 0.5) / float(p.width) * 2.0 * wp.pi
+    radial = view.right * wp.cos(theta) + view.forward * wp.sin(theta)
+    o = view.eye
+    jac = float(1.0)
+    if spherical != 0:
+        phi = (float(py) + 0.5) / float(p.height) * wp.pi
+        jac = wp.sin(phi)
+        radial = radial * jac + view.up * wp.cos(phi)
+    else:
+        o = o + view.up * ((1.0 - (float(py) + 0.5) / float(p.height) * 2.0) * view.half_height)
+    o = o + radial * view.half_width
+    d = -radial
+    t = box_interval(o, d, p.box_lo, p.box_hi)
+    return o, d, wp.vec2(t[0], wp.min(t[1], view.half_width)), jac
+
+
+@wp.func
+def radial_weight(jac: float, tm: float, radius: float, spherical: int) -> float:
+    """Jacobian weight of a radial sample at ray parameter tm: sin(phi) r^2 / R^2 or r / R, r = R - tm."""
+    rr = 1.0 - tm / radius
+    if spherical != 0:
+        return jac * rr * rr
+    return rr
+
+
 @cache
 def adjoint_kernel(flags: AdjointFlags):
     """The energy/adjoint kernel specialised for ``flags``. One thread marches one ray (both passes)."""
@@ -103,6 +151,13 @@ def adjoint_kernel(flags: AdjointFlags):
     MOD = flags.modulation
     VIS = flags.visibility
     VEC = wp.types.vector(length=NMAX, dtype=float)
+    BINNED = flags.target
+    RAYS = flags.rays
+    SPHERICAL = int(RAYS == RAYS_SPHERICAL)
+    if BINNED and VIS != VIS_CONTRIBUTION:
+        raise ValueError("AdjointFlags: target needs visibility=VIS_CONTRIBUTION")
+    if RAYS not in (RAYS_CAMERA, RAYS_SPHERICAL, RAYS_CYLINDRICAL):
+        raise ValueError(f"AdjointFlags: unknown rays {RAYS!r}")
 
     def adjoint(
         views: wp.array(dtype=ViewParams),
@@ -116,14 +171,19 @@ def adjoint_kernel(flags: AdjointFlags):
         knot_x: wp.array(dtype=float),
         knot_y: wp.array(dtype=float),
         knot_gauss: wp.array(dtype=int),
+        ray_state: wp.array(dtype=wp.vec2),
         out_acc: wp.array2d(dtype=wp.float64),
     ):
         tid = wp.tid()
         ray = tid + p.ray_offset
         view = views[ray // (p.width * p.height)]
-        o = ray_origin(view, p, ray)
-        d = ray_direction(view, p, ray)
-        t = box_interval(o, d, p.box_lo, p.box_hi)
+        jac = float(1.0)
+        if wp.static(RAYS == RAYS_CAMERA):
+            o = ray_origin(view, p, ray)
+            d = ray_direction(view, p, ray)
+            t = box_interval(o, d, p.box_lo, p.box_hi)
+        else:
+            o, d, t, jac = radial_ray(view, p, ray, SPHERICAL)
         length = t[1] - t[0]
         if not (length > 0.0):
             return
@@ -132,6 +192,16 @@ def adjoint_kernel(flags: AdjointFlags):
         f0 = wp.cw_mul(o - p.origin, p.inv_spacing)
         df = wp.cw_mul(d, p.inv_spacing)
         ng = q.n_gauss
+        row = p.rep_base + tid % p.n_rep
+        if wp.static(BINNED):
+            nb = importance.shape[0]
+            vh_col = 3 + 3 * ng  # the VH columns follow the parameter derivatives
+            if wp.static(MOD == K_GLOBAL):
+                vh_col += 1
+            if wp.static(MOD == K_PER_GAUSSIAN):
+                vh_col += ng
+            run_bin = int(-1)  # the VH bin of the current run of samples and its sum
+            run_val = float(0.0)
 
         # ---- pass 1: front to back, energy, total log-transparency, stopping index
         T = float(1.0)
@@ -140,6 +210,12 @@ def adjoint_kernel(flags: AdjointFlags):
         norm = float(0.0)
         n_end = n
         i = int(0)
+        if wp.static(BINNED):
+            if q.passes == PASS_2:  # L and the stopping index from the PASS_1 launch: skip pass 1
+                st = ray_state[ray]
+                L = st[0]
+                n_end = int(st[1])
+                i = n
         while i < n:
             ta = t[0] + float(i) * ds
             seg = wp.min(ds, t[1] - ta)
@@ -151,7 +227,16 @@ def adjoint_kernel(flags: AdjointFlags):
                 continue
             x = wp.clamp((trilinear(vol, f) - p.value_lo) * p.value_scale, 0.0, 1.0)
             r = seg * p.inv_unit
-            w = table_lookup(importance, x)
+            xb = int(0)
+            if wp.static(BINNED):
+                xb = value_bin(x, nb)
+                w = importance[xb]
+            else:
+                w = table_lookup(importance, x)
+            jw = float(1.0)
+            if wp.static(RAYS != RAYS_CAMERA):
+                jw = radial_weight(jac, ta + 0.5 * seg, view.half_width, SPHERICAL)
+                w = w * jw
             a = gaussian_mixture(gauss, x)
             if wp.static(MOD != K_NONE):
                 gn = wp.clamp(trilinear(gmag, f) * p.gmag_scale, 0.0, 1.0)
@@ -169,18 +254,29 @@ def adjoint_kernel(flags: AdjointFlags):
             at = segment_opacity(lt)
             if wp.static(VIS == VIS_CONTRIBUTION):
                 e -= w * T * at[0]
+            if wp.static(BINNED):  # runs of samples in one bin are summed before one atomic add
+                if xb != run_bin:
+                    if run_bin >= 0:
+                        wp.atomic_add(out_acc, row, vh_col + run_bin, wp.float64(run_val))
+                    run_bin = xb
+                    run_val = float(0.0)
+                run_val += T * at[0] * jw
             T = T * at[1]
             L += lt
             if T < p.ert:
                 n_end = i
                 break
 
-        row = p.rep_base + tid % p.n_rep
+        if wp.static(BINNED):
+            if run_bin >= 0:
+                wp.atomic_add(out_acc, row, vh_col + run_bin, wp.float64(run_val))
+            if q.passes == PASS_1:
+                ray_state[ray] = wp.vec2(L, float(n_end))
         wp.atomic_add(out_acc, row, 0, wp.float64(e))
         wp.atomic_add(out_acc, row, 1, wp.float64(norm))
         if norm > 0.0:
             wp.atomic_add(out_acc, row, 2, wp.float64(1.0))
-        if q.want_grad == 0:
+        if q.passes == PASS_1:
             return
 
         # ---- pass 2: back to front, R = sum_{k>j} q_k / T_{j+1}, Lsuf = sum_{k>j} lt_k
@@ -204,7 +300,12 @@ def adjoint_kernel(flags: AdjointFlags):
             i -= 1
             x = wp.clamp((trilinear(vol, f) - p.value_lo) * p.value_scale, 0.0, 1.0)
             r = seg * p.inv_unit
-            w = table_lookup(importance, x)
+            if wp.static(BINNED):
+                w = importance[value_bin(x, nb)]
+            else:
+                w = table_lookup(importance, x)
+            if wp.static(RAYS != RAYS_CAMERA):
+                w = w * radial_weight(jac, ta + 0.5 * seg, view.half_width, SPHERICAL)
             s = gaussian_mixture(gauss, x)
             m = float(1.0)
             logg = float(0.0)

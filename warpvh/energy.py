@@ -12,12 +12,22 @@
   in front of sample p (eq. 1, ``visibility="transmittance"``, the paper's), weighted by the segment length and
   normalised by its value for a transparent TF, so ``E_V`` lies in [-1, 0]; or ``-sum_p w T_p alpha_p``
   (``visibility="contribution"``: the importance-weighted VH mass), normalised by the rays that meet any importance.
-  ``w`` is the importance: the user TF's opacity ``A0(x)`` (paper) or intervals the user marks.
+  ``w`` is the importance: the user TF's opacity ``A0(x)`` (paper) or intervals the user marks. Or
+  (``visibility="target"``, an alternative objective) ``KL(q || p)``: the divergence of the normalised VH p over
+  ``nb`` value bins from a target distribution q (`warpvh.target`; no importance).
 - ``E_C`` (eq. 11), context: ``sum_i [lo_i - theta_i]_+^2 + [theta_i - hi_i]_+^2`` over user boxes.
 
 Gradients: ``E_S`` and ``E_C`` analytically on the host (float64), ``E_V`` by the adjoint march of
-`warpvh.kernels.adjoint` (float32 samples, float64 sums). `reference_energy` is an independent float64 NumPy
-evaluation for tests.
+`warpvh.kernels.adjoint` (float32 samples, float64 sums). The target term takes two launches per gradient: pass 1
+alone gives the raw VH V and keeps each ray's total log-transparency and stopping index (8 bytes a ray; energy-only
+evaluations stop there), then ``dKL/dV`` (host, float64) is the per-bin weight of a contribution-mode adjoint pass
+2 from that state, since ``sum_c (dE/dV_c) dV_c/dtheta`` is the gradient of ``-sum_k w(x_k) T_k alpha_k`` with
+``w = -dE/dV`` binned by ``bin(x)``: the same work as one contribution-mode gradient. `reference_energy` is an
+independent float64 NumPy evaluation for tests.
+
+Views may be camera views or, with ``rays="spherical"|"cylindrical"``, `radial_frame`s (paper eq. 7): every
+sample's importance (and VH mass) is then weighted by the Jacobian ``sin(phi) r^2 / R^2`` or ``r / R``, as in
+the radial VH.
 """
 
 from __future__ import annotations
@@ -31,16 +41,17 @@ import warp as wp
 
 from warpvh._resources import BRICK, resolve_device, volume_resources
 from warpvh.camera import View
-from warpvh.engine import MAX_STEPS, MarchSettings, classified, run_threads, view_table, worker_params
+from warpvh.engine import MAX_STEPS, RAYS, MarchSettings, classified, run_threads, view_table, worker_params
 from warpvh.histogram import data_histograms
 from warpvh.kernels import adjoint as ak
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
 from warpvh.kernels.prep import sum_replicas_kernel
+from warpvh.target import TARGET_EPS, kl_divergence, target_distribution
 from warpvh.tf import SIGMA_MIN, GaussianMixture, PiecewiseLinear, TransferFunction
 from warpvh.volume import Volume
 
-VISIBILITY = ("transmittance", "contribution")
+VISIBILITY = ("transmittance", "contribution", "target")
 SATISFACTION = ("data", "uniform")
 MODULATION = ("none", "global", "per-gaussian")
 GROUPS = ("a", "mu", "sigma", "k")
@@ -233,14 +244,21 @@ class VisibilityEnergy:
         views: placed `View`s (marched together: an omni-directional set when several).
         width, height: rays per view.
         weights: (b1, b2, b3) of E_S, E_V, E_C (>= 0, not all 0).
-        importance: see `importance_table`.
-        visibility: "transmittance" (paper eq. 10) or "contribution" (VH mass).
+        importance: see `importance_table` (not with "target").
+        visibility: "transmittance" (paper eq. 10), "contribution" (VH mass) or "target" (KL divergence of the
+            normalised VH from ``target``: two launches per gradient); default "target" when a target is given,
+            else "transmittance".
+        target: the target distribution over value bins (`warpvh.target.target_distribution`): "uniform" or
+            non-negative weights, one per bin (normalised here).
+        target_bins: the number of value bins of the target (default: the weights' length; 64 for "uniform").
         satisfaction: "data" (voxel-weighted, default) or "uniform".
         modulation: "none", "global" (one k) or "per-gaussian" (K(x) linear between the centres, one K_i each).
         boxes: {parameter spec: (lo, hi)} for E_C (see `Layout.select`).
         freeze: parameter specs kept at their initial values.
         gaussians: fit this many Gaussians to a non-Gaussian TF as the starting point.
         settings: `MarchSettings` (step, early termination; sampling is "array", TF evaluation analytic).
+        rays: "camera" (views are placed cameras) or "spherical" / "cylindrical" (views are `radial_frame`s and
+            ``width x height`` rays run over azimuth x polar angle or height, as `warpvh.radial_histogram`).
         device: Warp device (None: CUDA when present).
     """
 
@@ -254,19 +272,34 @@ class VisibilityEnergy:
         *,
         weights: Sequence[float] = (1.0, 1.0, 1.0),
         importance=None,
-        visibility: str = "transmittance",
+        visibility: str | None = None,
+        target=None,
+        target_bins: int | None = None,
         satisfaction: str = "data",
         modulation: str = "none",
         boxes: dict | None = None,
         freeze: Sequence[str] = (),
         gaussians: int | None = None,
         settings: MarchSettings | None = None,
+        rays: str = "camera",
         device=None,
     ):
         settings = settings or MarchSettings()
         if settings.jitter:
             raise ValueError("settings: jitter is not supported here (the adjoint samples every ray from its entry)")
+        if visibility is None:
+            visibility = "transmittance" if target is None else "target"
         _check_choice(visibility, VISIBILITY, "visibility")
+        _check_choice(rays, tuple(RAYS), "rays")
+        self.target = None
+        if visibility == "target":
+            if target is None:
+                raise ValueError("visibility 'target' needs a target distribution (target='uniform' or bin weights)")
+            if importance is not None:
+                raise ValueError("importance is not used by visibility 'target' (the target weighs the bins)")
+            self.target = target_distribution(target, target_bins)
+        elif target is not None or target_bins is not None:
+            raise ValueError(f"target is only used by visibility 'target', not {visibility!r}")
         _check_choice(satisfaction, SATISFACTION, "satisfaction")
         _check_choice(modulation, MODULATION, "modulation")
         w = np.asarray(weights, dtype=np.float64).ravel()
@@ -280,7 +313,7 @@ class VisibilityEnergy:
         self.width, self.height = int(width), int(height)
         self.weights = tuple(float(v) for v in w)
         self.visibility, self.satisfaction, self.modulation = visibility, satisfaction, modulation
-        self.settings = settings
+        self.settings, self.rays = settings, rays
         mix = tf.opacity
         if gaussians is not None:
             mix = fit_gaussians(tf.opacity, gaussians)
@@ -313,7 +346,7 @@ class VisibilityEnergy:
                 )
             self.box_lo[idx], self.box_hi[idx] = lo, hi
 
-        self.importance = importance_table(volume, tf, importance)
+        self.importance = None if self.target is not None else importance_table(volume, tf, importance)
         self._setup_device(device)
         self._setup_satisfaction()
         self.evaluations = 0
@@ -349,31 +382,41 @@ class VisibilityEnergy:
         n_max = max(8, 1 << (lay.n - 1).bit_length())
         kmode = {"none": ak.K_NONE, "global": ak.K_GLOBAL, "per-gaussian": ak.K_PER_GAUSSIAN}[lay.modulation]
         vmode = ak.VIS_TRANSMITTANCE if self.visibility == "transmittance" else ak.VIS_CONTRIBUTION
-        self.flags = ak.AdjointFlags(vol_dtype=res.array.dtype, modulation=kmode, visibility=vmode, n_max=n_max)
+        target = self.target is not None
+        self.flags = ak.AdjointFlags(vol_dtype=res.array.dtype, modulation=kmode, visibility=vmode, n_max=n_max,
+                                     target=target, rays=RAYS[self.rays])  # fmt: skip
         self.kernel = ak.adjoint_kernel(self.flags)
         if self.workers > 1:
             wp.load_module(self.kernel.module, device=dev)
-        self.n_cols = ak.COL_PARAMS + lay.size
+        nb = self.target.size if target else 0
+        self.n_cols = ak.COL_PARAMS + lay.size + nb
+        self._vh_cols = slice(ak.COL_PARAMS + lay.size, self.n_cols)
         self._acc = wp.zeros((rows, self.n_cols), dtype=wp.float64, device=dev)
         self._sum = wp.zeros(self.n_cols, dtype=wp.float64, device=dev)
-        self._importance = wp.array(self.importance.astype(np.float32), dtype=float, device=dev)
+        # target: pass 1 reads a zero per-bin table (its energy column is unused), the gradient launch -dE/dV
+        table = np.zeros(nb) if target else self.importance
+        self._importance = wp.array(table.astype(np.float32), dtype=float, device=dev)
+        self._ray_state = wp.zeros(n_rays, dtype=wp.vec2, device=dev) if target else _dummy(dev, wp.vec2)
         self._gmag = res.gradient_magnitude if lay.nk else _dummy(dev, float, 3)
         self._array = res.array
         # bricks: value ranges in x, and where the importance is non-zero (fixed)
         rng = res.brick_ranges
         self._brick_lo = np.clip((rng[..., 0] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
         self._brick_hi = np.clip((rng[..., 1] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
+        self._mask_key = None
+        self._mask = None
+        self._norm_d = self._norm_rays = 1.0
+        if target:  # a sample outside every Gaussian's reach has alpha = 0: no VH mass, no derivative
+            self._w_bricks = np.zeros(self._brick_lo.shape, bool)
+            return
         m = IMPORTANCE_SIZE - 1
         cnt = np.concatenate([[0], np.cumsum(self.importance > 0)])
         i_lo = np.clip(np.floor(self._brick_lo * m).astype(np.int64), 0, m)
         i_hi = np.clip(np.ceil(self._brick_hi * m).astype(np.int64), 0, m)
         self._w_bricks = cnt[i_hi + 1] - cnt[i_lo] > 0
-        self._mask_key = None
-        self._mask = None
         # the normalisation: the energy terms of a transparent TF (one launch, no early termination can happen)
         zero = self.theta0.copy()
         zero[lay.group("a")] = 0.0
-        self._norm_d = self._norm_rays = 1.0
         raw = self._launch(zero, want_grad=False)
         self._norm_d = raw[ak.COL_NORM] if raw[ak.COL_NORM] > 0 else 1.0
         self._norm_rays = raw[ak.COL_RAYS] if raw[ak.COL_RAYS] > 0 else 1.0
@@ -420,8 +463,10 @@ class VisibilityEnergy:
             self._mask_key = key
         return self._mask
 
-    def _launch(self, theta: np.ndarray, want_grad: bool) -> np.ndarray:
-        """Raw sums of the adjoint kernel at theta (float64, columns as `warpvh.kernels.adjoint`)."""
+    def _launch(self, theta: np.ndarray, want_grad: bool, table: wp.array | None = None,
+                passes: int | None = None) -> np.ndarray:  # fmt: skip
+        """Raw sums of the adjoint kernel at theta (float64, columns as `warpvh.kernels.adjoint`); ``table``
+        replaces the importance table, ``passes`` the passes that ``want_grad`` implies."""
         lay, dev = self.layout, self.device
         n = lay.n
         a, mu, sig = theta[:n], theta[n : 2 * n], theta[2 * n : 3 * n]
@@ -434,11 +479,13 @@ class VisibilityEnergy:
         else:
             knots = [_dummy(dev, float), _dummy(dev, float), _dummy(dev, int)]
         q = ak.AdjointParams()
-        q.n_gauss, q.want_grad = n, int(want_grad)
+        q.n_gauss = n
+        q.passes = (ak.PASS_BOTH if want_grad else ak.PASS_1) if passes is None else passes
         k_global = float(theta[3 * n]) if lay.nk == 1 else 0.0
         mask = self._brick_mask(theta)
         self._acc.zero_()
-        inputs_tail = [self._array, self._gmag, mask, gauss, self._importance, *knots]
+        inputs_tail = [self._array, self._gmag, mask, gauss, self._importance if table is None else table, *knots,
+                       self._ray_state]  # fmt: skip
 
         def run(wk: int):
             pw, count = self._worker[wk]
@@ -452,12 +499,33 @@ class VisibilityEnergy:
                   device=dev)  # fmt: skip
         return self._sum.numpy()  # sync point
 
+    def vh(self, theta: np.ndarray) -> np.ndarray:
+        """The raw VH over the target's bins at theta (float64, summed over the views; one launch, pass 1 only)."""
+        if self.target is None:
+            raise ValueError("vh needs visibility 'target' (the per-bin VH is computed for the target term only)")
+        return self._launch(np.asarray(theta, dtype=np.float64), False)[self._vh_cols].copy()
+
     def visibility_term(self, theta: np.ndarray, grad: bool = True) -> tuple[float, np.ndarray | None]:
         """E_V and its gradient (full layout) at theta."""
+        if self.target is not None:
+            return self._target_term(theta, grad)
         raw = self._launch(theta, grad)
         norm = self._norm_d if self.visibility == "transmittance" else self._norm_rays
         g = raw[ak.COL_PARAMS :] / norm if grad else None
         return float(raw[ak.COL_ENERGY] / norm), g
+
+    def _target_term(self, theta: np.ndarray, grad: bool):
+        """KL(q || p) from pass 1's VH; its gradient by pass 2 alone with the per-bin weights w = -dKL/dV."""
+        raw = self._launch(theta, False)
+        e, g_vh = kl_divergence(raw[self._vh_cols], self.target, TARGET_EPS, grad)
+        if not grad:
+            return e, None
+        scale = float(np.abs(g_vh).max())  # the kernel sees weights in [-1, 1] (float32 range), scaled back here
+        if not scale > 0:
+            return e, np.zeros(self.layout.size)
+        table = wp.array((-g_vh / scale).astype(np.float32), dtype=float, device=self.device)
+        raw = self._launch(theta, True, table, ak.PASS_2)  # pass 2 alone, from the ray state pass 1 left
+        return e, raw[ak.COL_PARAMS : ak.COL_PARAMS + self.layout.size] * scale
 
     def satisfaction_term(self, theta: np.ndarray, grad: bool = True):
         """E_S and its gradient (host, float64)."""
@@ -512,11 +580,14 @@ class VisibilityEnergy:
                        _digest=[])  # fmt: skip
 
     def describe(self) -> dict:
-        return {"weights": list(self.weights), "visibility": self.visibility, "satisfaction": self.satisfaction,
-                "modulation": self.modulation, "gaussians": self.layout.n, "parameters": self.layout.size,
-                "free": int(self.free.sum()), "views": len(self.views), "rays": [self.width, self.height],
-                "step": self.settings.step, "early_termination": self.settings.early_termination,
-                "device": str(self.device)}  # fmt: skip
+        d = {"weights": list(self.weights), "visibility": self.visibility, "satisfaction": self.satisfaction,
+             "modulation": self.modulation, "gaussians": self.layout.n, "parameters": self.layout.size,
+             "free": int(self.free.sum()), "views": len(self.views), "rays": [self.width, self.height],
+             "ray_kind": self.rays, "step": self.settings.step, "early_termination": self.settings.early_termination,
+             "device": str(self.device)}  # fmt: skip
+        if self.target is not None:
+            d["target"] = {"bins": int(self.target.size), "eps": TARGET_EPS, "q": self.target.tolist()}
+        return d
 
 
 def _check_choice(value, choices, name):
@@ -545,8 +616,8 @@ def _dummy(dev, dtype, ndim: int = 1):
 def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
     """An independent float64 NumPy evaluation of the energy of ``energy`` at theta (no early termination).
 
-    Samples, trilinear values, gradient magnitudes and the importance table follow the kernels' conventions;
-    nothing is shared with them. Slow: for tiny scenes in tests.
+    Samples, trilinear values, gradient magnitudes, the importance table, value bins, radial rays and their
+    Jacobian follow the kernels' conventions; nothing is shared with them. Slow: for tiny scenes in tests.
     """
     from warpvh.reference import _box, _trilinear, gradient
 
@@ -560,10 +631,12 @@ def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
     origin = np.asarray(volume.origin, np.float64)
     lo_b, hi_b = volume.box
     table_x = np.linspace(0.0, 1.0, IMPORTANCE_SIZE)
+    target = energy.visibility == "target"
+    nb = energy.target.size if target else 0
+    vh = np.zeros(nb)
     e_raw = 0.0
     for view in energy.views:
-        o, d = view.rays(energy.width, energy.height)
-        t0, t1 = _box(o, d, lo_b, hi_b)
+        o, d, t0, t1, jac = _reference_rays(view, energy.rays, energy.width, energy.height, _box, lo_b, hi_b)
         length = t1 - t0
         hit = length > 0
         n = np.where(hit, np.ceil(np.where(hit, length, 0) / energy.ds), 0).astype(np.int64)
@@ -572,21 +645,57 @@ def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
             r = np.nonzero(k < n)[0]
             ta = t0[r] + k * energy.ds
             seg = np.minimum(energy.ds, t1[r] - ta)
-            f = (o[r] + (ta + 0.5 * seg)[:, None] * d[r] - origin) / spacing
+            tm = ta + 0.5 * seg
+            f = (o[r] + tm[:, None] * d[r] - origin) / spacing
             x = np.clip((_trilinear(data, f) - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
             gn = np.clip(_trilinear(gmag, f) / energy.gmax, 0.0, 1.0) if lay.nk else None
             a = np.clip(model(theta, lay, x, gn), 0.0, _F32_ALPHA_MAX)
-            w = np.interp(x, table_x, energy.importance)
+            jw = 1.0
+            if energy.rays != "camera":
+                rho = 1.0 - tm / view.half_width  # r / R
+                jw = jac[r] * rho * rho if energy.rays == "spherical" else rho
             rr = seg / energy.unit
             lt = rr * np.log1p(-a)
-            if energy.visibility == "transmittance":
-                e_raw -= float((w * rr * T[r]).sum())
+            if target:
+                b = np.minimum((x * nb).astype(np.int64), nb - 1)
+                np.add.at(vh, b, jw * T[r] * -np.expm1(lt))
             else:
-                e_raw -= float((w * T[r] * -np.expm1(lt)).sum())
+                w = np.interp(x, table_x, energy.importance) * jw
+                if energy.visibility == "transmittance":
+                    e_raw -= float((w * rr * T[r]).sum())
+                else:
+                    e_raw -= float((w * T[r] * -np.expm1(lt)).sum())
             T[r] = T[r] * np.exp(lt)
-    norm = energy._norm_d if energy.visibility == "transmittance" else energy._norm_rays
-    ev = e_raw / norm
+    if target:  # KL(q || p), p = (V / S + eps) / (1 + nb eps), V / S = 0 for S = 0
+        q, eps, total = energy.target, TARGET_EPS, vh.sum()
+        pn = (vh / total if total > 0 else np.zeros(nb)) + eps
+        pn /= 1.0 + nb * eps
+        ev = float(sum(qb * np.log(qb / pb) for qb, pb in zip(q, pn) if qb > 0))
+    else:
+        ev = e_raw / (energy._norm_d if energy.visibility == "transmittance" else energy._norm_rays)
     es, _ = energy.satisfaction_term(theta, grad=False)
     ec, _ = energy.context_term(theta, grad=False)
     b1, b2, b3 = energy.weights
     return Parts(b1 * es + b2 * ev + b3 * ec, es, ev, ec)
+
+
+def _reference_rays(view: View, kind: str, width: int, height: int, box, lo, hi):
+    """Origins, directions, [t0, t1] and the Jacobian factor sin(phi) of every ray of a view (float64)."""
+    if kind == "camera":
+        o, d = view.rays(width, height)
+        t0, t1 = box(o, d, lo, hi)
+        return o, d, t0, t1, np.ones(len(o))
+    py, px = np.divmod(np.arange(width * height), width)
+    theta = ((px + 0.5) / width * 2.0 * np.pi)[:, None]
+    radial = np.cos(theta) * view.right + np.sin(theta) * view.forward
+    if kind == "spherical":
+        phi = ((py + 0.5) / height * np.pi)[:, None]
+        jac = np.sin(phi[:, 0])
+        radial = radial * np.sin(phi) + np.cos(phi) * view.up
+        o = np.broadcast_to(view.eye, radial.shape)
+    else:
+        jac = np.ones(len(radial))
+        o = view.eye + ((1.0 - (py + 0.5) / height * 2.0) * view.half_height)[:, None] * view.up
+    o, d = o + view.half_width * radial, -radial
+    t0, t1 = box(o, d, lo, hi)
+    return o, d, t0, np.minimum(t1, view.half_width), jac

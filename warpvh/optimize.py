@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from warpvh.camera import Camera, View
+from warpvh.camera import Camera, View, radial_frame
 from warpvh.energy import Parts, VisibilityEnergy
 from warpvh.engine import MarchSettings, _check_inputs, _check_size
 from warpvh.tf import TransferFunction
@@ -418,12 +418,17 @@ def optimize(
     max_iter: int = 50,
     tol: float = 1e-5,
     importance=None,
-    visibility: str = "transmittance",
+    visibility: str | None = None,
+    target=None,
+    target_bins: int | None = None,
     satisfaction: str = "data",
     modulation: str = "none",
     boxes: dict | None = None,
     freeze: Sequence[str] = (),
     gaussians: int | None = None,
+    radial: str | None = None,
+    center=None,
+    axis=(0.0, 0.0, 1.0),
     settings: MarchSettings | None = None,
     device=None,
     callback: Callable[[Iteration], None] | None = None,
@@ -435,11 +440,14 @@ def optimize(
         volume: the volume.
         tf: the user's TF (``A0``): a Gaussian mixture, or any TF with ``gaussians=N`` to fit one as the start.
         camera: a `Camera`/`View` or a list of them (a viewpoint set: the energy sums over all); default Camera().
-        rays: rays per view, an int (square) or (width, height).
+        rays: rays per view, an int (square) or (width, height); radial: (azimuth, polar angle or height).
         weights: (b1, b2, b3) of satisfaction, visibility and context (eq. 12).
         method: "cg", "sd" or "lbfgs".
         max_iter, tol: see `minimize`.
-        importance, visibility, satisfaction, modulation, boxes, freeze, gaussians: see `VisibilityEnergy`.
+        importance, visibility, target, target_bins, satisfaction, modulation, boxes, freeze, gaussians: see
+            `VisibilityEnergy`.
+        radial: "spherical" or "cylindrical": E_V over the radial rays about ``center`` (default: the volume
+            centre; ``axis`` the polar / cylinder axis) instead of a camera (`warpvh.radial_histogram`'s rays).
         settings: `MarchSettings`; keyword overrides (``step=...``) build one.
         device: "cpu", "cuda:N" or None.
         callback: called with every `Iteration`.
@@ -448,11 +456,22 @@ def optimize(
         An `OptimizationResult` (``.tf`` is the optimised TF).
     """
     settings = settings or MarchSettings(**setting_overrides)
+    if radial is not None and radial not in ("spherical", "cylindrical"):
+        raise ValueError(f"radial must be 'spherical', 'cylindrical' or None, got {radial!r}")
+    if radial is not None and camera is not None:
+        raise ValueError("radial rays replace the camera: pass camera=None with radial")
+    if radial is None and center is not None:
+        raise ValueError("center is the centre of radial rays: it needs radial='spherical' or 'cylindrical'")
     cams = [Camera()] if camera is None else list(camera) if isinstance(camera, list | tuple) else [camera]
     _check_inputs(volume, tf, cams)
     width, height = _check_size(rays, "rays")
-    views = [c if isinstance(c, View) else c.place(volume, width, height) for c in cams]
+    if radial is not None:
+        views = [radial_frame(volume, radial, center, axis)]
+    else:
+        views = [c if isinstance(c, View) else c.place(volume, width, height) for c in cams]
     energy = VisibilityEnergy(volume, tf, views, width, height, weights=weights, importance=importance,
-                              visibility=visibility, satisfaction=satisfaction, modulation=modulation, boxes=boxes,
-                              freeze=freeze, gaussians=gaussians, settings=settings, device=device)  # fmt: skip
+                              visibility=visibility, target=target, target_bins=target_bins,
+                              satisfaction=satisfaction, modulation=modulation, boxes=boxes, freeze=freeze,
+                              gaussians=gaussians, settings=settings, rays=radial or "camera",
+                              device=device)  # fmt: skip
     return minimize(energy, method=method, max_iter=max_iter, tol=tol, callback=callback)

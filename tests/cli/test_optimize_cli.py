@@ -91,9 +91,20 @@ def test_refuses_to_overwrite(run, head, data_dir, tmp_path):
     assert r.exit_code == 1 and "--overwrite" in one_line_error(r)
 
 
+def test_choices_mirror_the_library():
+    from warpvh.cli import optimize as command
+
+    from warpvh import energy, optimize
+
+    assert command.METHODS == optimize.METHODS and command.MODULATION == energy.MODULATION
+    assert command.VISIBILITY == tuple(v for v in energy.VISIBILITY if v != "target")
+    assert command.SATISFACTION == energy.SATISFACTION
+
+
 def test_help_is_quick(run):
     r = run("optimize", "--help")
     assert r.exit_code == 0 and "--gradient-modulation" in r.stdout
+    assert "--target FILE|uniform" in r.stdout and "KL" in r.stdout and "--radial" in r.stdout
 
 
 @pytest.mark.parametrize("omni", [["--omni", "sphere", "--hemisphere"], ["--omni", "cylinder", "--heights", 2]])
@@ -125,7 +136,9 @@ def test_optimize_text_names_the_views(run, head, data_dir, tmp_path):
     [(["--views", "4"], "--views needs --omni"), (["--omni", "cylinder", "--hemisphere"], "--hemisphere needs"),
      (["--omni", "sphere", "--heights", "2"], "--heights needs"), (["--omni", "sphere", "--azimuth", "30"],
      "--azimuth places one camera"), (["--omni", "sphere", "--views", "0"], "positive"),
-     (["--radial", "spherical"], "--radial")],
+     (["--center", "0,0,0"], "--center needs --radial"), (["--radial", "cylindrical", "--omni", "sphere"],
+     "--omni cannot be combined"), (["--radial", "spherical", "--view", "+x"], "--view places one camera"),
+     (["--radial", "spherical", "--center", "99,0,0"], "inside the volume")],
 )  # fmt: skip
 def test_bad_view_set_options_exit_2(run, head, data_dir, tmp_path, args, words):
     out = tmp_path / "o.json"
@@ -133,3 +146,76 @@ def test_bad_view_set_options_exit_2(run, head, data_dir, tmp_path, args, words)
     assert r.exit_code == 2, r.output
     assert words in one_line_error(r)
     assert not out.exists()
+
+
+# --- --target (KL divergence of the VH from a target distribution) and --radial --------------------------------
+
+WANTED = [0.0, 0.0, 1.0, 1.0, 2.0, 1.0, 0.0, 0.0]
+
+
+def write_target(path, weights=WANTED):
+    if path.suffix == ".npy":
+        import numpy as np
+
+        np.save(path, np.asarray(weights))
+    elif path.suffix == ".json":
+        path.write_text(json.dumps(weights))
+    else:
+        path.write_text("weight\n" + "\n".join(map(str, weights)) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("target", ["t.csv", "t.json", "t.npy", "uniform"])
+def test_optimize_towards_a_target(run, head, data_dir, tmp_path, target):
+    spec = "uniform" if target == "uniform" else write_target(tmp_path / target)
+    bins = ["--target-bins", 12] if target == "uniform" else []
+    out, log = tmp_path / "kl.json", tmp_path / "conv.json"
+    r = run("optimize", head, "-t", data_dir / "tf.json", "-o", out, "--rays", RAYS, "--max-iter", 3,
+            "--target", spec, *bins, "--log", log, "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert summary["energy_final"] <= summary["energy_initial"] and summary["target"] == str(spec)
+    problem = json.loads(log.read_text())["problem"]
+    assert problem["visibility"] == "target" and problem["target"]["bins"] == (12 if bins else len(WANTED))
+    assert json.loads(out.read_text())["opacity"]["type"] == "gaussians"
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [(["--target", "uniform", "--visibility", "contribution"], "drop --visibility"),
+     (["--target", "uniform", "--importance", "0.3,0.7"], "drop --importance"),
+     (["--target-bins", "8"], "--target-bins needs --target"), (["--target", "TARGET", "--target-bins", "9"],
+     "target_bins is 9"), (["--target", "NEGATIVE"], ">= 0"), (["--target", "ZERO"], "all 0"),
+     (["--target", "BROKEN"], "not valid JSON"), (["--target", "TABLE"], "one column or one row"),
+     (["--target", "t.txt"], "unknown target format"), (["--target", "uniform", "--target-bins", "1"], "2<=x")],
+)  # fmt: skip
+def test_bad_targets_exit_2(run, head, data_dir, tmp_path, args, words):
+    files = {"TARGET": write_target(tmp_path / "t.csv"), "NEGATIVE": write_target(tmp_path / "n.json", [1, -1]),
+             "ZERO": write_target(tmp_path / "z.npy", [0.0, 0.0]), "BROKEN": tmp_path / "b.json",
+             "TABLE": tmp_path / "table.csv"}  # fmt: skip
+    files["BROKEN"].write_text("[1, 2")
+    files["TABLE"].write_text("1,2\n3,4\n")
+    args = [str(files.get(a, a)) for a in args]
+    out = tmp_path / "o.json"
+    r = run("optimize", head, "-t", data_dir / "tf.json", "-o", out, "--rays", RAYS, "--max-iter", 1, *args)
+    assert r.exit_code == 2, r.output
+    assert words in one_line_error(r)
+    assert not out.exists()
+
+
+def test_missing_target_file_exits_1(run, head, data_dir, tmp_path):
+    r = run("optimize", head, "-t", data_dir / "tf.json", "-o", tmp_path / "o.json", "--target", tmp_path / "no.csv")
+    assert r.exit_code == 1 and "no.csv" in one_line_error(r)
+
+
+@pytest.mark.parametrize("radial", [["--radial", "spherical"], ["--radial", "cylindrical", "--center", "0,0,0.1"]])
+def test_optimize_over_radial_rays(run, head, data_dir, tmp_path, radial):
+    pytest.importorskip("matplotlib")
+    log = tmp_path / "conv.json"
+    r = run("optimize", head, "-t", data_dir / "tf.json", "-o", tmp_path / "o.json", "--rays", RAYS, "--max-iter", 2,
+            "--importance", "0.3,0.7", "--visibility", "contribution", *radial, "--log", log,
+            "--plot", tmp_path / "plots")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert f"{radial[1]} radial rays" in r.stdout
+    assert json.loads(log.read_text())["problem"]["ray_kind"] == radial[1]
+    assert (tmp_path / "plots" / "vh-after.png").exists()

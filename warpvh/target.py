@@ -1,0 +1,130 @@
+"""The target-visibility objective: ``E_V = KL(q || p(theta))`` (Ruiz et al. 2011, "Automatic transfer functions
+based on informational divergence").
+
+``p`` is the normalised 1D visibility histogram over ``nb`` value bins (the VH mass ``V_b``, summed over every
+view, divided by its total ``S``) and ``q`` the user's target distribution over the same bins. Bins where
+``q_b = 0`` add nothing (``0 log 0 = 0``). ``p`` is smoothed as ``p_b = (V_b / S + eps) / (1 + nb eps)``
+(``eps = TARGET_EPS``): a target bin with no visibility costs ``q_b log(q_b (1 + nb eps) / eps)``, large but
+finite. A VH with ``S = 0`` (a transparent TF) shows nothing: ``V / S`` is taken as 0, so ``p_b = eps / (1 + nb
+eps)`` and ``E = sum_b q_b log(q_b (1 + nb eps) / eps)``, the largest value E takes (any visible sample lowers
+it: E jumps at ``S = 0``, so an optimiser never settles on a TF that hides everything). The gradient there is
+that of the smoothed ``p`` at ``V / S = 0`` with ``S = 1``, ``dE/dV_c = -q_c / eps``: finite, and downhill it
+raises the bins that ``q`` wants.
+
+The VH gradient: with ``u = V / S``, ``r_b = q_b / p_b``,
+``dE/dV_c = -(r_c - sum_b r_b u_b) / ((1 + nb eps) S)``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+#: Smoothing of the normalised VH (see the module docstring).
+TARGET_EPS = 1e-6
+#: Bins of ``target="uniform"`` unless given.
+TARGET_BINS = 64
+MAX_TARGET_BINS = 1 << 16
+TARGET_EXTENSIONS = (".npy", ".json", ".csv")
+
+
+def target_distribution(target, bins: int | None = None) -> np.ndarray:
+    """The target distribution q (float64, sums to 1) from bin weights or ``"uniform"``.
+
+    Args:
+        target: ``"uniform"``, or non-negative finite weights per value bin (not all 0), normalised here.
+        bins: the number of bins nb (default: the weights' length, `TARGET_BINS` for "uniform"); weights of
+            another length are refused.
+    """
+    if bins is not None and not (
+        isinstance(bins, int | np.integer) and not isinstance(bins, bool) and 2 <= bins <= MAX_TARGET_BINS
+    ):
+        raise ValueError(f"target_bins must be an integer in [2, {MAX_TARGET_BINS}], got {bins!r}")
+    if isinstance(target, str):
+        if target != "uniform":
+            raise ValueError(f"target must be 'uniform' or bin weights, got {target!r}")
+        nb = TARGET_BINS if bins is None else int(bins)
+        return np.full(nb, 1.0 / nb)
+    try:
+        q = np.asarray(target, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"target must be 'uniform' or a sequence of bin weights, got {type(target).__name__}") from None
+    if q.ndim != 1:
+        raise ValueError(f"target must be one weight per value bin (a 1D array), got shape {q.shape}")
+    if not 2 <= q.size <= MAX_TARGET_BINS:
+        raise ValueError(f"target must have between 2 and {MAX_TARGET_BINS} bins, got {q.size}")
+    if bins is not None and q.size != bins:
+        raise ValueError(f"target has {q.size} bins but target_bins is {bins}")
+    if not np.isfinite(q).all() or q.min() < 0:
+        raise ValueError("target weights must be finite and >= 0")
+    if not q.sum() > 0:
+        raise ValueError("target weights are all 0: nothing to aim at")
+    return q / q.sum()
+
+
+def kl_divergence(vh: np.ndarray, q: np.ndarray, eps: float = TARGET_EPS, grad: bool = True):
+    """``KL(q || p)`` of the smoothed normalised VH p of raw bins ``vh`` and ``dKL/dvh`` (float64, or None)."""
+    vh = np.asarray(vh, dtype=np.float64)
+    nb = q.size
+    s = float(vh.sum())
+    u = vh / s if s > 0 else np.zeros(nb)
+    z = 1.0 + nb * eps
+    p = (u + eps) / z
+    on = q > 0
+    e = float((q[on] * (np.log(q[on]) - np.log(p[on]))).sum())
+    if not grad:
+        return e, None
+    r = q / p
+    g = -(r - float(r @ u)) / (z * (s if s > 0 else 1.0))
+    return e, g
+
+
+def read_target(path: str | os.PathLike) -> np.ndarray:
+    """Bin weights from a file (not yet validated as a distribution): ``.npy`` (a 1D array), ``.json`` (a list of
+    numbers) or ``.csv`` (one column or one row of numbers, an optional header first).
+
+    Raises:
+        FileNotFoundError/OSError: the file cannot be read; ValueError: it holds no list of numbers.
+    """
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext not in TARGET_EXTENSIONS:
+        raise ValueError(f"{p.name}: unknown target format {ext or '(no extension)'!r}; use .npy, .json or .csv")
+    if ext == ".npy":
+        try:
+            a = np.load(p, allow_pickle=False)
+        except (ValueError, EOFError) as e:
+            raise ValueError(f"{p.name}: not a NumPy .npy array ({e})") from None
+        if a.dtype.kind not in "iuf" or a.ndim != 1:
+            raise ValueError(f"{p.name}: expected a 1D numeric array, got {a.dtype} of shape {a.shape}")
+        return a.astype(np.float64)
+    text = p.read_text()
+    if ext == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{p.name}: not valid JSON ({e.msg} at line {e.lineno})") from None
+        if not (isinstance(data, list) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in data)):
+            raise ValueError(f"{p.name}: expected a JSON list of numbers (one weight per bin)")
+        return np.asarray(data, dtype=np.float64)
+    rows = [[c.strip() for c in r] for r in csv.reader(io.StringIO(text)) if any(c.strip() for c in r)]
+    if rows and not _numbers(rows[0]):
+        rows = rows[1:]  # a header
+    if not rows or not all(_numbers(r) for r in rows):
+        raise ValueError(f"{p.name}: expected CSV numbers, one per bin (one column or one row)")
+    if len(rows) > 1 and any(len(r) != 1 for r in rows):
+        raise ValueError(f"{p.name}: expected one column or one row of numbers, got {len(rows)} rows of several")
+    return np.asarray([float(c) for r in rows for c in r], dtype=np.float64)
+
+
+def _numbers(row: list[str]) -> bool:
+    try:
+        [float(c) for c in row]
+    except ValueError:
+        return False
+    return bool(row)
