@@ -47,6 +47,8 @@ from .march import (
     brick_span,
     gaussian_mixture,
     modulation_factor,
+    radial_ray,
+    radial_weight,
     ray_direction,
     ray_origin,
     table_lookup,
@@ -108,40 +110,6 @@ def knot_value(kx: wp.array(dtype=float), ky: wp.array(dtype=float), x: float, i
     if h < KNOT_EPS:
         return ky[i + 1]
     return wp.lerp(ky[i], ky[i + 1], (x - kx[i]) / h)
-
-
-@wp.func
-def radial_ray(view: ViewParams, p: MarchParams, ray: int, spherical: int):
-    """Origin, direction, parameter interval and Jacobian factor sin(phi) (1 for cylinders) of radial ray ``ray``:
-    from the bounding sphere/cylinder of radius R (``view.half_width``) inward to the centre/axis, t in [0, R]
-    (as the march kernel's radial rays)."""
-    npix = p.width * p.height
-    pix = ray - (ray // npix) * npix
-    py = pix // p.width
-    px = pix - py * p.width
-    theta = (float(px) + 0.5) / float(p.width) * 2.0 * wp.pi
-    radial = view.right * wp.cos(theta) + view.forward * wp.sin(theta)
-    o = view.eye
-    jac = float(1.0)
-    if spherical != 0:
-        phi = (float(py) + 0.5) / float(p.height) * wp.pi
-        jac = wp.sin(phi)
-        radial = radial * jac + view.up * wp.cos(phi)
-    else:
-        o = o + view.up * ((1.0 - (float(py) + 0.5) / float(p.height) * 2.0) * view.half_height)
-    o = o + radial * view.half_width
-    d = -radial
-    t = box_interval(o, d, p.box_lo, p.box_hi)
-    return o, d, wp.vec2(t[0], wp.min(t[1], view.half_width)), jac
-
-
-@wp.func
-def radial_weight(jac: float, tm: float, radius: float, spherical: int) -> float:
-    """Jacobian weight of a radial sample at ray parameter tm: sin(phi) r^2 / R^2 or r / R, r = R - tm."""
-    rr = 1.0 - tm / radius
-    if spherical != 0:
-        return jac * rr * rr
-    return rr
 
 
 @cache

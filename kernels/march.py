@@ -256,6 +256,40 @@ def flush(hist: Any, rep: int, b: int, v: float):
         accumulate(hist, rep, b, v)
 
 
+@wp.func
+def radial_ray(view: ViewParams, p: MarchParams, ray: int, spherical: int):
+    """Origin, direction, parameter interval and Jacobian factor sin(phi) (1 for cylinders) of radial ray ``ray``:
+    from the bounding sphere/cylinder of radius R (``view.half_width``) inward to the centre/axis, t in [0, R]
+    (as the march kernel's radial rays)."""
+    npix = p.width * p.height
+    pix = ray - (ray // npix) * npix
+    py = pix // p.width
+    px = pix - py * p.width
+    theta = (float(px) + 0.5) / float(p.width) * 2.0 * wp.pi
+    radial = view.right * wp.cos(theta) + view.forward * wp.sin(theta)
+    o = view.eye
+    jac = float(1.0)
+    if spherical != 0:
+        phi = (float(py) + 0.5) / float(p.height) * wp.pi
+        jac = wp.sin(phi)
+        radial = radial * jac + view.up * wp.cos(phi)
+    else:
+        o = o + view.up * ((1.0 - (float(py) + 0.5) / float(p.height) * 2.0) * view.half_height)
+    o = o + radial * view.half_width
+    d = -radial
+    t = box_interval(o, d, p.box_lo, p.box_hi)
+    return o, d, wp.vec2(t[0], wp.min(t[1], view.half_width)), jac
+
+
+@wp.func
+def radial_weight(jac: float, tm: float, radius: float, spherical: int) -> float:
+    """Jacobian weight of a radial sample at ray parameter tm: sin(phi) r^2 / R^2 or r / R, r = R - tm."""
+    rr = 1.0 - tm / radius
+    if spherical != 0:
+        return jac * rr * rr
+    return rr
+
+
 @cache
 def march_kernel(flags: MarchFlags):
     """The march kernel specialised for ``flags``. One thread marches one ray."""
@@ -274,6 +308,7 @@ def march_kernel(flags: MarchFlags):
     NEED_GMAG_VALUE = MOD != MOD_NONE or TF2D or (H2 and MODE != HIST_FRACTIONAL)
     HIST = H1 or H2
     RAYS = flags.rays
+    SPHERICAL = int(RAYS == RAYS_SPHERICAL)
     HIST_T = wp.int64 if flags.deterministic else wp.float64 if flags.hist_f64 else float
 
     def march(
@@ -301,31 +336,14 @@ def march_kernel(flags: MarchFlags):
         tid = wp.tid()
         # rays in row order: measured faster on H200 than 8x8 tiles (1.3 vs 2.1 ms for a 512^2 view)
         ray = tid + p.ray_offset
-        npix = p.width * p.height
-        view = views[ray // npix]
-        pix = ray - (ray // npix) * npix
-        py = pix // p.width
-        px = pix - py * p.width
-        jac = float(1.0)  # Jacobian weight of radial samples at r = R: sin(phi) (spherical) or 1 (cylindrical)
+        view = views[ray // (p.width * p.height)]
         if wp.static(RAYS == RAYS_CAMERA):
             o = ray_origin(view, p, ray)
             d = ray_direction(view, p, ray)
             t = box_interval(o, d, p.box_lo, p.box_hi)
+            jac = float(1.0)
         else:
-            # radial rays from the bounding surface (radius R) inward to the centre / axis, t in [0, R]
-            theta = (float(px) + 0.5) / float(p.width) * 2.0 * wp.pi
-            radial = view.right * wp.cos(theta) + view.forward * wp.sin(theta)
-            o = view.eye
-            if wp.static(RAYS == RAYS_SPHERICAL):
-                phi = (float(py) + 0.5) / float(p.height) * wp.pi
-                jac = wp.sin(phi)
-                radial = radial * jac + view.up * wp.cos(phi)
-            else:
-                o = o + view.up * ((1.0 - (float(py) + 0.5) / float(p.height) * 2.0) * view.half_height)
-            o = o + radial * view.half_width
-            d = -radial
-            t = box_interval(o, d, p.box_lo, p.box_hi)
-            t = wp.vec2(t[0], wp.min(t[1], view.half_width))
+            o, d, t, jac = radial_ray(view, p, ray, SPHERICAL)
         length = t[1] - t[0]
         if not (length > 0.0):
             out_transmittance[ray] = 1.0
@@ -417,11 +435,8 @@ def march_kernel(flags: MarchFlags):
             at = segment_opacity(lt)
             alpha = at[0]
             vis = T * alpha
-            if wp.static(RAYS == RAYS_SPHERICAL):  # histogram weight r^2 sin(phi) / R^2
-                rr = 1.0 - tm / view.half_width
-                vis = vis * jac * rr * rr
-            if wp.static(RAYS == RAYS_CYLINDRICAL):  # histogram weight r / R
-                vis = vis * (1.0 - tm / view.half_width)
+            if wp.static(RAYS != RAYS_CAMERA):  # histogram weight r^2 sin(phi) / R^2 or r / R
+                vis = vis * radial_weight(jac, tm, view.half_width, SPHERICAL)
             if wp.static(HIST):
                 if wp.static(MODE == HIST_FRACTIONAL):
                     # split vis over the 8 voxels of the cell by their trilinear weights (pre-interpolation)
