@@ -37,6 +37,8 @@ from warpvh.tf_io import get_tf
 REPO = Path(__file__).resolve().parent.parent
 DATA = REPO.parent / "shared" / "data" / "cthead_256x256x113_uint16_be.raw"
 PRESET = "ct-skin-muscle-bone"
+#: Value bins of the "target" rows' target distribution (uniform over the bone interval, 0 elsewhere).
+TARGET_BINS = 64
 BONE = (1900.0, 2600.0)
 # b1 log-spaced from satisfaction (left) to visibility (right); E_S (~1e-3) is ~1e3 x smaller than E_V (~-1), so
 # the trade-off sits at b1 ~ 1e2-1e3, not around 1.
@@ -104,9 +106,17 @@ def _context(device: str, rays: int, gaussians: int) -> dict:
     return _CTX
 
 
+def bone_target(tf, bins: int = TARGET_BINS) -> np.ndarray:
+    """Target distribution for visibility "target": uniform over the value bins whose centres lie in BONE."""
+    lo, hi = tf.value_range
+    centres = lo + (np.arange(bins) + 0.5) / bins * (hi - lo)
+    return ((centres >= BONE[0]) & (centres <= BONE[1])).astype(np.float64)
+
+
 def problem(ctx, weights, mode, rays, gaussians, device) -> VisibilityEnergy:
-    return VisibilityEnergy(ctx["vol"], ctx["tf"], [ctx["view"]], rays, rays, weights=weights, importance=[BONE],
-                            visibility=mode, gaussians=gaussians, device=device)  # fmt: skip
+    kw = {"target": bone_target(ctx["tf"])} if mode == "target" else {"importance": [BONE]}
+    return VisibilityEnergy(ctx["vol"], ctx["tf"], [ctx["view"]], rays, rays, weights=weights, visibility=mode,
+                            gaussians=gaussians, device=device, **kw)  # fmt: skip
 
 
 def run_one(job) -> dict:
@@ -143,7 +153,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--tol", type=float, default=1e-5)
     ap.add_argument("--gaussians", type=int, default=16)
     ap.add_argument("--jobs", type=int, default=1, help="worker processes (CPU: Warp runs a kernel on one core)")
+    ap.add_argument("--modes", default=",".join(SWEEPS), help="comma-separated: contribution, transmittance, target")
+    ap.add_argument("--b1", default=None, help="comma-separated b1 values (b = (b1, 1, 1)) instead of the defaults")
+    ap.add_argument("--tag", default="", help="suffix of the output names (keeps the default sweep's files)")
     args = ap.parse_args(argv)
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    sweeps = {m: SWEEPS.get(m, [(b1, 1.0, 1.0) for b1 in (1e3, 1e2, 10.0)]) for m in modes}
+    if args.b1:
+        sweeps = {m: [(float(b1), 1.0, 1.0) for b1 in args.b1.split(",")] for m in modes}
+    tag = f"-{args.tag}" if args.tag else ""
     wp.config.quiet = True
     wp.init()
     device = str(wp.get_device(args.device))
@@ -170,7 +188,7 @@ def main(argv=None) -> dict:
         "sweeps": {},
     }  # fmt: skip
     jobs = [(mode, w, before["bone_share"], device, args.rays, args.gaussians, args.max_iter, args.tol)
-            for mode, weights in SWEEPS.items() for w in weights]  # fmt: skip
+            for mode, weights in sweeps.items() for w in weights]  # fmt: skip
     if args.jobs > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
@@ -179,16 +197,16 @@ def main(argv=None) -> dict:
             results = list(pool.map(run_one, jobs))
     else:
         results = [run_one(job) for job in jobs]
-    for mode in SWEEPS:
+    for mode in sweeps:
         rows = [row for row in results if row["visibility"] == mode]
-        png = args.out_dir / f"sweep-cthead-{mode}.png"
+        png = args.out_dir / f"sweep-cthead-{mode}{tag}.png"
         size = figure(png, mode, before, rows)
         print(f"  wrote {png} ({size / 1024:.0f} KB)")
         for row in rows:
             del row["image"]
         out["sweeps"][mode] = {"figure": png.name, "figure_bytes": size, "rows": rows}
     out["total_seconds"] = time.perf_counter() - t_all
-    path = args.out_dir / f"sweep-cthead-{device.replace(':', '')}.json"
+    path = args.out_dir / f"sweep-cthead-{device.replace(':', '')}{tag}.json"
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {path} (total {out['total_seconds']:.0f} s)")
     return out
