@@ -181,6 +181,15 @@ def classified(volume: Volume, tf: TransferFunction) -> Volume:
     return volume.with_value_range(tf.value_range) if tf.value_range is not None else volume
 
 
+def _cached(store: OrderedDict, key, make, size: int):
+    """``store[key]``, made by ``make()`` on a miss; beyond ``size`` entries the oldest goes."""
+    if key not in store:
+        store[key] = make()
+        if len(store) > size:
+            store.popitem(last=False)
+    return store[key]
+
+
 _VIEW_TABLES: OrderedDict = OrderedDict()
 
 
@@ -189,12 +198,7 @@ def view_table(views, dev) -> wp.array:
     vp = np.zeros(len(views), dtype=_view_dtype())
     for i, v in enumerate(views):
         vp[i] = (v.eye, v.forward, v.right, v.up, v.half_width, v.half_height, int(v.orthographic))
-    key = (vp.tobytes(), str(dev))
-    if key not in _VIEW_TABLES:
-        _VIEW_TABLES[key] = wp.array(vp, dtype=mk.ViewParams, device=dev)
-        if len(_VIEW_TABLES) > 32:
-            _VIEW_TABLES.popitem(last=False)
-    return _VIEW_TABLES[key]
+    return _cached(_VIEW_TABLES, (vp.tobytes(), str(dev)), lambda: wp.array(vp, dtype=mk.ViewParams, device=dev), 32)
 
 
 @cache
@@ -445,24 +449,21 @@ def table_error(tf: TransferFunction, n: int) -> float:
     Measured at 7 points inside every cell and at the corners of a piecewise TF (where its error peaks); a Gaussian
     narrower than two cells counts as unresolved (inf).
     """
-    key = (tf.digest, n)
-    if key not in _TABLE_ERRORS:
+
+    def measure() -> float:
         o = tf.opacity
         h = 1.0 / (n - 1)
         if isinstance(o, GaussianMixture) and np.any((o.a > 0) & (o.sigma < 2.0 * h)):
-            err = np.inf
-        else:
-            x = (np.arange(n - 1)[:, None] + np.arange(1, 8)[None, :] / 8.0).ravel() * h
-            if isinstance(o, PiecewiseLinear):
-                x = np.concatenate([x, np.clip(np.concatenate([o.xs, o.xs - 1e-9, o.xs + 1e-9]), 0.0, 1.0)])
-            exact = o(x)
-            peak = max(float(exact.max()), float(o(np.linspace(0.0, 1.0, n)).max()))
-            table = np.interp(x, np.linspace(0.0, 1.0, n), tf.table(n).astype(np.float64))
-            err = float(np.abs(table - exact).max()) / peak if peak > 0 else 0.0
-        _TABLE_ERRORS[key] = err
-        if len(_TABLE_ERRORS) > 64:
-            _TABLE_ERRORS.popitem(last=False)
-    return _TABLE_ERRORS[key]
+            return np.inf
+        x = (np.arange(n - 1)[:, None] + np.arange(1, 8)[None, :] / 8.0).ravel() * h
+        if isinstance(o, PiecewiseLinear):
+            x = np.concatenate([x, np.clip(np.concatenate([o.xs, o.xs - 1e-9, o.xs + 1e-9]), 0.0, 1.0)])
+        exact = o(x)
+        peak = max(float(exact.max()), float(o(np.linspace(0.0, 1.0, n)).max()))
+        table = np.interp(x, np.linspace(0.0, 1.0, n), tf.table(n).astype(np.float64))
+        return float(np.abs(table - exact).max()) / peak if peak > 0 else 0.0
+
+    return _cached(_TABLE_ERRORS, (tf.digest, n), measure, 64)
 
 
 def _sum_replicas(reps: wp.array, dev) -> np.ndarray:
@@ -479,11 +480,7 @@ def _tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettin
     """Device arrays of the TF for the kernel variant (dummies for what it does not read), cached for the last
     few TFs: an optimiser or a view sweep reuses them instead of tabulating and uploading again."""
     key = (tf.digest, flags.opacity, flags.modulation, flags.tf_2d, flags.render, settings.table_size, str(dev))
-    if key not in _TF_ARRAYS:
-        _TF_ARRAYS[key] = _make_tf_arrays(tf, flags, settings, dev)
-        if len(_TF_ARRAYS) > 16:
-            _TF_ARRAYS.popitem(last=False)
-    return _TF_ARRAYS[key]
+    return _cached(_TF_ARRAYS, key, lambda: _make_tf_arrays(tf, flags, settings, dev), 16)
 
 
 def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettings, dev) -> list:
@@ -525,9 +522,4 @@ def _brick_mask(res, vol: Volume, tf: TransferFunction, dev, table_size: int = 0
         return wp.array(visible.astype(np.uint8), dtype=wp.uint8, device=dev)
 
     masks = res._get("brick_masks", OrderedDict)  # the last few TFs (an optimiser changes it every step)
-    key = (tf.digest, vol.value_range, table_size)
-    if key not in masks:
-        masks[key] = make()
-        if len(masks) > 8:
-            masks.popitem(last=False)
-    return masks[key]
+    return _cached(masks, (tf.digest, vol.value_range, table_size), make, 8)
