@@ -267,13 +267,16 @@ def make_camera(opts: dict):
                              zoom=opts["zoom"], roll=opts["roll"])  # fmt: skip
 
 
-def make_settings(step: float, jitter: bool = False):
-    """Settings for --step; renders pass ``jitter`` (a seeded per-ray start offset against banding)."""
+def make_settings(step: float, jitter: bool = False, opts: dict | None = None):
+    """Settings for --step (and --sampling, --tf-eval where ``opts`` has them); renders pass ``jitter`` (a seeded
+    per-ray start offset against banding)."""
     from warpvh.engine import MarchSettings
     from warpvh.rendering import RENDER_JITTER
 
+    o = opts or {}
     with library_errors(param_hint="'--step'"):
-        return MarchSettings(step=step, jitter=RENDER_JITTER if jitter else 0)
+        return MarchSettings(step=step, jitter=RENDER_JITTER if jitter else 0, sampling=o.get("sampling", "auto"),
+                             tf_eval=o.get("tf_eval", "auto"))  # fmt: skip
 
 
 def check_device(device, allow_all: bool = False):
@@ -416,7 +419,7 @@ def render_sweep(ctx, volume: Path, output: Path, views: int, hemisphere: bool, 
     if not output.parent.is_dir():
         raise OutputError(f"{output.parent}: output directory does not exist")
     setup_warp(ctx)
-    settings, dev = make_settings(step, jitter), check_device(device)
+    settings, dev = make_settings(step, jitter, opts), check_device(device)
     with library_errors():
         from warpvh import viewsets
 

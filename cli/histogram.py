@@ -12,9 +12,9 @@ from warpvh.cli.options import (
     device_opt,
     independent_options,
     json_opt,
+    march_options,
     output_opt,
     overwrite_opt,
-    step_opt,
     tf_options,
     volume_arg,
     volume_options,
@@ -41,7 +41,7 @@ FIGURE_EXTENSIONS = (".png", ".pdf", ".svg")  # warpvh.plot.FIGURE_EXTENSIONS
     show_default=True,
     help="post: classify interpolated samples; fractional: split over the 8 voxels; nearest: nearest voxel.",
 )
-@step_opt
+@march_options
 @click.option(
     "--plot",
     "plot_path",
@@ -134,7 +134,7 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
 
         with library_errors():
             require()
-    camera, settings = make_camera(opts), make_settings(step)
+    camera, settings = make_camera(opts), make_settings(step, opts=opts)
     dev = check_device(device, allow_all=kind == "omni" and not shard and not opts["scheduler"])
     with Progress(ctx, 4, "histogram") as bar:
         vol, tf = read_inputs(volume, opts)

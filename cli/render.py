@@ -10,9 +10,9 @@ from warpvh.cli.options import (
     device_opt,
     hemisphere_opt,
     json_opt,
+    march_options,
     output_opt,
     overwrite_opt,
-    step_opt,
     tf_options,
     views_opt,
     volume_arg,
@@ -40,7 +40,7 @@ IMAGE_EXTENSIONS = (".exr", ".png")  # warpvh.image_io.IMAGE_EXTENSIONS
     help="--views: format of the database's images.",
 )
 @click.option("--size", default="512x512", show_default=True, callback=cb_size, metavar="WxH", help="Image size.")
-@step_opt
+@march_options
 @click.option("--shading/--no-shading", default=True, show_default=True, help="Blinn-Phong shading (headlight).")
 @click.option(
     "--jitter/--no-jitter",
@@ -120,7 +120,7 @@ def render(ctx, volume, output, size, step, shading, jitter, background, depth, 
         raise click.UsageError("--hemisphere needs --views")
     check_output(output, overwrite, IMAGE_EXTENSIONS)
     setup_warp(ctx)
-    camera, settings, dev = make_camera(opts), make_settings(step, jitter), check_device(device)
+    camera, settings, dev = make_camera(opts), make_settings(step, jitter, opts), check_device(device)
     with Progress(ctx, 4, "render") as bar:
         vol, tf = read_inputs(volume, opts)
         bar.step("read")

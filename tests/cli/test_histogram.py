@@ -39,6 +39,20 @@ def test_npz_json_and_plots(run, data_dir, tmp_path):
     assert listing(tmp_path) == ["h.json", "h.npz", "h.png", "h2.png"]
 
 
+def test_sampling_and_tf_eval_options_reach_the_settings(run, data_dir, tmp_path):
+    metas = {}
+    for tf_eval in ("analytic", "table"):
+        out = tmp_path / f"{tf_eval}.npz"
+        r = run(*_args(data_dir, "-o", out, "--tf-eval", tf_eval, "--sampling", "array"))
+        assert r.exit_code == 0, r.output
+        metas[tf_eval] = read_histogram(out)
+    for tf_eval, h in metas.items():
+        assert h["meta"]["tf_eval"] == tf_eval and h["meta"]["sampling"] == "array"
+    assert np.abs(metas["table"]["vh"] - metas["analytic"]["vh"]).sum() < 1e-2 * metas["analytic"]["vh"].sum()
+    r = run(*_args(data_dir, "-o", tmp_path / "bad.npz", "--tf-eval", "exact"))
+    assert r.exit_code == 2 and "--tf-eval" in r.output and not (tmp_path / "bad.npz").exists()
+
+
 def test_csv_is_1d(run, data_dir, tmp_path):
     out = tmp_path / "h.csv"
     r = run("histogram", data_dir / "head.npy", "-t", data_dir / "tf.json", "--rays", RAYS, "--bins", "16",
