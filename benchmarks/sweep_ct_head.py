@@ -83,7 +83,8 @@ def figure(path: Path, mode: str, before, rows) -> int:
         ax.set_xlabel(sub, fontsize=7)
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle(f"CT head, importance on bone {BONE[0]:g}-{BONE[1]:g}, visibility={mode!r}: "
+    aim = "target uniform on" if mode == "target" else "importance on"
+    fig.suptitle(f"CT head, {aim} bone {BONE[0]:g}-{BONE[1]:g}, visibility={mode!r}: "
                  "satisfaction (left) to visibility (right)", fontsize=8)  # fmt: skip
     fig.tight_layout(rect=(0, 0, 1, 0.96))
     fig.savefig(path, dpi=100)
@@ -199,7 +200,7 @@ def main(argv=None) -> dict:
         results = [run_one(job) for job in jobs]
     for mode in sweeps:
         rows = [row for row in results if row["visibility"] == mode]
-        png = args.out_dir / f"sweep-cthead-{mode}{tag}.png"
+        png = args.out_dir / f"sweep-cthead-{mode}{'' if args.tag == mode else tag}.png"
         size = figure(png, mode, before, rows)
         print(f"  wrote {png} ({size / 1024:.0f} KB)")
         for row in rows:
