@@ -111,6 +111,7 @@ class MarchParams:
     diffuse: float
     specular: float
     shininess: float
+    background: wp.vec4  # premultiplied RGBA composited behind each ray: rgba + T * background
 
 
 @wp.func
@@ -349,7 +350,7 @@ def march_kernel(flags: MarchFlags):
             out_transmittance[ray] = 1.0
             out_state[ray] = wp.uint8(RAY_MISSED)
             if wp.static(RENDER):
-                out_rgba[ray] = wp.vec4(0.0)
+                out_rgba[ray] = p.background
                 out_depth[ray] = 0.0
             return
 
@@ -508,7 +509,7 @@ def march_kernel(flags: MarchFlags):
         out_transmittance[ray] = T
         out_state[ray] = wp.uint8(state)
         if wp.static(RENDER):
-            out_rgba[ray] = wp.vec4(rgb[0], rgb[1], rgb[2], 1.0 - T)
+            out_rgba[ray] = wp.vec4(rgb[0], rgb[1], rgb[2], 1.0 - T) + T * p.background
             out_depth[ray] = depth
 
     options = {"fast_math": True} if flags.fast_math else None

@@ -89,6 +89,12 @@ def test_render_matches_reference(device):
     ref = reference.march(SHELLS, tf, cam.place(SHELLS, 16, 12), 16, 12, step=0.5, render=True, shading=True)
     np.testing.assert_allclose(img.rgba, ref["rgba"], atol=2e-3)
     assert np.isfinite(img.depth).all() and img.depth.max() > 0
+    # the background is composited in the kernel: rgba + T * bg, misses get the background itself
+    bg = np.array([0.2, 0.4, 0.6, 1.0], np.float32)
+    over = vh.render(SHELLS, tf, cam, size=(16, 12), shading=True, step=0.5, jitter=0, background=bg, device=device)
+    np.testing.assert_allclose(over.rgba, img.rgba + img.transmittance[..., None] * bg, atol=1e-6)
+    assert (img.transmittance == 1.0).any() and np.allclose(over.rgba[img.transmittance == 1.0], bg)
+    assert over.rgba.dtype == np.float32
 
 
 def test_gradient_modulation_and_2d_tf_match_reference(device):

@@ -16,8 +16,6 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 from warpvh.engine import Image, Marcher, MarchSettings, _check_inputs, _check_size
 from warpvh.rendering import RENDER_JITTER, check_background
 from warpvh.tf import TransferFunction
@@ -90,16 +88,15 @@ def render_sweep(
         for start in range(0, len(placed), per_launch):
             chunk = placed[start : start + per_launch]
             m = Marcher(volume, tf, chunk, width, height, settings=settings, render=True, shading=shading,
-                        device=device)  # fmt: skip
+                        background=bg, device=device)  # fmt: skip
             m.launch()
             out = m.result()  # sync point, once per launch
             for j in range(len(chunk)):
                 i = start + j
                 t = out.transmittance[j]
-                rgba = (out.rgba[j] + t[..., None] * bg).astype(np.float32)
                 meta = {**out.settings, "view": i, "azimuth": float(angles[i, 0]), "elevation": float(angles[i, 1]),
                         "volume": volume.digest, "tf": tf.digest}  # fmt: skip
-                img = Image(rgba=rgba, depth=out.depth[j], transmittance=t, settings=meta)
+                img = Image(rgba=out.rgba[j], depth=out.depth[j], transmittance=t, settings=meta)
                 name = f"image/{i:06d}.{image_format}"
                 write_image(img, stage / name)
                 rows.append((f"{angles[i, 0]:.6f}", f"{angles[i, 1]:.6f}", name))

@@ -246,6 +246,7 @@ class Marcher:
         gradient_range: tuple[float, float] | None = None,
         render: bool = False,
         shading: bool = False,
+        background=(0.0, 0.0, 0.0, 0.0),
         rays: str = "camera",
         device=None,
     ):
@@ -304,6 +305,7 @@ class Marcher:
         p.k_global = float(k) if modulation == mk.MOD_GLOBAL else 0.0
         p.brick = BRICK
         p.ambient, p.diffuse, p.specular, p.shininess = 0.25, 0.75, 0.35, 24.0
+        p.background = wp.vec4(*(float(c) for c in background))
 
         views_wp = view_table(views, dev)
 

@@ -54,9 +54,8 @@ def render(
     width, height = _check_size(size, "size")
     bg = check_background(background)
     view = camera if isinstance(camera, View) else camera.place(volume, width, height)
-    out = march(volume, tf, [view], width, height, settings=settings, render=True, shading=shading, device=device)
-    t = out.transmittance[0]
-    rgba = out.rgba[0] + t[..., None] * bg
+    out = march(volume, tf, [view], width, height, settings=settings, render=True, shading=shading, background=bg,
+                device=device)  # fmt: skip
     settings_out = {
         **out.settings,
         "size": [width, height],
@@ -66,4 +65,4 @@ def render(
         "tf": tf.digest,
         "volume": volume.digest,
     }
-    return Image(rgba=rgba.astype(np.float32), depth=out.depth[0], transmittance=t, settings=settings_out)
+    return Image(rgba=out.rgba[0], depth=out.depth[0], transmittance=out.transmittance[0], settings=settings_out)
