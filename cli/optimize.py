@@ -127,6 +127,9 @@ def cb_boxes(ctx, param, values):
     show_default=True,
     help="E_S over the voxels (data histogram) or uniformly over values.",
 )
+@click.option("--satisfaction-bins", type=click.IntRange(2, 1 << 16), default=256, show_default=True, metavar="N",
+              help="Value bins of E_S (TFs at bin centres): 4096 is within 0.2% of the exact voxel mean, at ~10x "
+                   "the host cost per evaluation.")  # fmt: skip
 @click.option(
     "--gradient-modulation",
     type=click.Choice(MODULATION),
@@ -188,8 +191,8 @@ def cb_boxes(ctx, param, values):
 @json_opt
 @click.pass_context
 def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, visibility, target_spec, target_bins,
-             satisfaction, gradient_modulation, boxes, freeze, gaussians, rays, step, log_path, plot_dir, device,
-             overwrite, as_json, **opts):  # fmt: skip
+             satisfaction, satisfaction_bins, gradient_modulation, boxes, freeze, gaussians, rays, step, log_path,
+             plot_dir, device, overwrite, as_json, **opts):  # fmt: skip
     """Optimise the opacity of the TF -t for VOLUME seen by the camera and write it to -o.
 
     Minimises b1 E_S + b2 E_V + b3 E_C over a Gaussian mixture (eqs. 9-13) with exact gradients. With --omni,
@@ -266,6 +269,7 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
             r = run_optimize(vol, tf, views, rays=rays, weights=weights, method=method, max_iter=max_iter, tol=tol,
                              importance=importance or None, visibility=None if target is not None else visibility,
                              target=target, target_bins=target_bins, satisfaction=satisfaction,
+                             satisfaction_bins=satisfaction_bins,
                              modulation=gradient_modulation, boxes=boxes, freeze=freeze, gaussians=gaussians,
                              radial=radial, center=opts["center"], settings=settings, device=dev,
                              callback=step_cb)  # fmt: skip

@@ -118,11 +118,30 @@ def test_gradient_modulation_is_optimised(head, device):
      ({"boxes": {"a": (0.6, 0.5)}}, "infeasible"), ({"boxes": {"sigma": (2.0, 3.0)}}, "infeasible"),
      ({"boxes": {"q1": (0, 1)}}, "unknown parameter"), ({"freeze": ("a", "mu", "sigma")}, "every parameter"),
      ({"visibility": "x"}, "visibility"), ({"modulation": "x"}, "modulation"),
-     ({"boxes": {"k": (0, 1)}}, "needs gradient modulation")],
+     ({"boxes": {"k": (0, 1)}}, "needs gradient modulation"), ({"satisfaction_bins": 1}, "satisfaction_bins"),
+     ({"satisfaction_bins": 2.5}, "satisfaction_bins")],
 )  # fmt: skip
 def test_bad_arguments_are_named(head, kwargs, match):
     with pytest.raises(ValueError, match=match):
         problem(head, "cpu", **kwargs)
+
+
+def test_satisfaction_bins_converge_to_the_voxel_mean():
+    """E_S evaluates the TFs at bin centres: finer bins approach the exact mean over the voxels (paper eq. 9)."""
+    from warpvh.energy import model
+
+    vol = warpvh.Volume(make("head_phantom", 24, dtype="uint16"))
+    errors = []
+    for nb in (64, 256, 4096):
+        e = problem(vol, "cpu", importance=None, satisfaction_bins=nb)
+        c = e.classified
+        x = np.clip((vol.data.astype(np.float64).ravel() - c.value_range[0]) * c.value_scale, 0.0, 1.0)
+        theta = e.theta0.copy()
+        theta[e.layout.group("sigma")] *= 1.5  # away from the user's TF
+        binned, _ = e.satisfaction_term(theta, grad=False)
+        exact = float(np.mean((model(theta, e.layout, x, None) - head_tf().opacity(x)) ** 2))
+        errors.append(abs(binned - exact) / exact)
+    assert errors[2] < errors[1] < errors[0] and errors[2] < 1e-2
 
 
 def test_non_gaussian_tf_needs_a_fit(head):

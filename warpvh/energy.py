@@ -252,6 +252,9 @@ class VisibilityEnergy:
             non-negative weights, one per bin (normalised here).
         target_bins: the number of value bins of the target (default: the weights' length; 64 for "uniform").
         satisfaction: "data" (voxel-weighted, default) or "uniform".
+        satisfaction_bins: value bins of E_S (TFs evaluated at their centres). Measured on the head phantom: the
+            default 256 puts E_S within 0.8-5% of the exact mean over the voxels, 4096 within 0.2%, at ~10x the
+            host cost (2 vs 0.2 ms per evaluation with 16 Gaussians on a 2-core CPU).
         modulation: "none", "global" (one k) or "per-gaussian" (K(x) linear between the centres, one K_i each).
         boxes: {parameter spec: (lo, hi)} for E_C (see `Layout.select`).
         freeze: parameter specs kept at their initial values.
@@ -276,6 +279,7 @@ class VisibilityEnergy:
         target=None,
         target_bins: int | None = None,
         satisfaction: str = "data",
+        satisfaction_bins: int = SATISFACTION_BINS,
         modulation: str = "none",
         boxes: dict | None = None,
         freeze: Sequence[str] = (),
@@ -301,6 +305,9 @@ class VisibilityEnergy:
         elif target is not None or target_bins is not None:
             raise ValueError(f"target is only used by visibility 'target', not {visibility!r}")
         _check_choice(satisfaction, SATISFACTION, "satisfaction")
+        if not (isinstance(satisfaction_bins, int | np.integer) and 2 <= satisfaction_bins <= 1 << 16):
+            raise ValueError(f"satisfaction_bins must be an integer in [2, 65536], got {satisfaction_bins!r}")
+        self.satisfaction_bins = int(satisfaction_bins)
         _check_choice(modulation, MODULATION, "modulation")
         w = np.asarray(weights, dtype=np.float64).ravel()
         if w.size != 3 or not np.isfinite(w).all() or w.min() < 0 or not w.max() > 0:
@@ -425,7 +432,7 @@ class VisibilityEnergy:
 
     def _setup_satisfaction(self):
         lay = self.layout
-        nb = SATISFACTION_BINS
+        nb = self.satisfaction_bins
         gb = SATISFACTION_GRADIENT_BINS if (lay.nk or self.tf0.uses_gradient) else 0
         x = (np.arange(nb) + 0.5) / nb
         if gb:
@@ -581,6 +588,7 @@ class VisibilityEnergy:
 
     def describe(self) -> dict:
         d = {"weights": list(self.weights), "visibility": self.visibility, "satisfaction": self.satisfaction,
+             "satisfaction_bins": self.satisfaction_bins,
              "modulation": self.modulation, "gaussians": self.layout.n, "parameters": self.layout.size,
              "free": int(self.free.sum()), "views": len(self.views), "rays": [self.width, self.height],
              "ray_kind": self.rays, "step": self.settings.step, "early_termination": self.settings.early_termination,

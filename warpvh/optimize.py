@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from warpvh.camera import Camera, View, radial_frame
-from warpvh.energy import Parts, VisibilityEnergy
+from warpvh.energy import SATISFACTION_BINS, Parts, VisibilityEnergy
 from warpvh.engine import MarchSettings, _check_inputs, _check_size
 from warpvh.tf import TransferFunction
 from warpvh.volume import Volume
@@ -422,6 +422,7 @@ def optimize(
     target=None,
     target_bins: int | None = None,
     satisfaction: str = "data",
+    satisfaction_bins: int = SATISFACTION_BINS,
     modulation: str = "none",
     boxes: dict | None = None,
     freeze: Sequence[str] = (),
@@ -444,8 +445,8 @@ def optimize(
         weights: (b1, b2, b3) of satisfaction, visibility and context (eq. 12).
         method: "cg", "sd" or "lbfgs".
         max_iter, tol: see `minimize`.
-        importance, visibility, target, target_bins, satisfaction, modulation, boxes, freeze, gaussians: see
-            `VisibilityEnergy`.
+        importance, visibility, target, target_bins, satisfaction, satisfaction_bins, modulation, boxes, freeze,
+            gaussians: see `VisibilityEnergy`.
         radial: "spherical" or "cylindrical": E_V over the radial rays about ``center`` (default: the volume
             centre; ``axis`` the polar / cylinder axis) instead of a camera (`warpvh.radial_histogram`'s rays).
         settings: `MarchSettings`; keyword overrides (``step=...``) build one.
@@ -471,7 +472,7 @@ def optimize(
         views = [c if isinstance(c, View) else c.place(volume, width, height) for c in cams]
     energy = VisibilityEnergy(volume, tf, views, width, height, weights=weights, importance=importance,
                               visibility=visibility, target=target, target_bins=target_bins,
-                              satisfaction=satisfaction, modulation=modulation, boxes=boxes, freeze=freeze,
-                              gaussians=gaussians, settings=settings, rays=radial or "camera",
-                              device=device)  # fmt: skip
+                              satisfaction=satisfaction, satisfaction_bins=satisfaction_bins, modulation=modulation,
+                              boxes=boxes, freeze=freeze, gaussians=gaussians, settings=settings,
+                              rays=radial or "camera", device=device)  # fmt: skip
     return minimize(energy, method=method, max_iter=max_iter, tol=tol, callback=callback)

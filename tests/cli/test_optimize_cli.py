@@ -35,11 +35,14 @@ def test_optimize_writes_tf_preset_and_log(run, head, data_dir, tmp_path):
         "contribution",
         "--log",
         tmp_path / "conv.csv",
+        "--satisfaction-bins",
+        512,
         "--json",
     )
     assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
     assert summary["energy_final"] <= summary["energy_initial"]
+    assert summary["problem"]["satisfaction_bins"] == 512
     tf = json.loads(out.read_text())
     assert tf["format"] == "warpvh-tf" and tf["opacity"]["type"] == "gaussians"
     assert isinstance(json.loads((tmp_path / "opt.paraview.json").read_text()), list)
@@ -74,7 +77,8 @@ def test_optimize_plots(run, head, data_dir, tmp_path, views):
     "args, words",
     [(["--weights", "1,-1,1"], "weights"), (["--weights", "1,1"], "three"), (["--weights", "0,0,0"], "not all 0"),
      (["--importance", "5,6"], "nothing to make visible"), (["--box", "a=0.6,0.5"], "infeasible"),
-     (["--box", "a:1"], "NAME=LO,HI"), (["--freeze", "zz"], "unknown parameter")],
+     (["--box", "a:1"], "NAME=LO,HI"), (["--freeze", "zz"], "unknown parameter"),
+     (["--satisfaction-bins", "1"], "satisfaction-bins")],
 )  # fmt: skip
 def test_bad_options_exit_2(run, head, data_dir, tmp_path, args, words):
     out = tmp_path / "o.json"
