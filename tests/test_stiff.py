@@ -45,9 +45,10 @@ def test_thin_opaque_shell_absorbs_everything_behind_it(device):
 def test_delta_like_gaussian(device):
     vol = vh.Volume(make("nested_shells", 20))
     tf = vh.gaussians([(1.0, 0.45, SIGMA_MIN), (0.3, 0.25, 1e-4)])
-    for tf_eval in ("analytic", "table"):
+    for tf_eval in ("analytic", "table", "auto"):
         h = vh.visibility_histogram(vol, tf, rays=16, tf_eval=tf_eval, device=device)
         finite_and_conserved(h)
+        assert h.settings["tf_eval"] == ("table" if tf_eval == "table" else "analytic")  # auto: peaks unresolved
     with pytest.raises(ValueError, match="sigma"):
         vh.gaussians([(1.0, 0.5, 0.0)])
 
