@@ -128,8 +128,8 @@ def cb_boxes(ctx, param, values):
     help="E_S over the voxels (data histogram) or uniformly over values.",
 )
 @click.option("--satisfaction-bins", type=click.IntRange(2, 1 << 16), default=256, show_default=True, metavar="N",
-              help="Value bins of E_S (TFs at bin centres): 4096 is within 0.2% of the exact voxel mean, at ~10x "
-                   "the host cost per evaluation.")  # fmt: skip
+              help="Value bins of E_S: 256 is within ~0.5% of the exact voxel mean on a 12-bit CT phantom, 4096 "
+                   "exact for 12-bit data, at ~10x the host cost per evaluation.")  # fmt: skip
 @click.option(
     "--gradient-modulation",
     type=click.Choice(MODULATION),

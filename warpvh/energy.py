@@ -4,10 +4,11 @@
 ``A(x, g) = min(sum_i a_i exp(-(x - mu_i)^2 / (2 sigma_i^2)), 1) * (g / g_max)^k``, each Gaussian cut at 6 sigma:
 
 - ``E_S`` (eq. 9), user satisfaction: ``sum_p (A(X(p)) - A0(X(p)))^2`` over the voxels p of the volume, as the
-  paper's ``p in Omega``. It is computed exactly over the (value[, gradient]) data histogram with the TFs evaluated
-  at bin centres, normalised by the voxel count (``satisfaction="data"``, the default: it is view independent,
-  weighs values by how much of the volume has them, and costs nothing per view); ``"uniform"`` weighs every
-  value bin alike (the L2 distance of the two curves).
+  paper's ``p in Omega``, normalised by the voxel count (``satisfaction="data"``, the default: it is view
+  independent, weighs values by how much of the volume has them, and costs nothing per view). It is summed over
+  the (value[, gradient]) bins of the data: the fitted TF at the mean of each bin's voxels against the mean of
+  ``A0`` over them, plus the fixed spread of ``A0`` within the bins, which is exact where the fitted TF is linear
+  within a bin. ``"uniform"`` weighs every value bin alike at its centre (the L2 distance of the two curves).
 - ``E_V`` (eq. 10), visibility: ``-sum_p w(x_p) T_p`` over the ray samples of every view, ``T_p`` the transmittance
   in front of sample p (eq. 1, ``visibility="transmittance"``, the paper's), weighted by the segment length and
   normalised by its value for a transparent TF, so ``E_V`` lies in [-1, 0]; or ``-sum_p w T_p alpha_p``
@@ -42,7 +43,6 @@ import warp as wp
 from warpvh._resources import BRICK, resolve_device, volume_resources
 from warpvh.camera import View
 from warpvh.engine import MAX_STEPS, RAYS, MarchSettings, classified, run_threads, view_table, worker_params
-from warpvh.histogram import data_histograms
 from warpvh.kernels import adjoint as ak
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
@@ -252,9 +252,9 @@ class VisibilityEnergy:
             non-negative weights, one per bin (normalised here).
         target_bins: the number of value bins of the target (default: the weights' length; 64 for "uniform").
         satisfaction: "data" (voxel-weighted, default) or "uniform".
-        satisfaction_bins: value bins of E_S (TFs evaluated at their centres). Measured on the head phantom: the
-            default 256 puts E_S within 0.8-5% of the exact mean over the voxels, 4096 within 0.2%, at ~10x the
-            host cost (2 vs 0.2 ms per evaluation with 16 Gaussians on a 2-core CPU).
+        satisfaction_bins: value bins of E_S. Measured against the exact mean over the voxels on the head
+            phantom (64^3, 12-bit): 256 bins (default) 0.2-0.6%, 4096 bins exact (one 12-bit value per bin), at
+            ~10x the host cost (2 vs 0.2 ms per evaluation with 16 Gaussians on a 2-core CPU).
         modulation: "none", "global" (one k) or "per-gaussian" (K(x) linear between the centres, one K_i each).
         boxes: {parameter spec: (lo, hi)} for E_C (see `Layout.select`).
         freeze: parameter specs kept at their initial values.
@@ -431,29 +431,34 @@ class VisibilityEnergy:
             raise ValueError("importance: no ray meets any important value from these views")
 
     def _setup_satisfaction(self):
+        """E_S's quadrature: one point per occupied (value[, gradient]) bin. "data": at the mean of the bin's
+        voxels, weighted by their count, against the mean of ``A0`` over them, plus the constant spread of ``A0``
+        within the bins, so E_S equals the voxel mean of eq. 9 exactly wherever the fitted TF is linear within
+        a bin (``A0``'s own corners and steps cost nothing); "uniform": at the bin centres."""
         lay = self.layout
         nb = self.satisfaction_bins
         gb = SATISFACTION_GRADIENT_BINS if (lay.nk or self.tf0.uses_gradient) else 0
-        x = (np.arange(nb) + 0.5) / nb
-        if gb:
-            gmax = self.res.gradient_max
-            gc = (np.arange(gb) + 0.5) / gb
-            if self.satisfaction == "data":
-                _, h = data_histograms(self.classified, self.res.gradient_magnitude_host, nb, gb, gmax)
-            else:
-                h = np.ones((nb, gb))
-            xx, gg = np.meshgrid(x, gc, indexing="ij")
+        self._s_offset = 0.0
+        if self.satisfaction == "data":
+            gmag = self.res.gradient_magnitude_host if gb or self.tf0.uses_gradient else None
+            gmax = self.res.gradient_max if gmag is not None else 1.0
+            h, xx, gg, a0, a0_sq = voxel_bins(self.classified, self.tf0, gmag, nb, gb, gmax)
         else:
-            if self.satisfaction == "data":
-                h, _ = data_histograms(self.classified, None, nb, None, 1.0)
+            x = (np.arange(nb) + 0.5) / nb
+            if gb:
+                xx, gg = np.meshgrid(x, (np.arange(gb) + 0.5) / gb, indexing="ij")
             else:
-                h = np.ones(nb)
-            xx, gg = x, None
+                xx, gg = x, None
+            h = np.ones(xx.shape)
+            a0 = self.tf0.opacity_at(xx, gg if self.tf0.uses_gradient else None)
+            a0_sq = None
         keep = h > 0
         self._sx = xx[keep]
         self._sg = gg[keep] if gg is not None else None
         self._sw = h[keep] / h.sum()
-        self._sa0 = self.tf0.opacity_at(self._sx, self._sg if self.tf0.uses_gradient else None)
+        self._sa0 = a0[keep]
+        if a0_sq is not None:  # mean(A0^2) - sum_b w_b mean_b(A0)^2 >= 0
+            self._s_offset = max(float(a0_sq) - float((self._sw * self._sa0**2).sum()), 0.0)
 
     # --- evaluation --------------------------------------------------------------------------------------------
 
@@ -541,7 +546,7 @@ class VisibilityEnergy:
         else:
             A, J = model(theta, self.layout, self._sx, self._sg), None
         r = A - self._sa0
-        e = float((self._sw * r * r).sum())
+        e = float((self._sw * r * r).sum()) + self._s_offset
         return e, (2.0 * (self._sw * r) @ J if grad else None)
 
     def context_term(self, theta: np.ndarray, grad: bool = True):
@@ -596,6 +601,27 @@ class VisibilityEnergy:
         if self.target is not None:
             d["target"] = {"bins": int(self.target.size), "eps": TARGET_EPS, "q": self.target.tolist()}
         return d
+
+
+def voxel_bins(vol: Volume, tf0: TransferFunction, gmag: np.ndarray | None, nb: int, gb: int, gmax: float):
+    """Per value bin (x value x gradient bin with ``gb``), binned as `warpvh.histogram.data_histograms`: the voxel
+    count, the mean x (and g / g_max, clipped to 1) of its voxels and the mean of ``A0`` over them (nan where
+    empty), and the mean of ``A0^2`` over all voxels. ``gmag`` is needed with ``gb`` or a gradient-dependent TF."""
+    x = vol.normalized().ravel()
+    gn = None if gmag is None else np.clip(gmag.ravel() / gmax, 0.0, 1.0)
+    a0 = tf0.opacity_at(x, gn if tf0.uses_gradient else None)
+    b = np.minimum((x * nb).astype(np.int64), nb - 1)
+    if gb:
+        b = b * gb + np.minimum((gn * gb).astype(np.int64), gb - 1)
+    n = nb * max(gb, 1)
+    h = np.bincount(b, minlength=n).astype(np.float64)
+    shape = (nb, gb) if gb else (nb,)
+
+    def mean(w):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (np.bincount(b, weights=w, minlength=n) / h).reshape(shape)
+
+    return h.reshape(shape), mean(x), mean(gn) if gb else None, mean(a0), float(np.mean(a0 * a0))
 
 
 def _check_choice(value, choices, name):
