@@ -199,7 +199,9 @@ def main(argv=None) -> dict:
     else:
         results = [run_one(job) for job in jobs]
     for mode in sweeps:
-        rows = [row for row in results if row["visibility"] == mode]
+        rows = sorted(
+            (row for row in results if row["visibility"] == mode), key=lambda r: (-r["weights"][0], r["weights"][1])
+        )
         png = args.out_dir / f"sweep-cthead-{mode}{'' if args.tag == mode else tag}.png"
         size = figure(png, mode, before, rows)
         print(f"  wrote {png} ({size / 1024:.0f} KB)")
