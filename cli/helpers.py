@@ -273,10 +273,9 @@ def make_settings(step: float, jitter: bool = False, opts: dict | None = None):
     from warpvh.engine import MarchSettings
     from warpvh.rendering import RENDER_JITTER
 
-    o = opts or {}
+    given = {k: v for k, v in (opts or {}).items() if k in ("sampling", "tf_eval")}
     with library_errors(param_hint="'--step'"):
-        return MarchSettings(step=step, jitter=RENDER_JITTER if jitter else 0, sampling=o.get("sampling", "auto"),
-                             tf_eval=o.get("tf_eval", "auto"))  # fmt: skip
+        return MarchSettings(step=step, jitter=RENDER_JITTER if jitter else 0, **given)
 
 
 def check_device(device, allow_all: bool = False):

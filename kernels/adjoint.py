@@ -42,15 +42,13 @@ from .march import (
     RAYS_SPHERICAL,
     MarchParams,
     ViewParams,
-    box_interval,
     brick_of,
     brick_span,
+    camera_ray,
     gaussian_mixture,
     modulation_factor,
     radial_ray,
     radial_weight,
-    ray_direction,
-    ray_origin,
     table_lookup,
 )
 from .numerics import ALPHA_MAX, GAUSS_CUTOFF, log_transparency, segment_opacity, value_bin
@@ -145,11 +143,8 @@ def adjoint_kernel(flags: AdjointFlags):
         tid = wp.tid()
         ray = tid + p.ray_offset
         view = views[ray // (p.width * p.height)]
-        jac = float(1.0)
         if wp.static(RAYS == RAYS_CAMERA):
-            o = ray_origin(view, p, ray)
-            d = ray_direction(view, p, ray)
-            t = box_interval(o, d, p.box_lo, p.box_hi)
+            o, d, t, jac = camera_ray(view, p, ray)
         else:
             o, d, t, jac = radial_ray(view, p, ray, SPHERICAL)
         length = t[1] - t[0]

@@ -258,6 +258,14 @@ def flush(hist: Any, rep: int, b: int, v: float):
 
 
 @wp.func
+def camera_ray(view: ViewParams, p: MarchParams, ray: int):
+    """Origin, direction, parameter interval in the box and Jacobian factor (1) of camera ray ``ray``."""
+    o = ray_origin(view, p, ray)
+    d = ray_direction(view, p, ray)
+    return o, d, box_interval(o, d, p.box_lo, p.box_hi), float(1.0)
+
+
+@wp.func
 def radial_ray(view: ViewParams, p: MarchParams, ray: int, spherical: int):
     """Origin, direction, parameter interval and Jacobian factor sin(phi) (1 for cylinders) of radial ray ``ray``:
     from the bounding sphere/cylinder of radius R (``view.half_width``) inward to the centre/axis, t in [0, R]
@@ -339,10 +347,7 @@ def march_kernel(flags: MarchFlags):
         ray = tid + p.ray_offset
         view = views[ray // (p.width * p.height)]
         if wp.static(RAYS == RAYS_CAMERA):
-            o = ray_origin(view, p, ray)
-            d = ray_direction(view, p, ray)
-            t = box_interval(o, d, p.box_lo, p.box_hi)
-            jac = float(1.0)
+            o, d, t, jac = camera_ray(view, p, ray)
         else:
             o, d, t, jac = radial_ray(view, p, ray, SPHERICAL)
         length = t[1] - t[0]

@@ -43,6 +43,7 @@ import warp as wp
 from warpvh._resources import BRICK, resolve_device, volume_resources
 from warpvh.camera import View
 from warpvh.engine import MAX_STEPS, RAYS, MarchSettings, classified, run_threads, view_table, worker_params
+from warpvh.histogram import voxel_bin_index
 from warpvh.kernels import adjoint as ak
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
@@ -440,9 +441,9 @@ class VisibilityEnergy:
         gb = SATISFACTION_GRADIENT_BINS if (lay.nk or self.tf0.uses_gradient) else 0
         self._s_offset = 0.0
         if self.satisfaction == "data":
-            gmag = self.res.gradient_magnitude_host if gb or self.tf0.uses_gradient else None
-            gmax = self.res.gradient_max if gmag is not None else 1.0
-            h, xx, gg, a0, a0_sq = voxel_bins(self.classified, self.tf0, gmag, nb, gb, gmax)
+            gmag = self.res.gradient_magnitude_host if gb else None  # gb > 0 whenever A0 depends on g
+            h, xx, gg, a0, a0_sq = voxel_bins(self.classified, self.tf0, gmag, nb, gb,
+                                              self.res.gradient_max if gb else 1.0)  # fmt: skip
         else:
             x = (np.arange(nb) + 0.5) / nb
             if gb:
@@ -604,15 +605,13 @@ class VisibilityEnergy:
 
 
 def voxel_bins(vol: Volume, tf0: TransferFunction, gmag: np.ndarray | None, nb: int, gb: int, gmax: float):
-    """Per value bin (x value x gradient bin with ``gb``), binned as `warpvh.histogram.data_histograms`: the voxel
-    count, the mean x (and g / g_max, clipped to 1) of its voxels and the mean of ``A0`` over them (nan where
-    empty), and the mean of ``A0^2`` over all voxels. ``gmag`` is needed with ``gb`` or a gradient-dependent TF."""
+    """Per value bin (x value x gradient bin with ``gb`` and ``gmag``; `warpvh.histogram.voxel_bin_index`): the
+    voxel count, the mean x (and g / g_max, clipped to 1) of its voxels and the mean of ``A0`` over them (nan where
+    empty), and the mean of ``A0^2`` over all voxels."""
     x = vol.normalized().ravel()
     gn = None if gmag is None else np.clip(gmag.ravel() / gmax, 0.0, 1.0)
     a0 = tf0.opacity_at(x, gn if tf0.uses_gradient else None)
-    b = np.minimum((x * nb).astype(np.int64), nb - 1)
-    if gb:
-        b = b * gb + np.minimum((gn * gb).astype(np.int64), gb - 1)
+    b = voxel_bin_index(x, gmag, nb, gb, gmax)
     n = nb * max(gb, 1)
     h = np.bincount(b, minlength=n).astype(np.float64)
     shape = (nb, gb) if gb else (nb,)

@@ -460,10 +460,9 @@ def table_error(tf: TransferFunction, n: int) -> float:
         x = (np.arange(n - 1)[:, None] + np.arange(1, 8)[None, :] / 8.0).ravel() * h
         if isinstance(o, PiecewiseLinear):
             x = np.concatenate([x, np.clip(np.concatenate([o.xs, o.xs - 1e-9, o.xs + 1e-9]), 0.0, 1.0)])
-        exact = o(x)
-        peak = max(float(exact.max()), float(o(np.linspace(0.0, 1.0, n)).max()))
-        table = np.interp(x, np.linspace(0.0, 1.0, n), tf.table(n).astype(np.float64))
-        return float(np.abs(table - exact).max()) / peak if peak > 0 else 0.0
+        exact, nodes = o(x), tf.table(n).astype(np.float64)
+        peak = max(float(exact.max()), float(nodes.max()))
+        return float(np.abs(np.interp(x, np.linspace(0.0, 1.0, n), nodes) - exact).max()) / peak if peak > 0 else 0.0
 
     return _cached(_TABLE_ERRORS, (tf.digest, n), measure, 64)
 

@@ -98,7 +98,8 @@ def visibility_histogram(
 
 
 def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, extra: dict) -> VisibilityHistogram:
-    """Wrap raw march outputs with the data histograms, edges and the per-ray bookkeeping."""
+    """Wrap raw march outputs (with the device tally: ``result(per_ray=False)``) with the data histograms, edges
+    and the per-ray bookkeeping."""
     vol = classified(volume, tf)
     lo, hi = vol.value_range
     edges = np.linspace(lo, hi if hi > lo else lo + 1.0, bins + 1)
@@ -109,12 +110,7 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
         lambda: data_histograms(vol, res.gradient_magnitude_host if gradient_bins else None, bins, gradient_bins, gmax),
     )
     data_hist, data_hist2d = (None if h is None else h.copy() for h in cached)
-    if out.tally is not None:
-        hit, exit_t, dropped = int(out.tally[0]), out.tally[1] / float(FIXED_SCALE), out.tally[2] / float(FIXED_SCALE)
-    else:
-        s = out.state
-        hit = int((s != 0).sum())
-        exit_t, dropped = (out.transmittance[s == k].sum(dtype=np.float64) for k in (1, 2))
+    hit, exit_t, dropped = int(out.tally[0]), out.tally[1] / float(FIXED_SCALE), out.tally[2] / float(FIXED_SCALE)
     return VisibilityHistogram(
         vh=out.vh,
         vh2d=out.vh2d,
@@ -133,14 +129,20 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
 
 def data_histograms(vol: Volume, gmag: np.ndarray | None, bins: int, gradient_bins: int | None, gmax: float):
     """Voxel counts over the value bins (and value x gradient bins), float64."""
-    x = vol.normalized().ravel()
+    two_d = gmag is not None and bool(gradient_bins)
+    b = voxel_bin_index(vol.normalized().ravel(), gmag if two_d else None, bins, gradient_bins, gmax)
+    if not two_d:
+        return np.bincount(b, minlength=bins).astype(np.float64), None
+    h2 = np.bincount(b, minlength=bins * gradient_bins).astype(np.float64).reshape(bins, gradient_bins)
+    return h2.sum(axis=1), h2
+
+
+def voxel_bin_index(x: np.ndarray, gmag: np.ndarray | None, bins: int, gradient_bins: int | None, gmax: float):
+    """Flat bin of every voxel: ``value_bin * gradient_bins + gradient_bin``, or the value bin without ``gmag``."""
     b = np.minimum((x * bins).astype(np.int64), bins - 1)
-    h1 = np.bincount(b, minlength=bins).astype(np.float64)
-    if gmag is None or not gradient_bins:
-        return h1, None
-    gb = np.clip((gmag.ravel() / gmax * gradient_bins).astype(np.int64), 0, gradient_bins - 1)
-    h2 = np.bincount(b * gradient_bins + gb, minlength=bins * gradient_bins).astype(np.float64)
-    return h1, h2.reshape(bins, gradient_bins)
+    if gmag is None:
+        return b
+    return b * gradient_bins + np.clip((gmag.ravel() / gmax * gradient_bins).astype(np.int64), 0, gradient_bins - 1)
 
 
 def _describe(camera, view: View) -> dict:
