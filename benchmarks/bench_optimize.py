@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -91,14 +92,28 @@ def main(argv=None) -> dict:
     t_grad = timed(lambda: e._launch(e.theta0, True), device, args.reps)
     t_energy = timed(lambda: e._launch(e.theta0, False), device, args.reps)
     t_full = timed(lambda: e(e.theta0, grad=True), device, args.reps)
+    # peers in the same run: the analytic model (every Gaussian per sample) for the march and the adjoint
+    exact = replace(settings, tf_eval="analytic")
+    marcher_a = Marcher(vol, e.to_tf(e.theta0), [view], args.rays, args.rays, settings=exact, bins=256,
+                        device=device)  # fmt: skip
+    e_a = VisibilityEnergy(vol, tf, [view], args.rays, args.rays, importance=[BONE], visibility=args.visibility,
+                           gaussians=args.gaussians, settings=exact, device=device)  # fmt: skip
+    t_vh_a = timed(marcher_a.launch, device, args.reps)
+    t_grad_a = timed(lambda: e_a._launch(e_a.theta0, True), device, args.reps)
+    (E_t, g_t, _), (E_a, g_a, _) = e(e.theta0), e_a(e_a.theta0)
     cost = {"forward_vh_ms": t_vh["ms"], "energy_and_gradient_ms": t_grad["ms"], "energy_only_ms": t_energy["ms"],
-            "evaluation_with_host_terms_ms": t_full["ms"], "gradient_over_vh": t_grad["ms"] / t_vh["ms"]}  # fmt: skip
-    for name, t in (("forward_vh", t_vh), ("energy_and_gradient", t_grad)):
+            "evaluation_with_host_terms_ms": t_full["ms"], "gradient_over_vh": t_grad["ms"] / t_vh["ms"],
+            "uses_table": e.uses_table(e.theta0), "forward_vh_analytic_ms": t_vh_a["ms"],
+            "energy_and_gradient_analytic_ms": t_grad_a["ms"], "table_energy_rel_error": abs(E_t - E_a) / abs(E_a),
+            "table_gradient_rel_error": float(np.abs(g_t - g_a).max() / np.abs(g_a).max())}  # fmt: skip
+    for name, t in (("forward_vh", t_vh), ("energy_and_gradient", t_grad), ("energy_and_gradient_analytic", t_grad_a)):
         if "gpu_kernel_ms" in t:
             cost[f"{name}_gpu_kernel_ms"] = t["gpu_kernel_ms"]
     out["cost"] = cost
     print(f"[{device}] forward VH {t_vh['ms']:.2f} ms, energy+gradient {t_grad['ms']:.2f} ms "
-          f"({cost['gradient_over_vh']:.2f}x), energy only {t_energy['ms']:.2f} ms")  # fmt: skip
+          f"({cost['gradient_over_vh']:.2f}x, table model: {cost['uses_table']}), energy only {t_energy['ms']:.2f} ms; "
+          f"analytic model: forward VH {t_vh_a['ms']:.2f} ms, energy+gradient {t_grad_a['ms']:.2f} ms; table vs "
+          f"analytic: energy {cost['table_energy_rel_error']:.1e}, gradient {cost['table_gradient_rel_error']:.1e}")  # fmt: skip
 
     # --- convergence
     methods = ["cg", "sd"]

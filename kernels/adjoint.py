@@ -49,6 +49,7 @@ from .march import (
     modulation_factor,
     radial_ray,
     radial_weight,
+    table_cell,
     table_lookup,
 )
 from .numerics import ALPHA_MAX, GAUSS_CUTOFF, log_transparency, segment_opacity, value_bin
@@ -76,12 +77,14 @@ class AdjointFlags:
     n_max: int = 8  # accumulator length: the number of Gaussians rounded up to a power of two
     target: bool = False  # binned importance (one weight per value bin) and the raw per-bin VH (contribution only)
     rays: int = RAYS_CAMERA  # camera rays, or radial rays (views are `radial_frame`s) with Jacobian weights
+    table: bool = False  # the mixture S(x) from a node table; pass 2 then splats dE/dS onto the nodes
 
 
 @wp.struct
 class AdjointParams:
     n_gauss: int
     passes: int  # PASS_1 (energy), PASS_BOTH or PASS_2 (target kernels only: after a PASS_1 launch)
+    node_col: int  # table kernels: the output column of dE/dS at the first node
 
 
 @wp.func
@@ -118,6 +121,7 @@ def adjoint_kernel(flags: AdjointFlags):
     VIS = flags.visibility
     VEC = wp.types.vector(length=NMAX, dtype=float)
     BINNED = flags.target
+    TABLE = flags.table
     RAYS = flags.rays
     SPHERICAL = int(RAYS == RAYS_SPHERICAL)
     if BINNED and VIS != VIS_CONTRIBUTION:
@@ -133,6 +137,7 @@ def adjoint_kernel(flags: AdjointFlags):
         gmag: wp.array3d(dtype=float),
         bricks: wp.array3d(dtype=wp.uint8),
         gauss: wp.array(dtype=wp.vec3),
+        s_table: wp.array(dtype=float),
         importance: wp.array(dtype=float),
         knot_x: wp.array(dtype=float),
         knot_y: wp.array(dtype=float),
@@ -200,7 +205,10 @@ def adjoint_kernel(flags: AdjointFlags):
             if wp.static(RAYS != RAYS_CAMERA):
                 jw = radial_weight(jac, ta + 0.5 * seg, view.half_width, SPHERICAL)
                 w = w * jw
-            a = gaussian_mixture(gauss, x)
+            if wp.static(TABLE):
+                a = table_lookup(s_table, x)
+            else:
+                a = gaussian_mixture(gauss, x)
             if wp.static(MOD != K_NONE):
                 gn = wp.clamp(trilinear(gmag, f) * p.gmag_scale, 0.0, 1.0)
                 kk = p.k_global
@@ -250,6 +258,11 @@ def adjoint_kernel(flags: AdjointFlags):
         g_kg = float(0.0)
         R = float(0.0)
         lsuf = float(0.0)
+        if wp.static(TABLE):  # the node pair of the current run of samples and its two sums of dE/dS
+            n_nodes = s_table.shape[0]
+            run_node = int(-1)
+            run_lo = float(0.0)
+            run_hi = float(0.0)
         i = n_end - 1
         while i >= 0:
             ta = t[0] + float(i) * ds
@@ -269,7 +282,18 @@ def adjoint_kernel(flags: AdjointFlags):
                 w = table_lookup(importance, x)
             if wp.static(RAYS != RAYS_CAMERA):
                 w = w * radial_weight(jac, ta + 0.5 * seg, view.half_width, SPHERICAL)
-            s = gaussian_mixture(gauss, x)
+            ge = VEC()  # each Gaussian's exp(-z^2 / 2), evaluated once for the opacity and its derivatives
+            s = float(0.0)
+            if wp.static(TABLE):
+                s = table_lookup(s_table, x)
+            else:
+                for gi in range(ng):
+                    gg = gauss[gi]
+                    z = (x - gg[1]) * gg[2]
+                    if wp.abs(z) <= GAUSS_CUTOFF:
+                        ge[gi] = wp.exp(-0.5 * z * z)
+                        s += gg[0] * ge[gi]
+                s = wp.min(s, 1.0)
             m = float(1.0)
             logg = float(0.0)
             kk = float(0.0)
@@ -299,16 +323,28 @@ def adjoint_kernel(flags: AdjointFlags):
                 de_dlt = t_next * (w - R)
             if a < ALPHA_MAX and de_dlt != 0.0:
                 gj = -de_dlt * r / (1.0 - a)  # dE/da at this sample
-                if s < 1.0:
+                if wp.static(TABLE):  # dE/dS_k: the lookup's weights; clipped nodes drop out in `node_grad_kernel`
+                    cell = table_cell(n_nodes, x)
+                    node = int(cell[0])
+                    if node != run_node:
+                        if run_node >= 0:
+                            wp.atomic_add(out_acc, row, q.node_col + run_node, wp.float64(run_lo))
+                            wp.atomic_add(out_acc, row, q.node_col + run_node + 1, wp.float64(run_hi))
+                        run_node = node
+                        run_lo = float(0.0)
+                        run_hi = float(0.0)
+                    run_lo += gj * m * (1.0 - cell[1])
+                    run_hi += gj * m * cell[1]
+                elif s < 1.0:
                     gm = gj * m
                     for gi in range(ng):
-                        gg = gauss[gi]
-                        z = (x - gg[1]) * gg[2]
-                        if wp.abs(z) <= GAUSS_CUTOFF:
-                            ge = gm * wp.exp(-0.5 * z * z)
-                            g_a[gi] += ge
-                            g_mu[gi] += ge * gg[0] * z * gg[2]
-                            g_sig[gi] += ge * gg[0] * z * z * gg[2]
+                        if ge[gi] > 0.0:
+                            gg = gauss[gi]
+                            z = (x - gg[1]) * gg[2]
+                            gz = gm * ge[gi]
+                            g_a[gi] += gz
+                            g_mu[gi] += gz * gg[0] * z * gg[2]
+                            g_sig[gi] += gz * gg[0] * z * z * gg[2]
                 if wp.static(MOD != K_NONE):
                     gkk = gj * a * logg  # dE/dK(x)
                     if wp.static(MOD == K_GLOBAL):
@@ -339,6 +375,10 @@ def adjoint_kernel(flags: AdjointFlags):
                 R = w * alpha + tr * R
             lsuf += lt
 
+        if wp.static(TABLE):
+            if run_node >= 0:
+                wp.atomic_add(out_acc, row, q.node_col + run_node, wp.float64(run_lo))
+                wp.atomic_add(out_acc, row, q.node_col + run_node + 1, wp.float64(run_hi))
         for gi in range(ng):
             wp.atomic_add(out_acc, row, 3 + gi, wp.float64(g_a[gi]))
             wp.atomic_add(out_acc, row, 3 + ng + gi, wp.float64(g_mu[gi]))
@@ -349,3 +389,55 @@ def adjoint_kernel(flags: AdjointFlags):
             wp.atomic_add(out_acc, row, 3 + 3 * ng, wp.float64(g_kg))
 
     return wp.kernel(enable_backward=False, module="unique")(adjoint)
+
+
+@wp.kernel(enable_backward=False)
+def node_table_kernel(gauss: wp.array(dtype=wp.vec3), nodes: wp.array(dtype=float)):
+    """One thread: the mixture S at node k (x = k / (n - 1)), clipped to 1 as `gaussian_mixture`."""
+    k = wp.tid()
+    nodes[k] = gaussian_mixture(gauss, float(k) / float(nodes.shape[0] - 1))
+
+
+@wp.kernel(enable_backward=False)
+def node_grad_kernel(
+    gauss: wp.array(dtype=wp.vec3),
+    nodes: wp.array(dtype=float),
+    node_col: int,
+    chunk: int,
+    acc: wp.array(dtype=wp.float64),
+):
+    """Thread (i, c): the chain rule dE/dtheta_i = sum_k dE/dS_k dS_k/dtheta_i over nodes [c chunk, (c+1) chunk) of
+    Gaussian i, added onto acc's columns of (a_i, mu_i, sigma_i); dE/dS_k is read from acc at node_col + k. A
+    clipped node (S_k = 1) has no derivative, as in the analytic kernel."""
+    gi, c = wp.tid()
+    n_nodes = nodes.shape[0]
+    ng = gauss.shape[0]
+    gg = gauss[gi]
+    h = 1.0 / float(n_nodes - 1)
+    d_a = wp.float64(0.0)
+    d_mu = wp.float64(0.0)
+    d_sig = wp.float64(0.0)
+    for k in range(c * chunk, wp.min((c + 1) * chunk, n_nodes)):
+        z = (float(k) * h - gg[1]) * gg[2]
+        g = acc[node_col + k]
+        if wp.abs(z) <= GAUSS_CUTOFF and nodes[k] < 1.0 and g != wp.float64(0.0):
+            e = wp.float64(wp.exp(-0.5 * z * z))
+            d_a += g * e
+            d_mu += g * e * wp.float64(gg[0] * z * gg[2])
+            d_sig += g * e * wp.float64(gg[0] * z * z * gg[2])
+    wp.atomic_add(acc, 3 + gi, d_a)
+    wp.atomic_add(acc, 3 + ng + gi, d_mu)
+    wp.atomic_add(acc, 3 + 2 * ng + gi, d_sig)
+
+
+@wp.kernel(enable_backward=False)
+def node_error_kernel(gauss: wp.array(dtype=wp.vec3), nodes: wp.array(dtype=float), out: wp.array(dtype=float)):
+    """Thread (cell, j): |table lookup - mixture| at x = (cell + j / 8) h, j = 1..7, max-reduced into out[0], and the
+    largest value seen into out[1]: the device twin of `warpvh.engine.table_error` for the node table."""
+    tid = wp.tid()
+    cell = tid // 7
+    u = float(tid % 7 + 1) / 8.0
+    x = (float(cell) + u) / float(nodes.shape[0] - 1)
+    exact = gaussian_mixture(gauss, x)
+    wp.atomic_max(out, 0, wp.abs(wp.lerp(nodes[cell], nodes[cell + 1], u) - exact))
+    wp.atomic_max(out, 1, wp.max(exact, nodes[cell]))

@@ -187,12 +187,19 @@ def brick_span(o: wp.vec3, d: wp.vec3, cb: wp.vec3i, p: MarchParams) -> wp.vec2:
 
 
 @wp.func
-def table_lookup(table: wp.array(dtype=float), x: float) -> float:
-    """Linear interpolation of a table sampled at x = i / (n - 1)."""
-    n = table.shape[0]
+def table_cell(n: int, x: float) -> wp.vec2:
+    """The cell (index i, fraction u) of x in a table of n entries sampled at x = i / (n - 1)."""
     u = wp.clamp(x, 0.0, 1.0) * float(n - 1)
     i = wp.min(int(u), n - 2)
-    return wp.lerp(table[i], table[i + 1], u - float(i))
+    return wp.vec2(float(i), u - float(i))
+
+
+@wp.func
+def table_lookup(table: wp.array(dtype=float), x: float) -> float:
+    """Linear interpolation of a table sampled at x = i / (n - 1)."""
+    c = table_cell(table.shape[0], x)
+    i = int(c[0])
+    return wp.lerp(table[i], table[i + 1], c[1])
 
 
 @wp.func

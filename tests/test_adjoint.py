@@ -1,6 +1,8 @@
 """The adjoint march against float64 central differences of an independent float64 NumPy energy.
 
-Tiny scenes (16^3, 8x8 rays, no early termination). The error measure is ``max |g - fd| / max |fd|``.
+Tiny scenes (16^3, 8x8 rays, no early termination). The error measure is ``max |g - fd| / max |fd|``. Both opacity
+models are checked where they differ: "analytic" (the Gaussians per sample) and "table" (the mixture from 4096 nodes,
+its gradient through dE/dS at the nodes); the reference follows the model the energy uses.
 """
 
 from __future__ import annotations
@@ -8,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from warpvh.data_gen import make
+from warpvh.engine import _opacity_kind
+from warpvh.kernels import march as mk
 
 import warpvh
 from warpvh.energy import VisibilityEnergy, reference_energy
@@ -21,11 +25,15 @@ def shells_tf(**kw):
     return warpvh.gaussians([(0.6, 0.25, 0.05), (0.5, 0.45, 0.05), (0.8, 0.65, 0.05), (0.7, 0.85, 0.06)], **kw)
 
 
-def energy_for(scene, tf, device, **kw):
+def energy_for(scene, tf, device, tf_eval="auto", **kw):
     vol = warpvh.Volume(make(scene, N))
     view = warpvh.Camera(azimuth=30, elevation=20).place(vol, RAYS, RAYS)
     kw.setdefault("weights", (0.0, 1.0, 0.0))
-    return VisibilityEnergy(vol, tf, [view], RAYS, RAYS, settings=EXACT, device=device, **kw)
+    settings = MarchSettings(early_termination=0.0, tf_eval=tf_eval)
+    return VisibilityEnergy(vol, tf, [view], RAYS, RAYS, settings=settings, device=device, **kw)
+
+
+MODELS = pytest.mark.parametrize("tf_eval", ["analytic", "table"])
 
 
 def central_differences(energy, theta, rel: float = 1e-5) -> np.ndarray:
@@ -58,8 +66,9 @@ def test_transparent_tf_has_visibility_minus_one(device):
     assert g[0] > 0  # any opacity hides something: the energy rises with the amplitude
 
 
-def test_energy_matches_reference(device):
-    e = energy_for("nested_shells", shells_tf(), device, weights=(1.0, 1.0, 1.0), boxes={"a": (0.0, 0.5)})
+@MODELS
+def test_energy_matches_reference(device, tf_eval):
+    e = energy_for("nested_shells", shells_tf(), device, tf_eval, weights=(1.0, 1.0, 1.0), boxes={"a": (0.0, 0.5)})
     _, _, parts = e(e.theta0)
     ref = reference_energy(e, e.theta0)
     assert parts.visibility == pytest.approx(ref.visibility, rel=1e-5)
@@ -72,8 +81,9 @@ def test_energy_matches_reference(device):
     [("transmittance", "none", 1e-4), ("contribution", "none", 1e-4), ("transmittance", "global", 1e-4),
      ("transmittance", "per-gaussian", 1e-4)],
 )  # fmt: skip
-def test_gradient_matches_finite_differences(device, visibility, modulation, tol):
-    e = energy_for("nested_shells", shells_tf(), device, visibility=visibility, modulation=modulation,
+@MODELS
+def test_gradient_matches_finite_differences(device, visibility, modulation, tol, tf_eval):
+    e = energy_for("nested_shells", shells_tf(), device, tf_eval, visibility=visibility, modulation=modulation,
                    weights=(1.0, 1.0, 1.0), boxes={"a": (0.0, 0.55), "sigma1": (0.06, 0.2)})  # fmt: skip
     th = e.theta0.copy()
     if modulation == "global":
@@ -83,37 +93,56 @@ def test_gradient_matches_finite_differences(device, visibility, modulation, tol
     assert gradient_error(e, th) < tol
 
 
-def test_thin_opaque_shell(device):
+@MODELS
+def test_thin_opaque_shell(device, tf_eval):
     """Segment opacity up to 1 - 3e-7 (a = 0.95 over 5 opacity units per sample) stays accurate."""
     tf = warpvh.gaussians([(0.3, 0.32, 0.04), (0.95, 0.9, 0.05)], unit_distance=0.1)
-    e = energy_for("thin_shell", tf, device, importance=[(0.0, 1.0)])
+    e = energy_for("thin_shell", tf, device, tf_eval, importance=[(0.0, 1.0)])
     assert 1.0 - (1.0 - 0.95) ** (0.5 / 0.1) > 1.0 - 1e-6
     assert gradient_error(e, e.theta0) < 1e-4
 
 
 @pytest.mark.parametrize("gap", [1e-4, 1e-6])
-def test_near_one_opacity(device, gap):
+@MODELS
+def test_near_one_opacity(device, gap, tf_eval):
     """a = 1 - gap: d lt / da = -r / (1 - a) is large (float32 rounding of 1 - a bounds its own accuracy)."""
     tf = warpvh.gaussians([(0.3, 0.32, 0.04), (1.0 - gap, 0.9, 0.05)])
-    e = energy_for("thin_shell", tf, device, importance=[(0.0, 1.0)])
+    e = energy_for("thin_shell", tf, device, tf_eval, importance=[(0.0, 1.0)])
     assert gradient_error(e, e.theta0, rel=min(1e-5, 0.1 * gap)) < 1e-4
 
 
 def test_delta_like_gaussian(device):
-    """sigma = 1e-3: derivatives of order 1 / sigma^2; float32 sample values (~1e-7) bound the accuracy."""
+    """sigma = 1e-3: derivatives of order 1 / sigma^2; float32 sample values (~1e-7) bound the accuracy. The table
+    does not resolve the peak, so "auto" takes the analytic model, as the forward march does."""
     tf = warpvh.gaussians([(0.9, 0.25, 1e-3), (0.5, 0.45, 0.05)])
     e = energy_for("nested_shells", tf, device, importance=[(0.4, 0.5)])
+    assert not e.uses_table(e.theta0) and _opacity_kind(tf, MarchSettings()) != mk.OPACITY_TABLE
     _, g, _ = e(e.theta0)
     assert abs(g[2]) > 0.1 * np.abs(g).max()  # the narrow peak is hit and matters
     assert gradient_error(e, e.theta0, rel=1e-4) < 5e-3
 
 
-def test_large_exponent(device):
+@MODELS
+def test_large_exponent(device, tf_eval):
     tf = shells_tf()
-    e = energy_for("nested_shells", tf, device, modulation="global")
+    e = energy_for("nested_shells", tf, device, tf_eval, modulation="global")
     th = e.theta0.copy()
     th[-1] = 12.0
     assert gradient_error(e, th) < 1e-4
+
+
+def test_auto_takes_the_model_the_forward_march_takes(device):
+    """"auto" tabulates exactly where the engine does (smooth mixtures, not a peak narrower than the table
+    resolves), and there the table model's energy and gradient are close to the analytic model's."""
+    smooth, sharp = shells_tf(), warpvh.gaussians([(0.6, 0.25, 0.004), (0.5, 0.45, 0.05)])
+    for tf, tabulated in ((smooth, True), (sharp, False)):
+        e = energy_for("nested_shells", tf, device, weights=(1.0, 1.0, 1.0))
+        assert e.uses_table(e.theta0) is tabulated
+        assert (_opacity_kind(tf, MarchSettings()) == mk.OPACITY_TABLE) is tabulated
+    table, analytic = (energy_for("nested_shells", smooth, device, m, weights=(1.0, 1.0, 1.0)) for m in ("table", "analytic"))
+    (et, gt, _), (ea, ga, _) = table(table.theta0), analytic(analytic.theta0)
+    assert et == pytest.approx(ea, rel=1e-4)
+    assert np.abs(gt - ga).max() < 1e-3 * np.abs(ga).max()
 
 
 def test_clipped_mixture_has_no_amplitude_gradient_where_clipped():

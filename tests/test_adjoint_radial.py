@@ -51,7 +51,7 @@ def test_energy_is_minus_the_weighted_radial_vh(device, kind):
     """The radial VH of the same rays: contribution mode with w = 0.7 gives -0.7 * its mass; binned weights w_b
     (the target kernel) give -sum_b w_b RVH_b; the target kernel's per-bin VH is the RVH itself."""
     h = warpvh.radial_histogram(SHELLS, shells_tf(), kind, rays=RADIAL_RAYS, bins=NB, gradient_bins=None,
-                                settings=EXACT, tf_eval="analytic", device=device)  # fmt: skip
+                                settings=EXACT, device=device)  # fmt: skip
     e = radial_energy(kind, device, visibility="contribution", importance=np.full(2, 0.7))
     ev, _ = e.visibility_term(e.theta0, grad=False)
     assert ev * e._norm_rays == pytest.approx(-0.7 * h.vh.sum(), rel=1e-6)

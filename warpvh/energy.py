@@ -42,7 +42,16 @@ import warp as wp
 
 from warpvh._resources import BRICK, resolve_device, volume_resources
 from warpvh.camera import View
-from warpvh.engine import MAX_STEPS, RAYS, MarchSettings, classified, run_threads, view_table, worker_params
+from warpvh.engine import (
+    MAX_STEPS,
+    RAYS,
+    TABLE_RTOL,
+    MarchSettings,
+    classified,
+    run_threads,
+    view_table,
+    worker_params,
+)
 from warpvh.histogram import voxel_bin_index
 from warpvh.kernels import adjoint as ak
 from warpvh.kernels import march as mk
@@ -69,6 +78,8 @@ SATISFACTION_GRADIENT_BINS = 16
 CUDA_REPLICAS = 256
 #: Relative widening of the Gaussian support when deciding which bricks the adjoint may skip.
 SUPPORT_PAD = 1e-4
+#: Nodes per thread of the chain rule from dE/dS at the table's nodes to the parameters.
+NODE_CHUNK = 64
 _F32_ALPHA_MAX = 1.0 - 2.0**-24
 
 
@@ -171,14 +182,21 @@ class Layout:
         return lo, hi
 
 
-def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, jac: bool = False):
-    """Opacity A(x, gn) of the parametric TF (float64) and, with ``jac``, dA/dtheta of shape x.shape + (size,)."""
+def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, jac: bool = False, table: int = 0):
+    """Opacity A(x, gn) of the parametric TF (float64) and, with ``jac``, dA/dtheta of shape x.shape + (size,).
+    With ``table`` the clipped mixture is interpolated from that many nodes, as the kernels' table (no ``jac``)."""
     n = lay.n
     a, mu, sig = theta[:n], theta[n : 2 * n], theta[2 * n : 3 * n]
+    if table:
+        grid = np.linspace(0.0, 1.0, table)
+        x_model, x = x, grid
     z = (x[..., None] - mu) / sig
     inside = np.abs(z) <= GAUSS_CUTOFF_SIGMAS
     g = np.where(inside, np.exp(-0.5 * z * z), 0.0)
     s = (a * g).sum(axis=-1)
+    if table:
+        x = x_model
+        s = np.interp(x, grid, np.minimum(s, 1.0))
     clipped = s >= 1.0
     m, logg, kx, knots = np.ones_like(x), np.zeros_like(x), None, None
     if lay.nk:
@@ -260,7 +278,11 @@ class VisibilityEnergy:
         boxes: {parameter spec: (lo, hi)} for E_C (see `Layout.select`).
         freeze: parameter specs kept at their initial values.
         gaussians: fit this many Gaussians to a non-Gaussian TF as the starting point.
-        settings: `MarchSettings` (step, early termination; sampling is "array", TF evaluation analytic).
+        settings: `MarchSettings`: step, early termination and ``tf_eval`` (sampling is "array"). With "table" the
+            mixture is looked up in ``table_size`` nodes and the gradient is the exact one of that table model
+            (dE/dS at the nodes, then the chain rule to the parameters: pass 2 evaluates no Gaussian); "auto"
+            takes the table at every theta where its error, measured on the device as `warpvh.engine.table_error`
+            measures it, is below ``TABLE_RTOL`` of the peak (as the forward march decides), "analytic" never.
         rays: "camera" (views are placed cameras) or "spherical" / "cylindrical" (views are `radial_frame`s and
             ``width x height`` rays run over azimuth x polar angle or height, as `warpvh.radial_histogram`).
         device: Warp device (None: CUDA when present).
@@ -393,12 +415,14 @@ class VisibilityEnergy:
         target = self.target is not None
         self.flags = ak.AdjointFlags(vol_dtype=res.array.dtype, modulation=kmode, visibility=vmode, n_max=n_max,
                                      target=target, rays=RAYS[self.rays])  # fmt: skip
-        self.kernel = ak.adjoint_kernel(self.flags)
-        if self.workers > 1:
-            wp.load_module(self.kernel.module, device=dev)
+        self._kernels = {}
         nb = self.target.size if target else 0
-        self.n_cols = ak.COL_PARAMS + lay.size + nb
-        self._vh_cols = slice(ak.COL_PARAMS + lay.size, self.n_cols)
+        self._node_col = ak.COL_PARAMS + lay.size + nb
+        n_nodes = 0 if self.settings.tf_eval == "analytic" else self.settings.table_size
+        self.n_cols = self._node_col + n_nodes
+        self._vh_cols = slice(ak.COL_PARAMS + lay.size, self._node_col)
+        self._nodes = wp.zeros(n_nodes, dtype=float, device=dev) if n_nodes else _dummy(dev, float)
+        self._node_err = wp.zeros(2, dtype=float, device=dev)
         self._acc = wp.zeros((rows, self.n_cols), dtype=wp.float64, device=dev)
         self._sum = wp.zeros(self.n_cols, dtype=wp.float64, device=dev)
         # target: pass 1 reads a zero per-bin table (its energy column is unused), the gradient launch -dE/dV
@@ -463,12 +487,41 @@ class VisibilityEnergy:
 
     # --- evaluation --------------------------------------------------------------------------------------------
 
-    def _brick_mask(self, theta: np.ndarray) -> wp.array:
+    def _gauss(self, theta: np.ndarray) -> wp.array:
+        n = self.layout.n
+        a, mu, sig = theta[:n], theta[n : 2 * n], theta[2 * n : 3 * n]
+        return wp.array(np.stack([a, mu, 1.0 / sig], axis=1).astype(np.float32), dtype=wp.vec3, device=self.device)
+
+    def _fill_table(self, theta: np.ndarray, gauss: wp.array) -> bool:
+        """Fill the node table at theta; whether this evaluation uses it (see ``settings``)."""
+        mode = self.settings.tf_eval
+        if mode == "analytic":
+            return False
+        n_nodes, dev = self._nodes.shape[0], self.device
+        wp.launch(ak.node_table_kernel, dim=n_nodes, inputs=[gauss], outputs=[self._nodes], device=dev)
+        if mode == "table":
+            return True
+        n = self.layout.n
+        if np.any((theta[:n] > 0) & (theta[2 * n : 3 * n] < 2.0 / (n_nodes - 1))):
+            return False  # narrower than two cells: unresolved, as `table_error`
+        self._node_err.zero_()
+        wp.launch(ak.node_error_kernel, dim=7 * (n_nodes - 1), inputs=[gauss, self._nodes], outputs=[self._node_err],
+                  device=dev)  # fmt: skip
+        err, peak = (float(v) for v in self._node_err.numpy())
+        return not peak > 0 or err <= TABLE_RTOL * peak
+
+    def uses_table(self, theta: np.ndarray) -> bool:
+        """Whether the energy at theta looks the mixture up in the node table (see ``settings``)."""
+        theta = np.asarray(theta, dtype=np.float64)
+        return self._fill_table(theta, self._gauss(theta))
+
+    def _brick_mask(self, theta: np.ndarray, table: bool) -> wp.array:
         n = self.layout.n
         mu, sig = theta[n : 2 * n], theta[2 * n : 3 * n]
-        key = (mu.tobytes(), sig.tobytes())
+        key = (mu.tobytes(), sig.tobytes(), table)
         if key != self._mask_key:
-            reach = sig * GAUSS_CUTOFF_SIGMAS * (1.0 + SUPPORT_PAD) + 1e-6
+            pad = 1.0 / (self.settings.table_size - 1) if table else 0.0  # a table spreads S by one cell
+            reach = sig * GAUSS_CUTOFF_SIGMAS * (1.0 + SUPPORT_PAD) + pad + 1e-6
             mask = self._w_bricks.copy()
             for m_i, r_i in zip(mu, reach):
                 mask |= (self._brick_lo <= m_i + r_i) & (self._brick_hi >= m_i - r_i)
@@ -482,8 +535,7 @@ class VisibilityEnergy:
         replaces the importance table, ``passes`` the passes that ``want_grad`` implies."""
         lay, dev = self.layout, self.device
         n = lay.n
-        a, mu, sig = theta[:n], theta[n : 2 * n], theta[2 * n : 3 * n]
-        gauss = wp.array(np.stack([a, mu, 1.0 / sig], axis=1).astype(np.float32), dtype=wp.vec3, device=dev)
+        gauss = self._gauss(theta)
         if lay.nk == n and lay.modulation == "per-gaussian":
             kx, ky, order = _knots(theta, lay)
             knots = [wp.array(kx.astype(np.float32), dtype=float, device=dev),
@@ -494,23 +546,38 @@ class VisibilityEnergy:
         q = ak.AdjointParams()
         q.n_gauss = n
         q.passes = (ak.PASS_BOTH if want_grad else ak.PASS_1) if passes is None else passes
+        q.node_col = self._node_col
         k_global = float(theta[3 * n]) if lay.nk == 1 else 0.0
-        mask = self._brick_mask(theta)
+        use_table = self._fill_table(theta, gauss)
+        kernel = self._kernel(use_table)
+        mask = self._brick_mask(theta, use_table)
         self._acc.zero_()
-        inputs_tail = [self._array, self._gmag, mask, gauss, self._importance if table is None else table, *knots,
-                       self._ray_state]  # fmt: skip
+        inputs_tail = [self._array, self._gmag, mask, gauss, self._nodes, self._importance if table is None else table,
+                       *knots, self._ray_state]  # fmt: skip
 
         def run(wk: int):
             pw, count = self._worker[wk]
             pw.k_global = k_global
-            wp.launch(self.kernel, dim=count, inputs=[self._views, pw, q, *inputs_tail], outputs=[self._acc],
+            wp.launch(kernel, dim=count, inputs=[self._views, pw, q, *inputs_tail], outputs=[self._acc],
                       device=dev)  # fmt: skip
 
         _run_workers(run, self.workers)
         self._sum.zero_()
         wp.launch(sum_replicas_kernel, dim=self.n_cols, inputs=[self._acc, wp.float64(1.0)], outputs=[self._sum],
                   device=dev)  # fmt: skip
+        if use_table and q.passes != ak.PASS_1:  # dE/dS at the nodes -> dE/d(a, mu, sigma)
+            chunks = -(-self._nodes.shape[0] // NODE_CHUNK)
+            wp.launch(ak.node_grad_kernel, dim=(n, chunks), inputs=[gauss, self._nodes, self._node_col, NODE_CHUNK],
+                      outputs=[self._sum], device=dev)  # fmt: skip
         return self._sum.numpy()  # sync point
+
+    def _kernel(self, table: bool):
+        """The adjoint kernel of this problem, analytic or with the node table (loaded on first use, before any
+        worker thread launches it)."""
+        if table not in self._kernels:
+            kernel = self._kernels[table] = ak.adjoint_kernel(replace(self.flags, table=table))
+            wp.load_module(kernel.module, device=self.device)
+        return self._kernels[table]
 
     def vh(self, theta: np.ndarray) -> np.ndarray:
         """The raw VH over the target's bins at theta (float64, summed over the views; one launch, pass 1 only)."""
@@ -524,7 +591,7 @@ class VisibilityEnergy:
             return self._target_term(theta, grad)
         raw = self._launch(theta, grad)
         norm = self._norm_d if self.visibility == "transmittance" else self._norm_rays
-        g = raw[ak.COL_PARAMS :] / norm if grad else None
+        g = raw[ak.COL_PARAMS : ak.COL_PARAMS + self.layout.size] / norm if grad else None
         return float(raw[ak.COL_ENERGY] / norm), g
 
     def _target_term(self, theta: np.ndarray, grad: bool):
@@ -597,7 +664,8 @@ class VisibilityEnergy:
              "satisfaction_bins": self.satisfaction_bins,
              "modulation": self.modulation, "gaussians": self.layout.n, "parameters": self.layout.size,
              "free": int(self.free.sum()), "views": len(self.views), "rays": [self.width, self.height],
-             "ray_kind": self.rays, "step": self.settings.step, "early_termination": self.settings.early_termination,
+             "ray_kind": self.rays, "step": self.settings.step, "tf_eval": self.settings.tf_eval,
+             "table_size": self.settings.table_size, "early_termination": self.settings.early_termination,
              "device": str(self.device)}  # fmt: skip
         if self.target is not None:
             d["target"] = {"bins": int(self.target.size), "eps": TARGET_EPS, "q": self.target.tolist()}
@@ -664,6 +732,7 @@ def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
     origin = np.asarray(volume.origin, np.float64)
     lo_b, hi_b = volume.box
     table_x = np.linspace(0.0, 1.0, IMPORTANCE_SIZE)
+    table = energy.settings.table_size if energy.uses_table(theta) else 0
     target = energy.visibility == "target"
     nb = energy.target.size if target else 0
     vh = np.zeros(nb)
@@ -682,7 +751,7 @@ def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
             f = (o[r] + tm[:, None] * d[r] - origin) / spacing
             x = np.clip((_trilinear(data, f) - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
             gn = np.clip(_trilinear(gmag, f) / energy.gmax, 0.0, 1.0) if lay.nk else None
-            a = np.clip(model(theta, lay, x, gn), 0.0, _F32_ALPHA_MAX)
+            a = np.clip(model(theta, lay, x, gn, table=table), 0.0, _F32_ALPHA_MAX)
             jw = 1.0
             if energy.rays != "camera":
                 rho = 1.0 - tm / view.half_width  # r / R
