@@ -52,10 +52,11 @@ def brick_range_kernel(vol: wp.array3d(dtype=Any), brick: int, out_range: wp.arr
 
 
 @wp.kernel(enable_backward=False)
-def sum_replicas_kernel(reps: wp.array2d(dtype=Any), scale: wp.float64, out: wp.array(dtype=wp.float64)):
-    """One thread: the float64 sum of bin b over all replicas, times scale, added onto out[b]."""
-    b = wp.tid()
+def sum_replicas_kernel(reps: wp.array2d(dtype=Any), scale: wp.float64, chunk: int, out: wp.array(dtype=wp.float64)):
+    """Thread (b, c): the float64 sum of bin b over replicas [c chunk, (c + 1) chunk), times scale, added onto out[b]
+    (by an atomic add: one chunk of all rows keeps the row order)."""
+    b, c = wp.tid()
     s = wp.float64(0.0)
-    for r in range(reps.shape[0]):
+    for r in range(c * chunk, wp.min((c + 1) * chunk, reps.shape[0])):
         s += wp.float64(reps[r, b])
-    out[b] = out[b] + s * scale
+    wp.atomic_add(out, b, s * scale)

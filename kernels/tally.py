@@ -17,13 +17,14 @@ TALLY_HIT, TALLY_EXIT, TALLY_DROPPED = wp.constant(0), wp.constant(1), wp.consta
 
 
 @wp.kernel(enable_backward=False)
-def add_rows_i64_kernel(reps: wp.array2d(dtype=wp.int64), out_total: wp.array(dtype=wp.int64)):
-    """One thread: the int64 sum of column b over all rows, added onto out_total[b]."""
-    b = wp.tid()
+def add_rows_i64_kernel(reps: wp.array2d(dtype=wp.int64), chunk: int, out_total: wp.array(dtype=wp.int64)):
+    """Thread (b, c): the int64 sum of column b over rows [c chunk, (c + 1) chunk), added onto out_total[b] (exact:
+    the order of the atomic adds does not matter)."""
+    b, c = wp.tid()
     s = wp.int64(0)
-    for r in range(reps.shape[0]):
+    for r in range(c * chunk, wp.min((c + 1) * chunk, reps.shape[0])):
         s += reps[r, b]
-    out_total[b] = out_total[b] + s
+    wp.atomic_add(out_total, b, s)
 
 
 @wp.kernel(enable_backward=False)

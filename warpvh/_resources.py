@@ -5,12 +5,15 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warpvh.kernels.prep import brick_range_kernel, gradient_kernel
+from warpvh.kernels.prep import brick_range_kernel, gradient_kernel, sum_replicas_kernel
+from warpvh.kernels.tally import add_rows_i64_kernel
 
 #: Percentile of the voxel gradient magnitudes used as the default top of the gradient bins.
 GRADIENT_PERCENTILE = 99.5
 #: Edge of an empty-space-skipping brick, in cells.
 BRICK = 8
+#: Rows per thread of the column sums on CUDA (a serial loop over 1024 replicas is latency-bound).
+ROW_CHUNK = 32
 
 _WP_DTYPES = {
     np.dtype(np.uint8): wp.uint8,
@@ -156,3 +159,17 @@ def dummy_texture(device) -> wp.Texture3D:
     if key not in _DUMMIES:
         _DUMMIES[key] = _texture(np.zeros((2, 2, 2), np.float32), device)
     return _DUMMIES[key]
+
+
+def add_rows(reps: wp.array, out: wp.array, scale: float = 1.0) -> None:
+    """``out += scale * (column sums of reps)`` on the device: int64 rows into an int64 ``out`` exactly; float rows
+    in float64, on CUDA by chunks of `ROW_CHUNK` rows that meet by atomic adds (their order is not fixed: use
+    int64 rows where bits must repeat), on the CPU in row order."""
+    dev = reps.device
+    if reps.dtype == wp.int64:
+        kernel, inputs, chunk = add_rows_i64_kernel, [reps], ROW_CHUNK if dev.is_cuda else reps.shape[0]
+    else:
+        chunk = ROW_CHUNK if dev.is_cuda else max(reps.shape[0], 1)
+        kernel, inputs = sum_replicas_kernel, [reps, wp.float64(scale)]
+    wp.launch(kernel, dim=(reps.shape[1], -(-reps.shape[0] // chunk)), inputs=[*inputs, chunk], outputs=[out],
+              device=dev)  # fmt: skip

@@ -40,7 +40,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import warp as wp
 
-from warpvh._resources import BRICK, resolve_device, volume_resources
+from warpvh._resources import BRICK, add_rows, resolve_device, volume_resources
 from warpvh.camera import View
 from warpvh.engine import (
     MAX_STEPS,
@@ -56,7 +56,6 @@ from warpvh.histogram import voxel_bin_index
 from warpvh.kernels import adjoint as ak
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
-from warpvh.kernels.prep import sum_replicas_kernel
 from warpvh.target import TARGET_EPS, kl_divergence, target_distribution
 from warpvh.tf import SIGMA_MIN, GaussianMixture, PiecewiseLinear, TransferFunction
 from warpvh.volume import Volume
@@ -563,8 +562,7 @@ class VisibilityEnergy:
 
         _run_workers(run, self.workers)
         self._sum.zero_()
-        wp.launch(sum_replicas_kernel, dim=self.n_cols, inputs=[self._acc, wp.float64(1.0)], outputs=[self._sum],
-                  device=dev)  # fmt: skip
+        add_rows(self._acc, self._sum)
         if use_table and q.passes != ak.PASS_1:  # dE/dS at the nodes -> dE/d(a, mu, sigma)
             chunks = -(-self._nodes.shape[0] // NODE_CHUNK)
             wp.launch(ak.node_grad_kernel, dim=(n, chunks), inputs=[gauss, self._nodes, self._node_col, NODE_CHUNK],

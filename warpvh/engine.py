@@ -14,12 +14,11 @@ import numpy as np
 import warp as wp
 
 from warpvh import __version__
-from warpvh._resources import BRICK, TEXTURE_SCALE, dummy, resolve_device, volume_resources
+from warpvh._resources import BRICK, TEXTURE_SCALE, add_rows, dummy, resolve_device, volume_resources
 from warpvh.camera import Camera, View
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import FIXED_SCALE
-from warpvh.kernels.prep import sum_replicas_kernel
-from warpvh.kernels.tally import TALLY_ROWS, add_rows_i64_kernel, ray_tally_kernel
+from warpvh.kernels.tally import TALLY_ROWS, ray_tally_kernel
 from warpvh.tf import TABLE_SIZE, GaussianMixture, PiecewiseLinear, TransferFunction
 from warpvh.volume import Volume
 
@@ -390,7 +389,7 @@ class Marcher:
         rows = wp.zeros((TALLY_ROWS, 3), dtype=wp.int64, device=self.device)
         total = wp.zeros(3, dtype=wp.int64, device=self.device)
         self.add_tally(rows)
-        wp.launch(add_rows_i64_kernel, dim=3, inputs=[rows], outputs=[total], device=self.device)
+        add_rows(rows, total)
         return total.numpy()
 
     def result(self, per_ray: bool = True) -> MarchResult:
@@ -468,10 +467,10 @@ def table_error(tf: TransferFunction, n: int) -> float:
 
 
 def _sum_replicas(reps: wp.array, dev) -> np.ndarray:
-    out = wp.zeros(reps.shape[1], dtype=wp.float64, device=dev)
-    scale = 1.0 / float(FIXED_SCALE) if reps.dtype == wp.int64 else 1.0
-    wp.launch(sum_replicas_kernel, dim=reps.shape[1], inputs=[reps, wp.float64(scale)], outputs=[out], device=dev)
-    return out.numpy()  # sync point
+    """Replicas summed in float64 (int64 fixed point exactly, then scaled); sync point."""
+    out = wp.zeros(reps.shape[1], dtype=reps.dtype if reps.dtype == wp.int64 else wp.float64, device=dev)
+    add_rows(reps, out)
+    return out.numpy() * (1.0 / float(FIXED_SCALE)) if reps.dtype == wp.int64 else out.numpy()
 
 
 _TF_ARRAYS: OrderedDict = OrderedDict()

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from warpvh._resources import resolve_device
+from warpvh._resources import add_rows, resolve_device
 from warpvh.camera import Camera, View, radial_frame
 from warpvh.engine import (
     Marcher,
@@ -45,8 +45,7 @@ from warpvh.engine import (
 )
 from warpvh.histogram import assemble, check_bins
 from warpvh.kernels.numerics import FIXED_SCALE
-from warpvh.kernels.prep import sum_replicas_kernel
-from warpvh.kernels.tally import TALLY_ROWS, add_rows_i64_kernel
+from warpvh.kernels.tally import TALLY_ROWS
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import ViewSet, sphere
 from warpvh.volume import Volume
@@ -156,13 +155,9 @@ def march_views(
         marcher.launch()
         for reps, total in ((marcher.out_hist, total1), (marcher.out_hist2d, total2)):
             if total is not None:
-                if fixed:
-                    wp.launch(add_rows_i64_kernel, dim=total.shape[0], inputs=[reps], outputs=[total], device=dev)
-                else:
-                    wp.launch(sum_replicas_kernel, dim=total.shape[0], inputs=[reps, wp.float64(1.0)],
-                              outputs=[total], device=dev)  # fmt: skip
+                add_rows(reps, total)
         marcher.add_tally(tally_rows)
-    wp.launch(add_rows_i64_kernel, dim=3, inputs=[tally_rows], outputs=[tally], device=dev)
+    add_rows(tally_rows, tally)
     return Partial(
         vh=total1.numpy() if total1 is not None else None,  # sync point (once per call)
         vh2d=total2.numpy() if total2 is not None else None,
