@@ -441,3 +441,26 @@ def node_error_kernel(gauss: wp.array(dtype=wp.vec3), nodes: wp.array(dtype=floa
     exact = gaussian_mixture(gauss, x)
     wp.atomic_max(out, 0, wp.abs(wp.lerp(nodes[cell], nodes[cell + 1], u) - exact))
     wp.atomic_max(out, 1, wp.max(exact, nodes[cell]))
+
+
+@wp.kernel(enable_backward=False)
+def support_mask_kernel(
+    brick_x: wp.array3d(dtype=wp.vec2),
+    important: wp.array3d(dtype=wp.uint8),
+    gauss: wp.array(dtype=wp.vec3),
+    reach_sigmas: float,
+    pad: float,
+    mask: wp.array3d(dtype=wp.uint8),
+):
+    """One thread per brick: 1 where it holds important values or where its value range [lo, hi] meets some
+    Gaussian's support [mu - r, mu + r], r = reach_sigmas sigma + pad (+1e-6 for float32 rounding)."""
+    k, j, i = wp.tid()
+    m = important[k, j, i]
+    x = brick_x[k, j, i]
+    for gi in range(gauss.shape[0]):
+        if m == wp.uint8(0):
+            gg = gauss[gi]
+            r = reach_sigmas / gg[2] + pad + 1e-6
+            if x[0] <= gg[1] + r and x[1] >= gg[1] - r:
+                m = wp.uint8(1)
+    mask[k, j, i] = m

@@ -432,19 +432,20 @@ class VisibilityEnergy:
         self._array = res.array
         # bricks: value ranges in x, and where the importance is non-zero (fixed)
         rng = res.brick_ranges
-        self._brick_lo = np.clip((rng[..., 0] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
-        self._brick_hi = np.clip((rng[..., 1] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
+        brick_lo = np.clip((rng[..., 0] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
+        brick_hi = np.clip((rng[..., 1] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
+        self._brick_x = wp.array(np.stack([brick_lo, brick_hi], axis=-1).astype(np.float32), dtype=wp.vec2, device=dev)
         self._mask_key = None
-        self._mask = None
+        self._mask = wp.empty(brick_lo.shape, dtype=wp.uint8, device=dev)
         self._norm_d = self._norm_rays = 1.0
         if target:  # a sample outside every Gaussian's reach has alpha = 0: no VH mass, no derivative
-            self._w_bricks = np.zeros(self._brick_lo.shape, bool)
+            self._w_bricks = wp.zeros(brick_lo.shape, dtype=wp.uint8, device=dev)
             return
         m = IMPORTANCE_SIZE - 1
         cnt = np.concatenate([[0], np.cumsum(self.importance > 0)])
-        i_lo = np.clip(np.floor(self._brick_lo * m).astype(np.int64), 0, m)
-        i_hi = np.clip(np.ceil(self._brick_hi * m).astype(np.int64), 0, m)
-        self._w_bricks = cnt[i_hi + 1] - cnt[i_lo] > 0
+        i_lo = np.clip(np.floor(brick_lo * m).astype(np.int64), 0, m)
+        i_hi = np.clip(np.ceil(brick_hi * m).astype(np.int64), 0, m)
+        self._w_bricks = wp.array((cnt[i_hi + 1] - cnt[i_lo] > 0).astype(np.uint8), dtype=wp.uint8, device=dev)
         # the normalisation: the energy terms of a transparent TF (one launch, no early termination can happen)
         zero = self.theta0.copy()
         zero[lay.group("a")] = 0.0
@@ -514,17 +515,16 @@ class VisibilityEnergy:
         theta = np.asarray(theta, dtype=np.float64)
         return self._fill_table(theta, self._gauss(theta))
 
-    def _brick_mask(self, theta: np.ndarray, table: bool) -> wp.array:
+    def _brick_mask(self, theta: np.ndarray, table: bool, gauss: wp.array) -> wp.array:
+        """The bricks the adjoint marches: those with important values or within some Gaussian's reach (its
+        amplitude may grow from 0), made on the device when the centres or widths change."""
         n = self.layout.n
-        mu, sig = theta[n : 2 * n], theta[2 * n : 3 * n]
-        key = (mu.tobytes(), sig.tobytes(), table)
+        key = (theta[n : 3 * n].tobytes(), table)
         if key != self._mask_key:
             pad = 1.0 / (self.settings.table_size - 1) if table else 0.0  # a table spreads S by one cell
-            reach = sig * GAUSS_CUTOFF_SIGMAS * (1.0 + SUPPORT_PAD) + pad + 1e-6
-            mask = self._w_bricks.copy()
-            for m_i, r_i in zip(mu, reach):
-                mask |= (self._brick_lo <= m_i + r_i) & (self._brick_hi >= m_i - r_i)
-            self._mask = wp.array(mask.astype(np.uint8), dtype=wp.uint8, device=self.device)
+            wp.launch(ak.support_mask_kernel, dim=self._mask.shape,
+                      inputs=[self._brick_x, self._w_bricks, gauss, GAUSS_CUTOFF_SIGMAS * (1.0 + SUPPORT_PAD), pad],
+                      outputs=[self._mask], device=self.device)  # fmt: skip
             self._mask_key = key
         return self._mask
 
@@ -549,7 +549,7 @@ class VisibilityEnergy:
         k_global = float(theta[3 * n]) if lay.nk == 1 else 0.0
         use_table = self._fill_table(theta, gauss)
         kernel = self._kernel(use_table)
-        mask = self._brick_mask(theta, use_table)
+        mask = self._brick_mask(theta, use_table, gauss)
         self._acc.zero_()
         inputs_tail = [self._array, self._gmag, mask, gauss, self._nodes, self._importance if table is None else table,
                        *knots, self._ray_state]  # fmt: skip
