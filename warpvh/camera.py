@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,10 +20,19 @@ AXIS_VIEWS = {
 POLAR_EPS = 1e-6
 
 
+def _cross(a, b) -> np.ndarray:
+    """a x b of two 3-vectors (np.cross costs ~10x more per call: the placement of thousands of views)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _norm(v) -> float:
+    return math.sqrt(float(np.dot(v, v)))
+
+
 def _unit(v, name: str) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
-    n = np.linalg.norm(v)
-    if v.shape != (3,) or not np.isfinite(n) or n == 0:
+    n = _norm(v) if v.shape == (3,) else np.nan
+    if not np.isfinite(n) or n == 0:
         raise ValueError(f"{name} must be a non-zero finite 3-vector, got {v!r}")
     return v / n
 
@@ -119,26 +129,26 @@ class Camera:
             distance = self.distance if self.distance is not None else 1.05 * radius / np.sin(np.radians(self.fov) / 2)
             hh = t / self.zoom * (1.0 if aspect >= 1 else 1.0 / aspect)
         eye = center - distance * forward
-        right = np.cross(forward, up)
-        right /= np.linalg.norm(right)
-        true_up = np.cross(right, forward)
+        right = _cross(forward, up)
+        right /= _norm(right)
+        true_up = _cross(right, forward)
         c, s = np.cos(np.radians(self.roll)), np.sin(np.radians(self.roll))
         right, true_up = c * right + s * true_up, c * true_up - s * right
         return View(eye, forward, right, true_up, hh * aspect, hh, self.orthographic)
 
     def _orbit(self, back: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Forward direction after orbiting the eye direction ``back`` by azimuth/elevation, and a usable up."""
-        side = np.cross(up, back)
-        if np.linalg.norm(side) < POLAR_EPS:  # named view along up is impossible; axis views never are
-            side = np.cross(up, [1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.cross(up, [0.0, 1.0, 0.0])
-        side /= np.linalg.norm(side)
-        base = np.cross(side, up)  # horizontal part of back, unit
+        side = _cross(up, back)
+        if _norm(side) < POLAR_EPS:  # named view along up is impossible; axis views never are
+            side = _cross(up, [1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else _cross(up, [0.0, 1.0, 0.0])
+        side /= _norm(side)
+        base = _cross(side, up)  # horizontal part of back, unit
         h = back - up * np.dot(back, up)
-        el0 = np.arctan2(np.dot(back, up), np.linalg.norm(h))
+        el0 = np.arctan2(np.dot(back, up), _norm(h))
         az, el = np.radians(self.azimuth), np.radians(self.elevation) + el0
         eye_dir = np.cos(el) * (np.cos(az) * base + np.sin(az) * side) + np.sin(el) * up
-        forward = -eye_dir / np.linalg.norm(eye_dir)
-        if np.linalg.norm(np.cross(forward, up)) < POLAR_EPS:
+        forward = -eye_dir / _norm(eye_dir)
+        if _norm(_cross(forward, up)) < POLAR_EPS:
             # polar view: use the horizontal direction the orbit came from as up, so the image keeps turning
             up = np.cos(az) * base + np.sin(az) * side
             up = -up if np.sin(el) > 0 else up
@@ -159,9 +169,9 @@ def radial_frame(volume, kind: str, center=None, axis=(0.0, 0.0, 1.0)) -> View:
     if np.any(c < lo) or np.any(c > hi):  # the paper's centres lie in the volume domain (eq. 8)
         raise ValueError(f"center must lie inside the volume's box {lo.tolist()} .. {hi.tolist()}, got {c.tolist()}")
     up = _unit(axis, "axis")
-    right = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
-    right /= np.linalg.norm(right)
-    forward = np.cross(up, right)
+    right = _cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    right /= _norm(right)
+    forward = _cross(up, right)
     lo, hi = volume.box
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) - c
     along = corners @ up
