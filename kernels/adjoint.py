@@ -122,6 +122,8 @@ def adjoint_kernel(flags: AdjointFlags):
     VEC = wp.types.vector(length=NMAX, dtype=float)
     BINNED = flags.target
     TABLE = flags.table
+    # per-thread parameter accumulators: the table kernel needs them only for K(x)'s knots (fewer registers)
+    PARAM_VECS = not TABLE or flags.modulation == K_PER_GAUSSIAN
     RAYS = flags.rays
     SPHERICAL = int(RAYS == RAYS_SPHERICAL)
     if BINNED and VIS != VIS_CONTRIBUTION:
@@ -251,10 +253,11 @@ def adjoint_kernel(flags: AdjointFlags):
             return
 
         # ---- pass 2: back to front, R = sum_{k>j} q_k / T_{j+1}, Lsuf = sum_{k>j} lt_k
-        g_a = VEC()
-        g_mu = VEC()
-        g_sig = VEC()
-        g_k = VEC()
+        if wp.static(PARAM_VECS):
+            g_a = VEC()
+            g_mu = VEC()
+            g_sig = VEC()
+            g_k = VEC()
         g_kg = float(0.0)
         R = float(0.0)
         lsuf = float(0.0)
@@ -282,11 +285,11 @@ def adjoint_kernel(flags: AdjointFlags):
                 w = table_lookup(importance, x)
             if wp.static(RAYS != RAYS_CAMERA):
                 w = w * radial_weight(jac, ta + 0.5 * seg, view.half_width, SPHERICAL)
-            ge = VEC()  # each Gaussian's exp(-z^2 / 2), evaluated once for the opacity and its derivatives
             s = float(0.0)
             if wp.static(TABLE):
                 s = table_lookup(s_table, x)
             else:
+                ge = VEC()  # each Gaussian's exp(-z^2 / 2), evaluated once for the opacity and its derivatives
                 for gi in range(ng):
                     gg = gauss[gi]
                     z = (x - gg[1]) * gg[2]
@@ -379,12 +382,13 @@ def adjoint_kernel(flags: AdjointFlags):
             if run_node >= 0:
                 wp.atomic_add(out_acc, row, q.node_col + run_node, wp.float64(run_lo))
                 wp.atomic_add(out_acc, row, q.node_col + run_node + 1, wp.float64(run_hi))
-        for gi in range(ng):
-            wp.atomic_add(out_acc, row, 3 + gi, wp.float64(g_a[gi]))
-            wp.atomic_add(out_acc, row, 3 + ng + gi, wp.float64(g_mu[gi]))
-            wp.atomic_add(out_acc, row, 3 + 2 * ng + gi, wp.float64(g_sig[gi]))
-            if wp.static(MOD == K_PER_GAUSSIAN):
-                wp.atomic_add(out_acc, row, 3 + 3 * ng + gi, wp.float64(g_k[gi]))
+        if wp.static(PARAM_VECS):
+            for gi in range(ng):
+                wp.atomic_add(out_acc, row, 3 + gi, wp.float64(g_a[gi]))
+                wp.atomic_add(out_acc, row, 3 + ng + gi, wp.float64(g_mu[gi]))
+                wp.atomic_add(out_acc, row, 3 + 2 * ng + gi, wp.float64(g_sig[gi]))
+                if wp.static(MOD == K_PER_GAUSSIAN):
+                    wp.atomic_add(out_acc, row, 3 + 3 * ng + gi, wp.float64(g_k[gi]))
         if wp.static(MOD == K_GLOBAL):
             wp.atomic_add(out_acc, row, 3 + 3 * ng, wp.float64(g_kg))
 
