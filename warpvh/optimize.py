@@ -157,8 +157,12 @@ class _Scaled:
 
 
 def _line_search(f: _Scaled, u, e0, g0, d, t0):
-    """Backtracking Armijo search along the projected path P(u + t d); returns (t, u, e, g, parts) or None."""
+    """Backtracking Armijo search along the projected path P(u + t d); returns (t, u, e, g, parts) or None.
+
+    The first trial (the generous step of `_descent`, often too long) probes the energy alone; later trials,
+    usually accepted, take the gradient with the energy (one pass more, not a second evaluation)."""
     t = t0
+    probe = True
     for _ in range(MAX_BACKTRACKS):
         un = f.project(u + t * d)
         du = un - u
@@ -166,9 +170,12 @@ def _line_search(f: _Scaled, u, e0, g0, d, t0):
         if not slope < 0:  # the projection killed the descent
             t *= 0.5
             continue
-        e, g, parts = f(un)
+        e, g, parts = f(un, grad=not probe)
         if np.isfinite(e) and e <= e0 + ARMIJO_C1 * slope:
+            if probe:
+                e, g, parts = f(un)
             return t, un, e, g, parts
+        probe = False
         # quadratic interpolation of e(s) = e0 + slope s + c s^2 on s in [0, 1] (the projected segment)
         curv = e - e0 - slope if np.isfinite(e) else np.inf
         s = -slope / (2.0 * curv) if curv > 0 and np.isfinite(curv) else 0.5
