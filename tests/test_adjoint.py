@@ -145,6 +145,20 @@ def test_auto_takes_the_model_the_forward_march_takes(device):
     assert np.abs(gt - ga).max() < 1e-3 * np.abs(ga).max()
 
 
+def test_auto_corrects_a_wrong_guess_of_the_model(device):
+    """"auto" marches with the last evaluation's model and re-marches when the device check disagrees: a sharp
+    theta after a smooth one (and back) gives exactly the energy and gradient of the right model."""
+    e = energy_for("nested_shells", shells_tf(), device, weights=(1.0, 1.0, 1.0))
+    n = e.layout.n
+    sharp = e.theta0.copy()
+    sharp[2 * n] = 0.004  # the first Gaussian narrower than the table resolves
+    fixed = {m: energy_for("nested_shells", shells_tf(), device, m, weights=(1.0, 1.0, 1.0)) for m in ("table", "analytic")}
+    for theta, model in ((e.theta0, "table"), (sharp, "analytic"), (e.theta0, "table")):
+        (E, g, _), (E_ref, g_ref, _) = e(theta), fixed[model](theta)
+        assert e._model == (model == "table")
+        assert E == pytest.approx(E_ref, rel=1e-12) and np.allclose(g, g_ref, rtol=1e-12, atol=0)
+
+
 def test_clipped_mixture_has_no_amplitude_gradient_where_clipped():
     """Where the sum exceeds 1 the opacity is 1 whatever the amplitudes: the model's Jacobian is 0 there."""
     from warpvh.energy import Layout, model

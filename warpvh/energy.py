@@ -34,7 +34,7 @@ the radial VH.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -422,6 +422,7 @@ class VisibilityEnergy:
         self._vh_cols = slice(ak.COL_PARAMS + lay.size, self._node_col)
         self._nodes = wp.zeros(n_nodes, dtype=float, device=dev) if n_nodes else _dummy(dev, float)
         self._node_err = wp.zeros(2, dtype=float, device=dev)
+        self._model = n_nodes > 0  # the opacity model of the last launch: the table (True) or analytic
         self._acc = wp.zeros((rows, self.n_cols), dtype=wp.float64, device=dev)
         self._sum = wp.zeros(self.n_cols, dtype=wp.float64, device=dev)
         # target: pass 1 reads a zero per-bin table (its energy column is unused), the gradient launch -dE/dV
@@ -492,8 +493,9 @@ class VisibilityEnergy:
         a, mu, sig = theta[:n], theta[n : 2 * n], theta[2 * n : 3 * n]
         return wp.array(np.stack([a, mu, 1.0 / sig], axis=1).astype(np.float32), dtype=wp.vec3, device=self.device)
 
-    def _fill_table(self, theta: np.ndarray, gauss: wp.array) -> bool:
-        """Fill the node table at theta; whether this evaluation uses it (see ``settings``)."""
+    def _fill_table(self, theta: np.ndarray, gauss: wp.array) -> bool | None:
+        """Fill the node table at theta. Returns whether this evaluation uses it where that is settled, or None
+        where the table's error, checked on the device (launched here, read by `_table_accurate`), decides."""
         mode = self.settings.tf_eval
         if mode == "analytic":
             return False
@@ -507,13 +509,18 @@ class VisibilityEnergy:
         self._node_err.zero_()
         wp.launch(ak.node_error_kernel, dim=7 * (n_nodes - 1), inputs=[gauss, self._nodes], outputs=[self._node_err],
                   device=dev)  # fmt: skip
+        return None
+
+    def _table_accurate(self) -> bool:
+        """The device check of `_fill_table`: the table's error within ``TABLE_RTOL`` of its peak (sync point)."""
         err, peak = (float(v) for v in self._node_err.numpy())
         return not peak > 0 or err <= TABLE_RTOL * peak
 
     def uses_table(self, theta: np.ndarray) -> bool:
         """Whether the energy at theta looks the mixture up in the node table (see ``settings``)."""
         theta = np.asarray(theta, dtype=np.float64)
-        return self._fill_table(theta, self._gauss(theta))
+        settled = self._fill_table(theta, self._gauss(theta))
+        return self._table_accurate() if settled is None else settled
 
     def _brick_mask(self, theta: np.ndarray, table: bool, gauss: wp.array) -> wp.array:
         """The bricks the adjoint marches: those with important values or within some Gaussian's reach (its
@@ -529,9 +536,14 @@ class VisibilityEnergy:
         return self._mask
 
     def _launch(self, theta: np.ndarray, want_grad: bool, table: wp.array | None = None,
-                passes: int | None = None) -> np.ndarray:  # fmt: skip
+                passes: int | None = None, meanwhile: Callable[[], None] | None = None) -> np.ndarray:  # fmt: skip
         """Raw sums of the adjoint kernel at theta (float64, columns as `warpvh.kernels.adjoint`); ``table``
-        replaces the importance table, ``passes`` the passes that ``want_grad`` implies."""
+        replaces the importance table, ``passes`` the passes that ``want_grad`` implies; ``meanwhile`` runs on the
+        host while the device marches.
+
+        Under "auto" the march does not wait for the table's error check: it takes the model of the last launch
+        and marches again with the other one in the rare case that the check (read with the results) disagrees.
+        A PASS_2 launch takes the model of the PASS_1 launch before it."""
         lay, dev = self.layout, self.device
         n = lay.n
         gauss = self._gauss(theta)
@@ -547,27 +559,42 @@ class VisibilityEnergy:
         q.passes = (ak.PASS_BOTH if want_grad else ak.PASS_1) if passes is None else passes
         q.node_col = self._node_col
         k_global = float(theta[3 * n]) if lay.nk == 1 else 0.0
-        use_table = self._fill_table(theta, gauss)
-        kernel = self._kernel(use_table)
-        mask = self._brick_mask(theta, use_table, gauss)
-        self._acc.zero_()
-        inputs_tail = [self._array, self._gmag, mask, gauss, self._nodes, self._importance if table is None else table,
-                       *knots, self._ray_state]  # fmt: skip
+        settled = self._fill_table(theta, gauss)
+        if q.passes == ak.PASS_2:
+            settled = self._model
+        importance = self._importance if table is None else table
 
-        def run(wk: int):
-            pw, count = self._worker[wk]
-            pw.k_global = k_global
-            wp.launch(kernel, dim=count, inputs=[self._views, pw, q, *inputs_tail], outputs=[self._acc],
-                      device=dev)  # fmt: skip
+        def march(use_table: bool) -> np.ndarray:
+            kernel = self._kernel(use_table)
+            mask = self._brick_mask(theta, use_table, gauss)
+            self._acc.zero_()
+            inputs_tail = [self._array, self._gmag, mask, gauss, self._nodes, importance, *knots, self._ray_state]
 
-        _run_workers(run, self.workers)
-        self._sum.zero_()
-        add_rows(self._acc, self._sum)
-        if use_table and q.passes != ak.PASS_1:  # dE/dS at the nodes -> dE/d(a, mu, sigma)
-            chunks = -(-self._nodes.shape[0] // NODE_CHUNK)
-            wp.launch(ak.node_grad_kernel, dim=(n, chunks), inputs=[gauss, self._nodes, self._node_col, NODE_CHUNK],
-                      outputs=[self._sum], device=dev)  # fmt: skip
-        return self._sum.numpy()  # sync point
+            def run(wk: int):
+                pw, count = self._worker[wk]
+                pw.k_global = k_global
+                wp.launch(kernel, dim=count, inputs=[self._views, pw, q, *inputs_tail], outputs=[self._acc],
+                          device=dev)  # fmt: skip
+
+            _run_workers(run, self.workers)
+            self._sum.zero_()
+            add_rows(self._acc, self._sum)
+            if use_table and q.passes != ak.PASS_1:  # dE/dS at the nodes -> dE/d(a, mu, sigma)
+                chunks = -(-self._nodes.shape[0] // NODE_CHUNK)
+                wp.launch(ak.node_grad_kernel, dim=(n, chunks),
+                          inputs=[gauss, self._nodes, self._node_col, NODE_CHUNK], outputs=[self._sum],
+                          device=dev)  # fmt: skip
+            if meanwhile is not None:
+                meanwhile()
+            return self._sum.numpy()  # sync point
+
+        self._model = self._model if settled is None else settled
+        raw = march(self._model)
+        meanwhile = None
+        if settled is None and self._table_accurate() != self._model:
+            self._model = not self._model
+            raw = march(self._model)
+        return raw
 
     def _kernel(self, table: bool):
         """The adjoint kernel of this problem, analytic or with the node table (loaded on first use, before any
@@ -583,18 +610,19 @@ class VisibilityEnergy:
             raise ValueError("vh needs visibility 'target' (the per-bin VH is computed for the target term only)")
         return self._launch(np.asarray(theta, dtype=np.float64), False)[self._vh_cols].copy()
 
-    def visibility_term(self, theta: np.ndarray, grad: bool = True) -> tuple[float, np.ndarray | None]:
-        """E_V and its gradient (full layout) at theta."""
+    def visibility_term(self, theta: np.ndarray, grad: bool = True,
+                        meanwhile: Callable[[], None] | None = None) -> tuple[float, np.ndarray | None]:  # fmt: skip
+        """E_V and its gradient (full layout) at theta; ``meanwhile`` runs on the host during the first march."""
         if self.target is not None:
-            return self._target_term(theta, grad)
-        raw = self._launch(theta, grad)
+            return self._target_term(theta, grad, meanwhile)
+        raw = self._launch(theta, grad, meanwhile=meanwhile)
         norm = self._norm_d if self.visibility == "transmittance" else self._norm_rays
         g = raw[ak.COL_PARAMS : ak.COL_PARAMS + self.layout.size] / norm if grad else None
         return float(raw[ak.COL_ENERGY] / norm), g
 
-    def _target_term(self, theta: np.ndarray, grad: bool):
+    def _target_term(self, theta: np.ndarray, grad: bool, meanwhile: Callable[[], None] | None = None):
         """KL(q || p) from pass 1's VH; its gradient by pass 2 alone with the per-bin weights w = -dKL/dV."""
-        raw = self._launch(theta, False)
+        raw = self._launch(theta, False, meanwhile=meanwhile)
         e, g_vh = kl_divergence(raw[self._vh_cols], self.target, TARGET_EPS, grad)
         if not grad:
             return e, None
@@ -625,9 +653,17 @@ class VisibilityEnergy:
         """E, dE/dtheta (full layout, frozen entries zeroed; None without ``grad``) and the parts."""
         theta = np.asarray(theta, dtype=np.float64)
         b1, b2, b3 = self.weights
-        es, gs = self.satisfaction_term(theta, grad) if b1 else (0.0, None)
-        ev, gv = self.visibility_term(theta, grad) if b2 else (0.0, None)
-        ec, gc = self.context_term(theta, grad)
+        host = {}
+
+        def host_terms():  # E_S and E_C, on the host while the device marches E_V
+            host["s"] = self.satisfaction_term(theta, grad) if b1 else (0.0, None)
+            host["c"] = self.context_term(theta, grad)
+
+        if b2:
+            ev, gv = self.visibility_term(theta, grad, meanwhile=host_terms)
+        else:
+            (ev, gv), _ = (0.0, None), host_terms()
+        (es, gs), (ec, gc) = host["s"], host["c"]
         total = b1 * es + b2 * ev + b3 * ec
         self.evaluations += 1
         g = None
