@@ -19,6 +19,7 @@ from warpvh.cli.options import (
     output_opt,
     overwrite_opt,
     step_opt,
+    tf_eval_opt,
     tf_options,
     views_opt,
     volume_arg,
@@ -171,6 +172,7 @@ def cb_boxes(ctx, param, values):
     "--rays", default="128x128", show_default=True, callback=cb_size, metavar="WxH", help="Ray grid (per view)."
 )
 @step_opt
+@tf_eval_opt
 @click.option(
     "--log",
     "log_path",
@@ -251,7 +253,7 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
     if len({p.resolve() for p in outputs}) < len(outputs):
         raise click.UsageError("-o, its ParaView preset, --log and --plot files must be different")
     setup_warp(ctx)
-    camera, settings, dev = make_camera(opts), make_settings(step), check_device(device)
+    camera, settings, dev = make_camera(opts), make_settings(step, opts=opts), check_device(device)
     vol, tf = read_inputs(volume, opts)
     views = None if radial else camera if viewset is None else viewset.views(vol, *rays)
     n_views = 1 if viewset is None else len(viewset)

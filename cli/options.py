@@ -183,6 +183,13 @@ SAMPLING = ("auto", "array", "texture")
 TF_EVAL = ("auto", "analytic", "table")
 
 
+tf_eval_opt = click.option(
+    "--tf-eval", type=click.Choice(TF_EVAL), default="auto", show_default=True,
+    help="auto: a 4096-entry opacity table where its error is below 1e-4 of the peak, else the analytic TF; the "
+         "output's settings say which was used.",
+)  # fmt: skip
+
+
 def march_options(f):
     """--step, --sampling and --tf-eval: how rays sample the volume and the TF (`warpvh.MarchSettings`)."""
     opts = [
@@ -190,9 +197,7 @@ def march_options(f):
         click.option("--sampling", type=click.Choice(SAMPLING), default="auto", show_default=True,
                      help="array (what auto takes): trilinear in float32 on every device; texture: hardware "
                           "filtering on CUDA, ~2x faster, 8-bit weights (see benchmarks/RESULTS.md)."),
-        click.option("--tf-eval", type=click.Choice(TF_EVAL), default="auto", show_default=True,
-                     help="auto: a 4096-entry opacity table where its error is below 1e-4 of the peak, else the "
-                          "analytic TF; the output's settings say which was used."),
+        tf_eval_opt,
     ]  # fmt: skip
     for opt in reversed(opts):
         f = opt(f)

@@ -37,12 +37,14 @@ def test_optimize_writes_tf_preset_and_log(run, head, data_dir, tmp_path):
         tmp_path / "conv.csv",
         "--satisfaction-bins",
         512,
+        "--tf-eval",
+        "analytic",
         "--json",
     )
     assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
     assert summary["energy_final"] <= summary["energy_initial"]
-    assert summary["problem"]["satisfaction_bins"] == 512
+    assert summary["problem"]["satisfaction_bins"] == 512 and summary["problem"]["tf_eval"] == "analytic"
     tf = json.loads(out.read_text())
     assert tf["format"] == "warpvh-tf" and tf["opacity"]["type"] == "gaussians"
     assert isinstance(json.loads((tmp_path / "opt.paraview.json").read_text()), list)
