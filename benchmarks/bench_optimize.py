@@ -106,14 +106,16 @@ def main(argv=None) -> dict:
             "uses_table": e.uses_table(e.theta0), "forward_vh_analytic_ms": t_vh_a["ms"],
             "energy_and_gradient_analytic_ms": t_grad_a["ms"], "table_energy_rel_error": abs(E_t - E_a) / abs(E_a),
             "table_gradient_rel_error": float(np.abs(g_t - g_a).max() / np.abs(g_a).max())}  # fmt: skip
-    for name, t in (("forward_vh", t_vh), ("energy_and_gradient", t_grad), ("energy_and_gradient_analytic", t_grad_a)):
+    timings = (("forward_vh", t_vh), ("energy_and_gradient", t_grad), ("energy_and_gradient_analytic", t_grad_a))
+    for name, t in timings:
         if "gpu_kernel_ms" in t:
             cost[f"{name}_gpu_kernel_ms"] = t["gpu_kernel_ms"]
     out["cost"] = cost
     print(f"[{device}] forward VH {t_vh['ms']:.2f} ms, energy+gradient {t_grad['ms']:.2f} ms "
           f"({cost['gradient_over_vh']:.2f}x, table model: {cost['uses_table']}), energy only {t_energy['ms']:.2f} ms; "
           f"analytic model: forward VH {t_vh_a['ms']:.2f} ms, energy+gradient {t_grad_a['ms']:.2f} ms; table vs "
-          f"analytic: energy {cost['table_energy_rel_error']:.1e}, gradient {cost['table_gradient_rel_error']:.1e}")  # fmt: skip
+          f"analytic: energy {cost['table_energy_rel_error']:.1e}, "
+          f"gradient {cost['table_gradient_rel_error']:.1e}")  # fmt: skip
 
     # --- convergence
     methods = ["cg", "sd"]

@@ -10,12 +10,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from warpvh.data_gen import make
-from warpvh.engine import _opacity_kind
 from warpvh.kernels import march as mk
 
 import warpvh
 from warpvh.energy import VisibilityEnergy, reference_energy
-from warpvh.engine import MarchSettings
+from warpvh.engine import MarchSettings, _opacity_kind
 
 N, RAYS = 16, 8
 EXACT = MarchSettings(early_termination=0.0)
@@ -132,27 +131,29 @@ def test_large_exponent(device, tf_eval):
 
 
 def test_auto_takes_the_model_the_forward_march_takes(device):
-    """"auto" tabulates exactly where the engine does (smooth mixtures, not a peak narrower than the table
+    """ "auto" tabulates exactly where the engine does (smooth mixtures, not a peak narrower than the table
     resolves), and there the table model's energy and gradient are close to the analytic model's."""
     smooth, sharp = shells_tf(), warpvh.gaussians([(0.6, 0.25, 0.004), (0.5, 0.45, 0.05)])
     for tf, tabulated in ((smooth, True), (sharp, False)):
         e = energy_for("nested_shells", tf, device, weights=(1.0, 1.0, 1.0))
         assert e.uses_table(e.theta0) is tabulated
         assert (_opacity_kind(tf, MarchSettings()) == mk.OPACITY_TABLE) is tabulated
-    table, analytic = (energy_for("nested_shells", smooth, device, m, weights=(1.0, 1.0, 1.0)) for m in ("table", "analytic"))
+    table, analytic = (energy_for("nested_shells", smooth, device, m, weights=(1.0, 1.0, 1.0))
+                       for m in ("table", "analytic"))  # fmt: skip
     (et, gt, _), (ea, ga, _) = table(table.theta0), analytic(analytic.theta0)
     assert et == pytest.approx(ea, rel=1e-4)
     assert np.abs(gt - ga).max() < 1e-3 * np.abs(ga).max()
 
 
 def test_auto_corrects_a_wrong_guess_of_the_model(device):
-    """"auto" marches with the last evaluation's model and re-marches when the device check disagrees: a sharp
+    """ "auto" marches with the last evaluation's model and re-marches when the device check disagrees: a sharp
     theta after a smooth one (and back) gives exactly the energy and gradient of the right model."""
     e = energy_for("nested_shells", shells_tf(), device, weights=(1.0, 1.0, 1.0))
     n = e.layout.n
     sharp = e.theta0.copy()
     sharp[2 * n] = 0.004  # the first Gaussian narrower than the table resolves
-    fixed = {m: energy_for("nested_shells", shells_tf(), device, m, weights=(1.0, 1.0, 1.0)) for m in ("table", "analytic")}
+    fixed = {m: energy_for("nested_shells", shells_tf(), device, m, weights=(1.0, 1.0, 1.0))
+             for m in ("table", "analytic")}  # fmt: skip
     for theta, model in ((e.theta0, "table"), (sharp, "analytic"), (e.theta0, "table")):
         (E, g, _), (E_ref, g_ref, _) = e(theta), fixed[model](theta)
         assert e._model == (model == "table")
