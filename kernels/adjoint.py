@@ -25,8 +25,14 @@ Radial rays (``AdjointFlags.rays``, as the march kernel's) multiply each sample'
 forward clamps), and the opacity model is ``a = min(sum_i a_i G_i(x), 1) * (g / g_max)^k`` with each Gaussian
 zero beyond ``GAUSS_CUTOFF`` sigmas, so its parameter derivatives are 0 where the sum is clipped.
 
+With ``AdjointFlags.table`` the mixture S(x) is looked up in a node table (``S_k`` at x = k / (n - 1), linear in
+between, as the march kernel's opacity table) in both passes; pass 2 then evaluates no Gaussian but adds dE/dS
+onto the two nodes of each sample (``node_col`` onwards), and `node_grad_kernel` applies the chain rule
+``dE/dtheta = sum_k dE/dS_k dS_k/dtheta``: the exact gradient of the table model.
+
 Outputs (float64, one row per CPU worker or CUDA replica) are laid out as
-``[E_raw, D_raw, rays, dE/da (n), dE/dmu (n), dE/dsigma (n), dE/dk (0, 1 or n), V (nb, target only)]`` with
+``[E_raw, D_raw, rays, dE/da (n), dE/dmu (n), dE/dsigma (n), dE/dk (0, 1 or n), V (nb, target only), dE/dS
+(nodes, table only)]`` with
 ``D_raw = sum w r`` over the marched samples (minus the energy of a transparent TF) and ``rays`` the rays that
 met some importance.
 """
@@ -417,12 +423,11 @@ def node_grad_kernel(
     n_nodes = nodes.shape[0]
     ng = gauss.shape[0]
     gg = gauss[gi]
-    h = 1.0 / float(n_nodes - 1)
     d_a = wp.float64(0.0)
     d_mu = wp.float64(0.0)
     d_sig = wp.float64(0.0)
     for k in range(c * chunk, wp.min((c + 1) * chunk, n_nodes)):
-        z = (float(k) * h - gg[1]) * gg[2]
+        z = (float(k) / float(n_nodes - 1) - gg[1]) * gg[2]  # the node's x, as `node_table_kernel`
         g = acc[node_col + k]
         if wp.abs(z) <= GAUSS_CUTOFF and nodes[k] < 1.0 and g != wp.float64(0.0):
             e = wp.float64(wp.exp(-0.5 * z * z))

@@ -662,7 +662,8 @@ class VisibilityEnergy:
         if b2:
             ev, gv = self.visibility_term(theta, grad, meanwhile=host_terms)
         else:
-            (ev, gv), _ = (0.0, None), host_terms()
+            host_terms()
+            ev, gv = 0.0, None
         (es, gs), (ec, gc) = host["s"], host["c"]
         total = b1 * es + b2 * ev + b3 * ec
         self.evaluations += 1
