@@ -130,6 +130,17 @@ def test_large_exponent(device, tf_eval):
     assert gradient_error(e, th) < 1e-4
 
 
+@MODELS
+def test_clipped_mixture_gradient(device, tf_eval):
+    """Two Gaussians overlapping above 1: the opacity is clipped over a range of values (table: at the nodes),
+    where the parameters have no derivative; elsewhere the gradient still matches central differences."""
+    tf = warpvh.gaussians([(0.8, 0.45, 0.05), (0.8, 0.52, 0.05), (0.4, 0.25, 0.05)])
+    e = energy_for("nested_shells", tf, device, tf_eval, importance=[(0.0, 1.0)], visibility="contribution")
+    x = np.linspace(0.0, 1.0, 4001)
+    assert (tf.opacity.terms(x).sum(axis=-1) > 1.0).any()
+    assert gradient_error(e, e.theta0) < 1e-4
+
+
 def test_auto_takes_the_model_the_forward_march_takes(device):
     """ "auto" tabulates exactly where the engine does (smooth mixtures, not a peak narrower than the table
     resolves), and there the table model's energy and gradient are close to the analytic model's."""
