@@ -83,6 +83,11 @@ def test_optimize_plots(run, head, data_dir, tmp_path, views):
      (["--satisfaction-bins", "1"], "satisfaction-bins")],
 )  # fmt: skip
 def test_bad_options_exit_2(run, head, data_dir, tmp_path, args, words):
+    assert_refused(run, head, data_dir, tmp_path, args, words)
+
+
+def assert_refused(run, head, data_dir, tmp_path, args, words):
+    """``optimize`` with ``args`` exits 2 with one error line holding ``words`` and writes no output."""
     out = tmp_path / "o.json"
     r = run("optimize", head, "-t", data_dir / "tf.json", "-o", out, "--rays", RAYS, "--max-iter", 1, *args)
     assert r.exit_code == 2, r.output
@@ -201,12 +206,7 @@ def test_bad_targets_exit_2(run, head, data_dir, tmp_path, args, words):
              "TABLE": tmp_path / "table.csv"}  # fmt: skip
     files["BROKEN"].write_text("[1, 2")
     files["TABLE"].write_text("1,2\n3,4\n")
-    args = [str(files.get(a, a)) for a in args]
-    out = tmp_path / "o.json"
-    r = run("optimize", head, "-t", data_dir / "tf.json", "-o", out, "--rays", RAYS, "--max-iter", 1, *args)
-    assert r.exit_code == 2, r.output
-    assert words in one_line_error(r)
-    assert not out.exists()
+    assert_refused(run, head, data_dir, tmp_path, [str(files.get(a, a)) for a in args], words)
 
 
 def test_missing_target_file_exits_1(run, head, data_dir, tmp_path):
