@@ -21,22 +21,8 @@ GLASS = vh.piecewise([(0.0, 1e-6), (1.0, 1e-6)])
 
 def radial_reference(volume, tf, frame, kind, width, height, step, bins):
     """Float64 NumPy march of the radial rays of ``frame`` (independent of the kernels), 1D post VH."""
-    px, py = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
-    theta = (px.ravel() / width * 2 * np.pi)[:, None]
-    radial = np.cos(theta) * frame.right + np.sin(theta) * frame.forward
     R = frame.half_width
-    if kind == "spherical":
-        phi = (py.ravel() / height * np.pi)[:, None]
-        jac = np.sin(phi[:, 0])
-        radial = radial * np.sin(phi) + np.cos(phi) * frame.up
-        o = frame.eye + 0 * radial
-    else:
-        jac = np.ones(radial.shape[0])
-        o = frame.eye + ((1 - 2 * py.ravel() / height) * frame.half_height)[:, None] * frame.up
-    o, d = o + R * radial, -radial
-    lo, hi = volume.box
-    t0, t1 = reference._box(o, d, lo, hi)
-    t1 = np.minimum(t1, R)
+    o, d, t0, t1, jac = reference.view_rays(frame, kind, width, height, *volume.box)
     ds = step * min(volume.spacing)
     n = np.where(t1 > t0, np.ceil(np.maximum(t1 - t0, 0) / ds), 0).astype(int)
     data = volume.data.astype(np.float64)

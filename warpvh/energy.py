@@ -186,16 +186,13 @@ def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, 
     With ``table`` the clipped mixture is interpolated from that many nodes, as the kernels' table (no ``jac``)."""
     n = lay.n
     a, mu, sig = theta[:n], theta[n : 2 * n], theta[2 * n : 3 * n]
-    if table:
-        grid = np.linspace(0.0, 1.0, table)
-        x_model, x = x, grid
-    z = (x[..., None] - mu) / sig
+    xs = np.linspace(0.0, 1.0, table) if table else x  # where the Gaussians are evaluated
+    z = (xs[..., None] - mu) / sig
     inside = np.abs(z) <= GAUSS_CUTOFF_SIGMAS
     g = np.where(inside, np.exp(-0.5 * z * z), 0.0)
     s = (a * g).sum(axis=-1)
     if table:
-        x = x_model
-        s = np.interp(x, grid, np.minimum(s, 1.0))
+        s = np.interp(x, xs, np.minimum(s, 1.0))
     clipped = s >= 1.0
     m, logg, kx, knots = np.ones_like(x), np.zeros_like(x), None, None
     if lay.nk:
@@ -559,12 +556,13 @@ class VisibilityEnergy:
         q.passes = (ak.PASS_BOTH if want_grad else ak.PASS_1) if passes is None else passes
         q.node_col = self._node_col
         k_global = float(theta[3 * n]) if lay.nk == 1 else 0.0
-        settled = self._fill_table(theta, gauss)
-        if q.passes == ak.PASS_2:
+        if q.passes == ak.PASS_2:  # the model and node table of the PASS_1 launch at this theta
             settled = self._model
+        else:
+            settled = self._fill_table(theta, gauss)
         importance = self._importance if table is None else table
 
-        def march(use_table: bool) -> np.ndarray:
+        def march(use_table: bool, host_work: Callable[[], None] | None) -> np.ndarray:
             kernel = self._kernel(use_table)
             mask = self._brick_mask(theta, use_table, gauss)
             self._acc.zero_()
@@ -584,16 +582,15 @@ class VisibilityEnergy:
                 wp.launch(ak.node_grad_kernel, dim=(n, chunks),
                           inputs=[gauss, self._nodes, self._node_col, NODE_CHUNK], outputs=[self._sum],
                           device=dev)  # fmt: skip
-            if meanwhile is not None:
-                meanwhile()
+            if host_work is not None:
+                host_work()
             return self._sum.numpy()  # sync point
 
         self._model = self._model if settled is None else settled
-        raw = march(self._model)
-        meanwhile = None
+        raw = march(self._model, meanwhile)
         if settled is None and self._table_accurate() != self._model:
             self._model = not self._model
-            raw = march(self._model)
+            raw = march(self._model, None)
         return raw
 
     def _kernel(self, table: bool):
@@ -755,7 +752,7 @@ def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
     Samples, trilinear values, gradient magnitudes, the importance table, value bins, radial rays and their
     Jacobian follow the kernels' conventions; nothing is shared with them. Slow: for tiny scenes in tests.
     """
-    from warpvh.reference import _box, _trilinear, gradient
+    from warpvh.reference import _trilinear, gradient, view_rays
 
     theta = np.asarray(theta, dtype=np.float64)
     lay = energy.layout
@@ -773,7 +770,7 @@ def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
     vh = np.zeros(nb)
     e_raw = 0.0
     for view in energy.views:
-        o, d, t0, t1, jac = _reference_rays(view, energy.rays, energy.width, energy.height, _box, lo_b, hi_b)
+        o, d, t0, t1, jac = view_rays(view, energy.rays, energy.width, energy.height, lo_b, hi_b)
         length = t1 - t0
         hit = length > 0
         n = np.where(hit, np.ceil(np.where(hit, length, 0) / energy.ds), 0).astype(np.int64)
@@ -814,25 +811,3 @@ def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
     ec, _ = energy.context_term(theta, grad=False)
     b1, b2, b3 = energy.weights
     return Parts(b1 * es + b2 * ev + b3 * ec, es, ev, ec)
-
-
-def _reference_rays(view: View, kind: str, width: int, height: int, box, lo, hi):
-    """Origins, directions, [t0, t1] and the Jacobian factor sin(phi) of every ray of a view (float64)."""
-    if kind == "camera":
-        o, d = view.rays(width, height)
-        t0, t1 = box(o, d, lo, hi)
-        return o, d, t0, t1, np.ones(len(o))
-    py, px = np.divmod(np.arange(width * height), width)
-    theta = ((px + 0.5) / width * 2.0 * np.pi)[:, None]
-    radial = np.cos(theta) * view.right + np.sin(theta) * view.forward
-    if kind == "spherical":
-        phi = ((py + 0.5) / height * np.pi)[:, None]
-        jac = np.sin(phi[:, 0])
-        radial = radial * np.sin(phi) + np.cos(phi) * view.up
-        o = np.broadcast_to(view.eye, radial.shape)
-    else:
-        jac = np.ones(len(radial))
-        o = view.eye + ((1.0 - (py + 0.5) / height * 2.0) * view.half_height)[:, None] * view.up
-    o, d = o + view.half_width * radial, -radial
-    t0, t1 = box(o, d, lo, hi)
-    return o, d, t0, np.minimum(t1, view.half_width), jac

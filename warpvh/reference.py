@@ -51,6 +51,30 @@ def _box(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[
     return np.maximum(tn.max(axis=1), 0.0), tf.min(axis=1)
 
 
+def view_rays(view: View, kind: str, width: int, height: int, lo: np.ndarray, hi: np.ndarray):
+    """Origins, directions, box interval [t0, t1] and Jacobian factor (sin(phi); 1 for camera and cylindrical
+    rays) of every ray of ``view`` (float64): camera rays (`View.rays`), or for ``kind`` "spherical" /
+    "cylindrical" the radial rays of a `radial_frame` from radius R inward, t in [0, R], as the march kernel's."""
+    if kind == "camera":
+        o, d = view.rays(width, height)
+        t0, t1 = _box(o, d, lo, hi)
+        return o, d, t0, t1, np.ones(len(o))
+    py, px = np.divmod(np.arange(width * height), width)
+    theta = ((px + 0.5) / width * 2.0 * np.pi)[:, None]
+    radial = np.cos(theta) * view.right + np.sin(theta) * view.forward
+    if kind == "spherical":
+        phi = ((py + 0.5) / height * np.pi)[:, None]
+        jac = np.sin(phi[:, 0])
+        radial = radial * np.sin(phi) + np.cos(phi) * view.up
+        o = np.broadcast_to(view.eye, radial.shape)
+    else:
+        jac = np.ones(len(radial))
+        o = view.eye + ((1.0 - (py + 0.5) / height * 2.0) * view.half_height)[:, None] * view.up
+    o, d = o + view.half_width * radial, -radial
+    t0, t1 = _box(o, d, lo, hi)
+    return o, d, t0, np.minimum(t1, view.half_width), jac
+
+
 def march(
     volume: Volume,
     tf: TransferFunction,
