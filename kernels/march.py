@@ -18,7 +18,7 @@ from typing import Any
 import warp as wp
 
 from .numerics import GAUSS_CUTOFF, accumulate, log_transparency, segment_opacity, value_bin
-from .sampling import nearest, texture_value, trilinear, trilinear_vector
+from .sampling import lerp_at, nearest, texture_value, trilinear, trilinear_vector
 
 OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE = 0, 1, 2
 MOD_NONE, MOD_GLOBAL, MOD_TABLE = 0, 1, 2
@@ -198,8 +198,7 @@ def table_cell(n: int, x: float) -> wp.vec2:
 def table_lookup(table: wp.array(dtype=float), x: float) -> float:
     """Linear interpolation of a table sampled at x = i / (n - 1)."""
     c = table_cell(table.shape[0], x)
-    i = int(c[0])
-    return wp.lerp(table[i], table[i + 1], c[1])
+    return lerp_at(table, int(c[0]), c[1])
 
 
 @wp.func

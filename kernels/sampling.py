@@ -28,22 +28,65 @@ def cell_of(f: wp.vec3, vol: Any) -> wp.vec3i:
     )
 
 
+# cell_lerp(vol, i, j, k, t): trilinear blend of the cell with lower corner [k, j, i] at fractions t, its 8 corner
+# loads from one base address plus the array's strides. Warp's own indexing redoes the negative-index wrap and a
+# 64-bit stride product per corner, and the march is bound by instruction issue. One overload per stored dtype.
+_CELL = """
+const char* p = (const char*)vol.data + (wp::int64)k * vol.strides[0] + (wp::int64)j * vol.strides[1]
+    + (wp::int64)i * vol.strides[2];
+const wp::int64 sx = vol.strides[2], sy = vol.strides[1], sz = vol.strides[0];
+typedef decltype(vol.data) P;
+#define AT(o) CONVERT(*(const P)(p + (o)))
+auto c00 = wp::lerp(AT(0), AT(sx), t[0]);
+auto c10 = wp::lerp(AT(sy), AT(sy + sx), t[0]);
+auto c01 = wp::lerp(AT(sz), AT(sz + sx), t[0]);
+auto c11 = wp::lerp(AT(sz + sy), AT(sz + sy + sx), t[0]);
+#undef AT
+return wp::lerp(wp::lerp(c00, c10, t[1]), wp::lerp(c01, c11, t[1]), t[2]);
+"""
+_CELL_SCALAR = _CELL.replace("CONVERT", "static_cast<float>")
+_CELL_VECTOR = _CELL.replace("CONVERT", "")
+
+
+@wp.func_native(_CELL_SCALAR)
+def cell_lerp(vol: wp.array3d(dtype=wp.float32), i: int, j: int, k: int, t: wp.vec3) -> float: ...
+
+
+@wp.func_native(_CELL_SCALAR)
+def cell_lerp(vol: wp.array3d(dtype=wp.uint8), i: int, j: int, k: int, t: wp.vec3) -> float: ...  # noqa: F811
+
+
+@wp.func_native(_CELL_SCALAR)
+def cell_lerp(vol: wp.array3d(dtype=wp.uint16), i: int, j: int, k: int, t: wp.vec3) -> float: ...  # noqa: F811
+
+
+@wp.func_native(_CELL_SCALAR)
+def cell_lerp(vol: wp.array3d(dtype=wp.int16), i: int, j: int, k: int, t: wp.vec3) -> float: ...  # noqa: F811
+
+
+@wp.func_native(_CELL_VECTOR)
+def cell_lerp(vol: wp.array3d(dtype=wp.vec2), i: int, j: int, k: int, t: wp.vec3) -> wp.vec2: ...  # noqa: F811
+
+
+@wp.func_native(_CELL_VECTOR)
+def cell_lerp(vol: wp.array3d(dtype=wp.vec3), i: int, j: int, k: int, t: wp.vec3) -> wp.vec3: ...  # noqa: F811
+
+
+@wp.func_native(
+    """const char* p = (const char*)table.data + (wp::int64)i * table.strides[0];
+return wp::lerp(*(const float*)p, *(const float*)(p + table.strides[0]), u);"""
+)
+def lerp_at(table: wp.array(dtype=float), i: int, u: float) -> float:
+    """lerp(table[i], table[i + 1], u) for 0 <= i < len(table) - 1 (no index wrap: the caller clamps i)."""
+    ...
+
+
 @wp.func
 def trilinear(vol: Any, f: wp.vec3) -> float:
     """Trilinear interpolation of a scalar array3d at index f (clamped), in float32."""
     g = clamp_index(f, vol)
     c = cell_of(g, vol)
-    i = c[0]
-    j = c[1]
-    k = c[2]
-    tx = g[0] - float(i)
-    ty = g[1] - float(j)
-    tz = g[2] - float(k)
-    c00 = wp.lerp(float(vol[k, j, i]), float(vol[k, j, i + 1]), tx)
-    c10 = wp.lerp(float(vol[k, j + 1, i]), float(vol[k, j + 1, i + 1]), tx)
-    c01 = wp.lerp(float(vol[k + 1, j, i]), float(vol[k + 1, j, i + 1]), tx)
-    c11 = wp.lerp(float(vol[k + 1, j + 1, i]), float(vol[k + 1, j + 1, i + 1]), tx)
-    return wp.lerp(wp.lerp(c00, c10, ty), wp.lerp(c01, c11, ty), tz)
+    return cell_lerp(vol, c[0], c[1], c[2], g - wp.vec3(float(c[0]), float(c[1]), float(c[2])))
 
 
 @wp.func
@@ -51,17 +94,7 @@ def trilinear_vector(vol: Any, f: wp.vec3):
     """Trilinear interpolation of a vector-valued array3d (vec2, vec3) at index f (clamped)."""
     g = clamp_index(f, vol)
     c = cell_of(g, vol)
-    i = c[0]
-    j = c[1]
-    k = c[2]
-    tx = g[0] - float(i)
-    ty = g[1] - float(j)
-    tz = g[2] - float(k)
-    c00 = wp.lerp(vol[k, j, i], vol[k, j, i + 1], tx)
-    c10 = wp.lerp(vol[k, j + 1, i], vol[k, j + 1, i + 1], tx)
-    c01 = wp.lerp(vol[k + 1, j, i], vol[k + 1, j, i + 1], tx)
-    c11 = wp.lerp(vol[k + 1, j + 1, i], vol[k + 1, j + 1, i + 1], tx)
-    return wp.lerp(wp.lerp(c00, c10, ty), wp.lerp(c01, c11, ty), tz)
+    return cell_lerp(vol, c[0], c[1], c[2], g - wp.vec3(float(c[0]), float(c[1]), float(c[2])))
 
 
 @wp.func
