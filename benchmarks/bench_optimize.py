@@ -47,6 +47,28 @@ def reach(E: np.ndarray, target: float, rel: float = 1e-3) -> int | None:
     return int(np.argmax(ok)) if ok.any() else None
 
 
+def convergence(runs: dict) -> dict:
+    """Per method: energy per iteration and per second, iterations to 1e-3 of its own and of the best final energy."""
+    best = min(r.energy for r in runs.values())
+    conv = {}
+    for m, r in runs.items():
+        E = r.energies
+        conv[m] = {"reason": r.reason, "iterations": len(E) - 1, "evaluations": r.evaluations, "seconds": r.seconds,
+                   "energy_initial": float(E[0]), "energy_final": float(E[-1]),
+                   "iterations_to_1e-3_of_own_final": reach(E, E[-1]), "iterations_to_1e-3_of_best": reach(E, best),
+                   "energies": E.tolist(), "times": [it.seconds for it in r.iterations]}  # fmt: skip
+        print(f"  {m:5s}: E {E[0]:.5f} -> {E[-1]:.5f}, {len(E) - 1} it, {r.evaluations} evals, {r.seconds:.3f} s, "
+              f"to 1e-3 of own final: {reach(E, E[-1])}, of best: {reach(E, best)}; {r.reason}")  # fmt: skip
+    return conv
+
+
+def sd_over_cg(conv: dict) -> float | str | None:
+    """SD's iterations to 1e-3 of the best energy over CG's: None where CG never gets there, "never" where only SD
+    does not."""
+    cg, sd = (conv[m]["iterations_to_1e-3_of_best"] for m in ("cg", "sd"))
+    return None if not cg else "never" if sd is None else sd / cg
+
+
 def bone_share(vol, tf, camera, rays, settings, device) -> float:
     h = warpvh.visibility_histogram(vol, tf, camera, rays=rays, bins=256, gradient_bins=None, settings=settings,
                                     device=device)  # fmt: skip
@@ -128,21 +150,14 @@ def main(argv=None) -> dict:
     runs = {}
     for m in methods:
         minimize(e, method=m, max_iter=2)  # warm-up (compiles, caches)
-        r = minimize(e, method=m, max_iter=args.max_iter, tol=1e-7)
-        runs[m] = r
-    best = min(r.energy for r in runs.values())
-    conv = {}
-    for m, r in runs.items():
-        E = r.energies
-        conv[m] = {"reason": r.reason, "iterations": len(E) - 1, "evaluations": r.evaluations, "seconds": r.seconds,
-                   "energy_initial": float(E[0]), "energy_final": float(E[-1]),
-                   "iterations_to_1e-3_of_own_final": reach(E, E[-1]), "iterations_to_1e-3_of_best": reach(E, best),
-                   "energies": E.tolist(), "times": [it.seconds for it in r.iterations]}  # fmt: skip
-        print(f"  {m:5s}: E {E[0]:.5f} -> {E[-1]:.5f}, {len(E) - 1} it, {r.evaluations} evals, {r.seconds:.3f} s, "
-              f"to 1e-3 of own final: {reach(E, E[-1])}, of best: {reach(E, best)}; {r.reason}")  # fmt: skip
-    out["convergence"] = conv
-    cg, sd = conv["cg"]["iterations_to_1e-3_of_best"], conv["sd"]["iterations_to_1e-3_of_best"]
-    out["sd_over_cg_iterations"] = (sd / cg) if (cg and sd) else None
+        runs[m] = minimize(e, method=m, max_iter=args.max_iter, tol=1e-7)
+    out["convergence"] = convergence(runs)
+    out["sd_over_cg_iterations"] = sd_over_cg(out["convergence"])
+    # the same in the paper's raw parameters (scaling="none"): where its fig. 11 gap between SD and CG comes from
+    print("  raw parameters (scaling none):")
+    raw = {m: minimize(e, method=m, max_iter=args.max_iter, tol=1e-7, scaling="none") for m in ("cg", "sd")}
+    out["convergence_raw"] = convergence(raw)
+    out["sd_over_cg_iterations_raw"] = sd_over_cg(out["convergence_raw"])
 
     # --- one full optimisation to tolerance
     t = time.perf_counter()

@@ -26,9 +26,10 @@ from warpvh.cli.options import (
     volume_options,
 )
 
-#: `warpvh.optimize.METHODS`, `warpvh.energy.MODULATION`, `VISIBILITY` (but "target": --target selects it),
-#: `SATISFACTION`.
+#: `warpvh.optimize.METHODS`, `SCALINGS`, `warpvh.energy.MODULATION`, `VISIBILITY` (but "target": --target selects
+#: it), `SATISFACTION`.
 METHODS = ("cg", "sd", "lbfgs")
+SCALINGS = ("width", "none")
 MODULATION = ("none", "global", "per-gaussian")
 VISIBILITY = ("transmittance", "contribution")
 SATISFACTION = ("data", "uniform")
@@ -84,6 +85,14 @@ def cb_boxes(ctx, param, values):
     default="cg",
     show_default=True,
     help="cg: Polak-Ribiere+ conjugate gradient; sd: steepest descent; lbfgs: scipy L-BFGS-B.",
+)
+@click.option(
+    "--scaling",
+    type=click.Choice(SCALINGS),
+    default="width",
+    show_default=True,
+    help="Optimiser coordinates: width (centres and widths in units of each initial width) or none (raw, as in the "
+    "paper).",
 )
 @click.option("--max-iter", type=click.IntRange(0, 100000), default=50, show_default=True, help="Iterations at most.")
 @click.option(
@@ -192,9 +201,9 @@ def cb_boxes(ctx, param, values):
 @overwrite_opt
 @json_opt
 @click.pass_context
-def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, visibility, target_spec, target_bins,
-             satisfaction, satisfaction_bins, gradient_modulation, boxes, freeze, gaussians, rays, step, log_path,
-             plot_dir, device, overwrite, as_json, **opts):  # fmt: skip
+def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, importance, visibility, target_spec,
+             target_bins, satisfaction, satisfaction_bins, gradient_modulation, boxes, freeze, gaussians, rays, step,
+             log_path, plot_dir, device, overwrite, as_json, **opts):  # fmt: skip
     """Optimise the opacity of the TF -t for VOLUME seen by the camera and write it to -o.
 
     Minimises b1 E_S + b2 E_V + b3 E_C over a Gaussian mixture (eqs. 9-13) with exact gradients. With --omni,
@@ -268,8 +277,9 @@ def optimize(ctx, volume, output, weights, method, max_iter, tol, importance, vi
 
         t0 = time.perf_counter()
         with library_errors():
-            r = run_optimize(vol, tf, views, rays=rays, weights=weights, method=method, max_iter=max_iter, tol=tol,
-                             importance=importance or None, visibility=None if target is not None else visibility,
+            r = run_optimize(vol, tf, views, rays=rays, weights=weights, method=method, scaling=scaling,
+                             max_iter=max_iter, tol=tol, importance=importance or None,
+                             visibility=None if target is not None else visibility,
                              target=target, target_bins=target_bins, satisfaction=satisfaction,
                              satisfaction_bins=satisfaction_bins,
                              modulation=gradient_modulation, boxes=boxes, freeze=freeze, gaussians=gaussians,

@@ -73,6 +73,16 @@ def test_cg_beats_sd_on_iterations(head, device):
     assert reach(runs["cg"]) <= reach(runs["sd"])
 
 
+def test_raw_parameters_descend_too(head, device):
+    """scaling="none" (the paper's coordinates, for its fig. 11 comparison) still descends within the bounds."""
+    e = problem(head, device, visibility="contribution")
+    r = minimize(e, method="sd", max_iter=4, scaling="none")
+    assert np.all(np.diff(r.energies) <= 1e-12) and r.energy < r.energies[0]
+    assert np.all(r.theta >= e.lower) and np.all(r.theta <= e.upper)
+    with pytest.raises(ValueError, match="scaling"):
+        minimize(e, scaling="raw")
+
+
 def test_stiff_weights_stay_finite(head, device):
     e = problem(head, device, weights=(1.0, 1e6, 1.0))
     r = minimize(e, method="cg", max_iter=10)

@@ -38,6 +38,9 @@ from warpvh.volume import Volume
 log = logging.getLogger("warpvh")
 
 METHODS = ("cg", "sd", "lbfgs")
+#: Coordinates the optimisers work in: "width" (centres and widths in units of each initial width, the default) or
+#: "none" (the raw parameters, as in the paper: its fig. 11 shape, steepest descent far behind CG, comes from them).
+SCALINGS = ("width", "none")
 #: Armijo sufficient-decrease constant.
 ARMIJO_C1 = 1e-4
 #: Largest first step, in scaled units (inf-norm): no parameter moves more than this before the energy's scale
@@ -122,14 +125,15 @@ class OptimizationResult:
 class _Scaled:
     """The energy over the free parameters in scaled coordinates u = theta[free] / scale (what the optimisers see)."""
 
-    def __init__(self, energy: VisibilityEnergy, theta0: np.ndarray):
+    def __init__(self, energy: VisibilityEnergy, theta0: np.ndarray, scaling: str = "width"):
         self.e = energy
         lay = energy.layout
         self.theta0 = np.asarray(theta0, np.float64).copy()
         scale = np.ones(lay.size)
-        sig0 = np.maximum(self.theta0[lay.group("sigma")], MIN_SCALE)
-        scale[lay.group("mu")] = sig0
-        scale[lay.group("sigma")] = sig0
+        if scaling == "width":
+            sig0 = np.maximum(self.theta0[lay.group("sigma")], MIN_SCALE)
+            scale[lay.group("mu")] = sig0
+            scale[lay.group("sigma")] = sig0
         self.free = energy.free
         self.scale = scale[self.free]
         self.lo = energy.lower[self.free] / self.scale
@@ -191,6 +195,7 @@ def minimize(
     tol: float = 1e-5,
     theta0: np.ndarray | None = None,
     callback: Callable[[Iteration], None] | None = None,
+    scaling: str = "width",
 ) -> OptimizationResult:
     """Minimise ``energy`` from ``theta0`` (default: the user's TF).
 
@@ -202,15 +207,18 @@ def minimize(
             iterations in a row (or the projected gradient vanishes).
         theta0: starting parameters (full layout).
         callback: called with every logged `Iteration`.
+        scaling: the optimisers' coordinates, one of `SCALINGS`.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if scaling not in SCALINGS:
+        raise ValueError(f"scaling must be one of {SCALINGS}, got {scaling!r}")
     if not (isinstance(max_iter, int | np.integer) and max_iter >= 0):
         raise ValueError(f"max_iter must be an integer >= 0, got {max_iter!r}")
     if not (np.isfinite(tol) and tol >= 0):
         raise ValueError(f"tol must be a number >= 0, got {tol!r}")
     th0 = energy.theta0 if theta0 is None else np.asarray(theta0, np.float64)
-    f = _Scaled(energy, th0)
+    f = _Scaled(energy, th0, scaling)
     ev0, gev0 = energy.evaluations, energy.grad_evaluations
     if method == "lbfgs":
         u, reason, converged, its = _lbfgs(f, max_iter, tol, callback)
@@ -440,6 +448,7 @@ def optimize(
     settings: MarchSettings | None = None,
     device=None,
     callback: Callable[[Iteration], None] | None = None,
+    scaling: str = "width",
     **setting_overrides,
 ) -> OptimizationResult:
     """Optimise the opacity of ``tf`` for the visibility of important values seen by ``camera`` (section 4).
@@ -451,7 +460,7 @@ def optimize(
         rays: rays per view, an int (square) or (width, height); radial: (azimuth, polar angle or height).
         weights: (b1, b2, b3) of satisfaction, visibility and context (eq. 12).
         method: "cg", "sd" or "lbfgs".
-        max_iter, tol: see `minimize`.
+        max_iter, tol, scaling: see `minimize`.
         importance, visibility, target, target_bins, satisfaction, satisfaction_bins, modulation, boxes, freeze,
             gaussians: see `VisibilityEnergy`.
         radial: "spherical" or "cylindrical": E_V over the radial rays about ``center`` (default: the volume
@@ -482,4 +491,4 @@ def optimize(
                               satisfaction=satisfaction, satisfaction_bins=satisfaction_bins, modulation=modulation,
                               boxes=boxes, freeze=freeze, gaussians=gaussians, settings=settings,
                               rays=radial or "camera", device=device)  # fmt: skip
-    return minimize(energy, method=method, max_iter=max_iter, tol=tol, callback=callback)
+    return minimize(energy, method=method, max_iter=max_iter, tol=tol, callback=callback, scaling=scaling)

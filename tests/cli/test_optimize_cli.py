@@ -108,6 +108,7 @@ def test_choices_mirror_the_library():
     from warpvh import energy, optimize
 
     assert command.METHODS == optimize.METHODS and command.MODULATION == energy.MODULATION
+    assert command.SCALINGS == optimize.SCALINGS
     assert command.VISIBILITY == tuple(v for v in energy.VISIBILITY if v != "target")
     assert command.SATISFACTION == energy.SATISFACTION
 
