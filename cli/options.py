@@ -185,7 +185,7 @@ TF_EVAL = ("auto", "analytic", "table")
 
 tf_eval_opt = click.option(
     "--tf-eval", type=click.Choice(TF_EVAL), default="auto", show_default=True,
-    help="auto: a 4096-entry opacity table where its error is below 1e-4 of the peak, else the analytic TF; the "
+    help="auto: an 8192-entry opacity table where its error is below 1e-4 of the peak, else the analytic TF; the "
          "output's settings say which was used.",
 )  # fmt: skip
 

@@ -52,6 +52,7 @@ from .march import (
     brick_span,
     camera_ray,
     gaussian_mixture,
+    gaussian_sum,
     modulation_factor,
     radial_ray,
     radial_weight,
@@ -214,7 +215,7 @@ def adjoint_kernel(flags: AdjointFlags):
                 jw = radial_weight(jac, ta + 0.5 * seg, view.half_width, SPHERICAL)
                 w = w * jw
             if wp.static(TABLE):
-                a = table_lookup(s_table, x)
+                a = wp.min(table_lookup(s_table, x), 1.0)
             else:
                 a = gaussian_mixture(gauss, x)
             if wp.static(MOD != K_NONE):
@@ -293,7 +294,7 @@ def adjoint_kernel(flags: AdjointFlags):
                 w = w * radial_weight(jac, ta + 0.5 * seg, view.half_width, SPHERICAL)
             s = float(0.0)
             if wp.static(TABLE):
-                s = table_lookup(s_table, x)
+                s = wp.min(table_lookup(s_table, x), 1.0)
             else:
                 ge = VEC()  # each Gaussian's exp(-z^2 / 2), evaluated once for the opacity and its derivatives
                 for gi in range(ng):
@@ -332,18 +333,19 @@ def adjoint_kernel(flags: AdjointFlags):
                 de_dlt = t_next * (w - R)
             if a < ALPHA_MAX and de_dlt != 0.0:
                 gj = -de_dlt * r / (1.0 - a)  # dE/da at this sample
-                if wp.static(TABLE):  # dE/dS_k: the lookup's weights; clipped nodes drop out in `node_grad_kernel`
-                    cell = table_cell(n_nodes, x)
-                    node = int(cell[0])
-                    if node != run_node:
-                        if run_node >= 0:
-                            wp.atomic_add(out_acc, row, q.node_col + run_node, wp.float64(run_lo))
-                            wp.atomic_add(out_acc, row, q.node_col + run_node + 1, wp.float64(run_hi))
-                        run_node = node
-                        run_lo = float(0.0)
-                        run_hi = float(0.0)
-                    run_lo += gj * m * (1.0 - cell[1])
-                    run_hi += gj * m * cell[1]
+                if wp.static(TABLE):  # dE/dS_k: the lookup's weights (none where the lookup clips)
+                    if s < 1.0:
+                        cell = table_cell(n_nodes, x)
+                        node = int(cell[0])
+                        if node != run_node:
+                            if run_node >= 0:
+                                wp.atomic_add(out_acc, row, q.node_col + run_node, wp.float64(run_lo))
+                                wp.atomic_add(out_acc, row, q.node_col + run_node + 1, wp.float64(run_hi))
+                            run_node = node
+                            run_lo = float(0.0)
+                            run_hi = float(0.0)
+                        run_lo += gj * m * (1.0 - cell[1])
+                        run_hi += gj * m * cell[1]
                 elif s < 1.0:
                     gm = gj * m
                     for gi in range(ng):
@@ -403,9 +405,10 @@ def adjoint_kernel(flags: AdjointFlags):
 
 @wp.kernel(enable_backward=False)
 def node_table_kernel(gauss: wp.array(dtype=wp.vec3), nodes: wp.array(dtype=float)):
-    """One thread: the mixture S at node k (x = k / (n - 1)), clipped to 1 as `gaussian_mixture`."""
+    """One thread: the mixture's sum S at node k (x = k / (n - 1)), not clipped (lookups clip after interpolating,
+    as the march kernel's opacity table)."""
     k = wp.tid()
-    nodes[k] = gaussian_mixture(gauss, float(k) / float(nodes.shape[0] - 1))
+    nodes[k] = gaussian_sum(gauss, float(k) / float(nodes.shape[0] - 1))
 
 
 @wp.kernel(enable_backward=False)
@@ -417,8 +420,8 @@ def node_grad_kernel(
     acc: wp.array(dtype=wp.float64),
 ):
     """Thread (i, c): the chain rule dE/dtheta_i = sum_k dE/dS_k dS_k/dtheta_i over nodes [c chunk, (c+1) chunk) of
-    Gaussian i, added onto acc's columns of (a_i, mu_i, sigma_i); dE/dS_k is read from acc at node_col + k. A
-    clipped node (S_k = 1) has no derivative, as in the analytic kernel."""
+    Gaussian i, added onto acc's columns of (a_i, mu_i, sigma_i); dE/dS_k is read from acc at node_col + k (pass 2
+    adds none where a lookup is clipped)."""
     gi, c = wp.tid()
     n_nodes = nodes.shape[0]
     ng = gauss.shape[0]
@@ -429,7 +432,7 @@ def node_grad_kernel(
     for k in range(c * chunk, wp.min((c + 1) * chunk, n_nodes)):
         z = (float(k) / float(n_nodes - 1) - gg[1]) * gg[2]  # the node's x, as `node_table_kernel`
         g = acc[node_col + k]
-        if wp.abs(z) <= GAUSS_CUTOFF and nodes[k] < 1.0 and g != wp.float64(0.0):
+        if wp.abs(z) <= GAUSS_CUTOFF and g != wp.float64(0.0):
             e = wp.float64(wp.exp(-0.5 * z * z))
             d_a += g * e
             d_mu += g * e * wp.float64(gg[0] * z * gg[2])
@@ -448,8 +451,8 @@ def node_error_kernel(gauss: wp.array(dtype=wp.vec3), nodes: wp.array(dtype=floa
     u = float(tid % 7 + 1) / 8.0
     x = (float(cell) + u) / float(nodes.shape[0] - 1)
     exact = gaussian_mixture(gauss, x)
-    wp.atomic_max(out, 0, wp.abs(wp.lerp(nodes[cell], nodes[cell + 1], u) - exact))
-    wp.atomic_max(out, 1, wp.max(exact, nodes[cell]))
+    wp.atomic_max(out, 0, wp.abs(wp.min(wp.lerp(nodes[cell], nodes[cell + 1], u), 1.0) - exact))
+    wp.atomic_max(out, 1, wp.max(exact, wp.min(nodes[cell], 1.0)))
 
 
 @wp.kernel(enable_backward=False)

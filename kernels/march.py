@@ -225,14 +225,20 @@ def color_lookup(table: wp.array(dtype=wp.vec3), x: float) -> wp.vec3:
 
 
 @wp.func
-def gaussian_mixture(g: wp.array(dtype=wp.vec3), x: float) -> float:
-    """Sum of a exp(-(x - mu)^2 / (2 sigma^2)) over g = (a, mu, 1 / sigma), each cut at 6 sigma, clipped to 1."""
+def gaussian_sum(g: wp.array(dtype=wp.vec3), x: float) -> float:
+    """Sum of a exp(-(x - mu)^2 / (2 sigma^2)) over g = (a, mu, 1 / sigma), each cut at 6 sigma (not clipped)."""
     s = float(0.0)
     for i in range(g.shape[0]):
         z = (x - g[i][1]) * g[i][2]
         if wp.abs(z) <= GAUSS_CUTOFF:
             s += g[i][0] * wp.exp(-0.5 * z * z)
-    return wp.min(s, 1.0)
+    return s
+
+
+@wp.func
+def gaussian_mixture(g: wp.array(dtype=wp.vec3), x: float) -> float:
+    """The Gaussian mixture opacity: `gaussian_sum` clipped to 1."""
+    return wp.min(gaussian_sum(g, x), 1.0)
 
 
 @wp.func
@@ -431,8 +437,8 @@ def march_kernel(flags: MarchFlags):
                 a = gaussian_mixture(gauss, x)
             elif wp.static(OPACITY == OPACITY_PIECEWISE):
                 a = piecewise_linear(pw_x, pw_y, x)
-            else:
-                a = table_lookup(opacity_table, x)
+            else:  # the table holds a mixture's sum before its clip to 1: clipped here, the kink stays exact
+                a = wp.min(table_lookup(opacity_table, x), 1.0)
             if wp.static(TF2D):
                 a = a * table2d_lookup(tf2d, x, gn)
             if wp.static(MOD == MOD_GLOBAL):

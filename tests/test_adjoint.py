@@ -1,7 +1,7 @@
 """The adjoint march against float64 central differences of an independent float64 NumPy energy.
 
 Tiny scenes (16^3, 8x8 rays, no early termination). The error measure is ``max |g - fd| / max |fd|``. Both opacity
-models are checked where they differ: "analytic" (the Gaussians per sample) and "table" (the mixture from 4096 nodes,
+models are checked where they differ: "analytic" (the Gaussians per sample) and "table" (the mixture from 8192 nodes,
 its gradient through dE/dS at the nodes); the reference follows the model the energy uses.
 """
 
@@ -132,7 +132,7 @@ def test_large_exponent(device, tf_eval):
 
 @MODELS
 def test_clipped_mixture_gradient(device, tf_eval):
-    """Two Gaussians overlapping above 1: the opacity is clipped over a range of values (table: at the nodes),
+    """Two Gaussians overlapping above 1: the opacity is clipped over a range of values (table: after the lookup),
     where the parameters have no derivative; elsewhere the gradient still matches central differences."""
     tf = warpvh.gaussians([(0.8, 0.45, 0.05), (0.8, 0.52, 0.05), (0.4, 0.25, 0.05)])
     e = energy_for("nested_shells", tf, device, tf_eval, importance=[(0.0, 1.0)], visibility="contribution")
@@ -162,7 +162,7 @@ def test_auto_corrects_a_wrong_guess_of_the_model(device):
     e = energy_for("nested_shells", shells_tf(), device, weights=(1.0, 1.0, 1.0))
     n = e.layout.n
     sharp = e.theta0.copy()
-    sharp[2 * n] = 0.004  # the first Gaussian narrower than the table resolves
+    sharp[2 * n] = 0.002  # the first Gaussian narrower than the table resolves (wider than two cells)
     fixed = {m: energy_for("nested_shells", shells_tf(), device, m, weights=(1.0, 1.0, 1.0))
              for m in ("table", "analytic")}  # fmt: skip
     for theta, model in ((e.theta0, "table"), (sharp, "analytic"), (e.theta0, "table")):

@@ -166,6 +166,8 @@ def test_table_and_texture_paths_are_close(device):
         (SHELLS_TF, "table"),  # smooth peaks (sigma 0.02): table error ~2e-5 of the peak
         (vh.gaussians([(0.8, 0.5, 1e-4)]), "analytic"),  # narrower than two table cells
         (vh.piecewise([(0.0, 0.0), (1.0, 0.7)]), "table"),  # linear: the table is exact
+        # overlapping above 1: the table holds the sum and the lookup clips, so the clip's kink costs nothing
+        (vh.gaussians([(0.8, 0.45, 0.05), (0.8, 0.52, 0.05)]), "table"),
         (vh.piecewise([(0.0, 0.0), (0.25, 0.0), (0.5, 0.7), (1.0, 0.7)]), "analytic"),  # corners between nodes
         (vh.piecewise([(0.0, 0.0), (0.3, 0.0), (0.3, 0.9), (1.0, 0.9)]), "analytic"),  # a step
         (vh.piecewise([(0.0, 0.0), (1.0, 0.0)]), "table"),  # transparent: the table is exact

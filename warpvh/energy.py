@@ -183,7 +183,8 @@ class Layout:
 
 def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, jac: bool = False, table: int = 0):
     """Opacity A(x, gn) of the parametric TF (float64) and, with ``jac``, dA/dtheta of shape x.shape + (size,).
-    With ``table`` the clipped mixture is interpolated from that many nodes, as the kernels' table (no ``jac``)."""
+    With ``table`` the mixture is interpolated from that many nodes and then clipped, as the kernels' table (no
+    ``jac``)."""
     n = lay.n
     a, mu, sig = theta[:n], theta[n : 2 * n], theta[2 * n : 3 * n]
     xs = np.linspace(0.0, 1.0, table) if table else x  # where the Gaussians are evaluated
@@ -192,7 +193,7 @@ def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, 
     g = np.where(inside, np.exp(-0.5 * z * z), 0.0)
     s = (a * g).sum(axis=-1)
     if table:
-        s = np.interp(x, xs, np.minimum(s, 1.0))
+        s = np.interp(x, xs, s)
     clipped = s >= 1.0
     m, logg, kx, knots = np.ones_like(x), np.zeros_like(x), None, None
     if lay.nk:

@@ -460,8 +460,9 @@ def table_error(tf: TransferFunction, n: int) -> float:
         if isinstance(o, PiecewiseLinear):
             x = np.concatenate([x, np.clip(np.concatenate([o.xs, o.xs - 1e-9, o.xs + 1e-9]), 0.0, 1.0)])
         exact, nodes = o(x), tf.table(n).astype(np.float64)
-        peak = max(float(exact.max()), float(nodes.max()))
-        return float(np.abs(np.interp(x, np.linspace(0.0, 1.0, n), nodes) - exact).max()) / peak if peak > 0 else 0.0
+        looked_up = np.minimum(np.interp(x, np.linspace(0.0, 1.0, n), nodes), 1.0)  # as the kernels
+        peak = max(float(exact.max()), min(float(nodes.max()), 1.0))
+        return float(np.abs(looked_up - exact).max()) / peak if peak > 0 else 0.0
 
     return _cached(_TABLE_ERRORS, (tf.digest, n), measure, 64)
 

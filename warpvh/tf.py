@@ -23,8 +23,9 @@ from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
 
 #: Smallest Gaussian width accepted (delta-like peaks narrower than this are not representable in float32).
 SIGMA_MIN = 1e-6
-#: Default resolution of tabulated TFs; its error is reported by the benchmarks.
-TABLE_SIZE = 4096
+#: Default resolution of tabulated TFs (8192: the optimiser's narrow late Gaussians, sigma ~0.006, stay within the
+#: table tolerance); its error is reported by the benchmarks.
+TABLE_SIZE = 8192
 
 
 def _points(xs, ys, name: str, lo: float = 0.0, hi: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -213,8 +214,12 @@ class TransferFunction:
         return a
 
     def table(self, n: int = TABLE_SIZE) -> np.ndarray:
-        """Opacity sampled at n points x = i / (n - 1), float32."""
-        return self.opacity(np.linspace(0.0, 1.0, n)).astype(np.float32)
+        """Opacity sampled at n points x = i / (n - 1), float32, before a Gaussian mixture's clip to 1: a lookup
+        interpolates and then clips (``min(lerp, 1)``), so where overlapping Gaussians pass 1 the kink is exact
+        instead of an O(cell) error."""
+        x = np.linspace(0.0, 1.0, n)
+        o = self.opacity
+        return (o.terms(x).sum(axis=-1) if isinstance(o, GaussianMixture) else o(x)).astype(np.float32)
 
     def color_table(self, n: int = 1024) -> np.ndarray:
         return self.color(np.linspace(0.0, 1.0, n)).astype(np.float32)
