@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import cache
+
 import numpy as np
 import warp as wp
 
@@ -161,6 +163,14 @@ def dummy_texture(device) -> wp.Texture3D:
     return _DUMMIES[key]
 
 
+@cache
+def _sum_replicas(dtype) -> wp.Kernel:
+    """`sum_replicas_kernel` for rows of ``dtype``, resolved once: a launch of the generic kernel resolves its
+    overload on every call (~80 us, as much as the launch itself)."""
+    types = {"reps": wp.array2d(dtype=dtype), "scale": wp.float64, "chunk": int, "out": wp.array(dtype=wp.float64)}
+    return wp.overload(sum_replicas_kernel, types)
+
+
 def add_rows(reps: wp.array, out: wp.array, scale: float = 1.0) -> None:
     """``out += scale * (column sums of reps)`` on the device: int64 rows into an int64 ``out`` exactly; float rows
     in float64, on CUDA by chunks of `ROW_CHUNK` rows that meet by atomic adds (their order is not fixed: use
@@ -170,6 +180,6 @@ def add_rows(reps: wp.array, out: wp.array, scale: float = 1.0) -> None:
         kernel, inputs, chunk = add_rows_i64_kernel, [reps], ROW_CHUNK if dev.is_cuda else reps.shape[0]
     else:
         chunk = ROW_CHUNK if dev.is_cuda else max(reps.shape[0], 1)
-        kernel, inputs = sum_replicas_kernel, [reps, wp.float64(scale)]
+        kernel, inputs = _sum_replicas(reps.dtype), [reps, wp.float64(scale)]
     wp.launch(kernel, dim=(reps.shape[1], -(-reps.shape[0] // chunk)), inputs=[*inputs, chunk], outputs=[out],
               device=dev)  # fmt: skip
