@@ -6,27 +6,6 @@ import warp as wp
 ALPHA_MAX = wp.constant(1.0 - 2.0**-24)
 
 
-@wp.func
-def log1p_stable(x: float) -> float:
-    """log(1 + x), accurate for small |x| (Goldberg's trick); x >= -1."""
-    u = 1.0 + x
-    if u == 1.0:
-        return x
-    return wp.log(u) * x / (u - 1.0)
-
-
-@wp.func
-def expm1_stable(x: float) -> float:
-    """exp(x) - 1, accurate for small |x| (Kahan's trick); -1 when exp underflows."""
-    u = wp.exp(x)
-    if u == 1.0:
-        return x
-    um1 = u - 1.0
-    if um1 == -1.0:
-        return -1.0
-    return um1 * x / wp.log(u)
-
-
 #: Gaussians of a mixture TF are exactly zero beyond this many sigmas (so empty space can be skipped).
 GAUSS_CUTOFF_SIGMAS = 6.0
 GAUSS_CUTOFF = wp.constant(GAUSS_CUTOFF_SIGMAS)
@@ -70,10 +49,30 @@ def accumulate(hist: wp.array2d(dtype=wp.int64), rep: int, b: int, v: float):  #
     wp.atomic_add(hist, rep, b, wp.int64(wp.float64(v) * FIXED_SCALE + wp.float64(0.5)))
 
 
+#: Below this opacity log(1 - a) is summed as a series (11 terms: truncation < 2e-8, 1.3e-7 relative in float32),
+#: above it 1 - a is exact enough for the log (3.4e-7 relative at most, against float64).
+LOG1P_SERIES = wp.constant(0.25)
+
+
 @wp.func
 def log_transparency(a: float) -> float:
-    """log(1 - a) of an opacity a given per unit distance, clamped to [0, ALPHA_MAX]."""
-    return log1p_stable(-wp.clamp(a, 0.0, ALPHA_MAX))
+    """log(1 - a) of an opacity a given per unit distance, clamped to [0, ALPHA_MAX]: a series for small a (where
+    log(1 - a) would cancel), the log above; no division (Goldberg's log1p trick cost the march a log and a divide
+    per sample)."""
+    a = wp.clamp(a, 0.0, ALPHA_MAX)
+    if a < LOG1P_SERIES:  # -a (1 + a/2 + a^2/3 + ... + a^10/11), Horner form
+        s = float(0.09090909)
+        s = 0.1 + a * s
+        s = 0.11111111 + a * s
+        s = 0.125 + a * s
+        s = 0.14285715 + a * s
+        s = 0.16666667 + a * s
+        s = 0.2 + a * s
+        s = 0.25 + a * s
+        s = 0.33333334 + a * s
+        s = 0.5 + a * s
+        return -a * (1.0 + a * s)
+    return wp.log(1.0 - a)
 
 
 @wp.func
