@@ -155,6 +155,10 @@ class Camera:
         return forward, up
 
 
+#: The 8 corners of a box as (x, y, z) choices of hi (True) or lo.
+_CORNER_BITS = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=bool)
+
+
 def radial_frame(volume, kind: str, center=None, axis=(0.0, 0.0, 1.0)) -> View:
     """The frame of radial rays about ``center`` (default: the volume centre): a `View` whose eye is the centre,
     whose (right, forward, up) is an orthonormal frame with up = ``axis`` (polar axis of the sphere, axis of the
@@ -162,18 +166,17 @@ def radial_frame(volume, kind: str, center=None, axis=(0.0, 0.0, 1.0)) -> View:
     """
     if kind not in ("spherical", "cylindrical"):
         raise ValueError(f"kind must be 'spherical' or 'cylindrical', got {kind!r}")
-    c = volume.center if center is None else np.asarray(center, dtype=np.float64)
+    lo, hi = volume.box
+    c = 0.5 * (lo + hi) if center is None else np.asarray(center, dtype=np.float64)
     if c.shape != (3,) or not np.isfinite(c).all():
         raise ValueError(f"center must be three finite numbers (x, y, z), got {center!r}")
-    lo, hi = volume.box
-    if np.any(c < lo) or np.any(c > hi):  # the paper's centres lie in the volume domain (eq. 8)
+    if not ((c >= lo).all() and (c <= hi).all()):  # the paper's centres lie in the volume domain (eq. 8)
         raise ValueError(f"center must lie inside the volume's box {lo.tolist()} .. {hi.tolist()}, got {c.tolist()}")
     up = _unit(axis, "axis")
     right = _cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
     right /= _norm(right)
     forward = _cross(up, right)
-    lo, hi = volume.box
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) - c
+    corners = np.where(_CORNER_BITS, hi, lo) - c
     along = corners @ up
     if kind == "spherical":
         radius = float(np.linalg.norm(corners, axis=1).max())

@@ -6,7 +6,7 @@ import os
 import threading
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from functools import cache
 from typing import Literal
 
@@ -202,7 +202,7 @@ def view_table(views, dev) -> wp.array:
 
 @cache
 def _view_dtype() -> np.dtype:
-    return mk.ViewParams.numpy_dtype()
+    return np.dtype(mk.ViewParams.numpy_dtype())  # Warp gives a dict spec, which numpy parses on every use (~60 us)
 
 
 def worker_params(p: mk.MarchParams, n_rays: int, workers: int, is_cuda: bool) -> list:
@@ -342,7 +342,7 @@ class Marcher:
         ]
         self.shape = (len(views), height, width)
         tabulated = flags.opacity == mk.OPACITY_TABLE
-        self.settings = {**asdict(settings), "tf_eval": "table" if tabulated else "analytic",
+        self.settings = {**vars(settings), "tf_eval": "table" if tabulated else "analytic",
                          "table_error": table_error(tf, settings.table_size) if tabulated else None,
                          "unit_distance": unit, "step_world": ds, "gradient_max": gmax, "device": str(dev),
                          "warpvh": __version__}  # fmt: skip
