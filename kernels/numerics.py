@@ -9,7 +9,7 @@ ALPHA_MAX = wp.constant(1.0 - 2.0**-24)
 #: Gaussians of a mixture TF are exactly zero beyond this many sigmas (so empty space can be skipped).
 GAUSS_CUTOFF_SIGMAS = 6.0
 GAUSS_CUTOFF = wp.constant(GAUSS_CUTOFF_SIGMAS)
-#: Below this |x| the series of expm1 is used (9 terms: relative error < 3e-10).
+#: Below this |x| the series of expm1 is used (8 terms: truncation < 1.1e-8, 1e-7 relative in float32).
 EXPM1_SERIES = wp.constant(0.5)
 #: Fixed-point scale of deterministic histograms (int64 sums are exact and order-independent).
 FIXED_SCALE = wp.constant(wp.float64(4294967296.0))
@@ -19,16 +19,14 @@ FIXED_SCALE = wp.constant(wp.float64(4294967296.0))
 def segment_opacity(lt: float) -> wp.vec2:
     """(alpha, transparency) = (-expm1(lt), exp(lt)) of a segment's log-transparency lt <= 0, one exp at most."""
     if lt > -EXPM1_SERIES:
-        x = lt  # Horner form of x (1 + x/2 (1 + x/3 (... (1 + x/9)))), by reciprocals (no divisions)
-        s = 1.0 + x * 0.11111111
-        s = 1.0 + x * 0.125 * s
-        s = 1.0 + x * 0.14285715 * s
-        s = 1.0 + x * 0.16666667 * s
-        s = 1.0 + x * 0.2 * s
-        s = 1.0 + x * 0.25 * s
-        s = 1.0 + x * 0.33333334 * s
-        s = 1.0 + x * 0.5 * s
-        em1 = x * s
+        x = lt  # x + x^2/2! + ... + x^8/8!, Horner form: one FMA a term
+        s = 0.000198412701 + x * 2.48015876e-05
+        s = 0.00138888892 + x * s
+        s = 0.00833333377 + x * s
+        s = 0.0416666679 + x * s
+        s = 0.166666672 + x * s
+        s = 0.5 + x * s
+        em1 = x * (1.0 + x * s)
         return wp.vec2(-em1, 1.0 + em1)
     tr = wp.exp(lt)
     return wp.vec2(1.0 - tr, tr)
