@@ -153,7 +153,7 @@ def main(argv=None) -> dict:
         runs[m] = minimize(e, method=m, max_iter=args.max_iter, tol=1e-7)
     out["convergence"] = convergence(runs)
     out["sd_over_cg_iterations"] = sd_over_cg(out["convergence"])
-    # the same in the paper's raw parameters (scaling="none"): where its fig. 11 gap between SD and CG comes from
+    # the same in the paper's raw parameters (scaling="none"), for the comparison with its fig. 11
     print("  raw parameters (scaling none):")
     raw = {m: minimize(e, method=m, max_iter=args.max_iter, tol=1e-7, scaling="none") for m in ("cg", "sd")}
     out["convergence_raw"] = convergence(raw)

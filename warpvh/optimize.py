@@ -12,7 +12,8 @@ Optimisers (all respect the parameter bounds by projection, all log energy per i
 SD and CG use a backtracking Armijo line search along the projected path with a quadratic-interpolation step.
 All of them work in scaled coordinates (amplitudes and exponents as they are, centres and widths in units of each
 Gaussian's initial width) so that one step moves every parameter by a comparable amount: this is what keeps
-delta-like Gaussians (sigma -> 1e-6) and weights that differ by 1e6 well conditioned.
+delta-like Gaussians (sigma -> 1e-6) and weights that differ by 1e6 well conditioned (``scaling="none"``: the raw
+parameters, as the paper).
 
 `refine` is the single-direction refinement of section 4.4: the minimum of ``E(theta0 + t * dtheta)``.
 """
@@ -39,7 +40,7 @@ log = logging.getLogger("warpvh")
 
 METHODS = ("cg", "sd", "lbfgs")
 #: Coordinates the optimisers work in: "width" (centres and widths in units of each initial width, the default) or
-#: "none" (the raw parameters, as in the paper: its fig. 11 shape, steepest descent far behind CG, comes from them).
+#: "none" (the raw parameters, as in the paper: for comparisons with its fig. 11; see benchmarks/RESULTS.md).
 SCALINGS = ("width", "none")
 #: Armijo sufficient-decrease constant.
 ARMIJO_C1 = 1e-4
