@@ -82,6 +82,22 @@ def test_matches_float64_reference(device, mode, camera):
     assert conserved(h)
 
 
+@pytest.mark.parametrize("dtype", ["uint8", "uint16", "int16", "float32"])
+def test_every_stored_dtype_matches_float64_reference(device, dtype):
+    """The native cell loads read each stored dtype at its own strides (1D bins, and the (value, |gradient|) pairs
+    of 2D bins): every dtype agrees with the float64 reference of the same volume."""
+    vol = vh.Volume(make("head_phantom", 20, dtype=dtype))
+    tf = vh.gaussians([(0.3, 0.3, 0.08), (0.7, 0.6, 0.06)])
+    cam = vh.Camera(azimuth=25, elevation=15)
+    for gbins in (None, 8):
+        h = vh.visibility_histogram(vol, tf, cam, rays=12, bins=32, gradient_bins=gbins, step=0.6, device=device)
+        ref = reference.march(vol, tf, cam.place(vol, 12, 12), 12, 12, step=0.6, bins=32, gradient_bins=gbins or 0,
+                              gradient_max=h.settings["gradient_max"])  # fmt: skip
+        assert ref["vh"].sum() > 1.0 and l1(h.vh, ref["vh"]) < 2e-3
+        if gbins:
+            assert l1(h.vh2d, ref["vh2d"]) < 5e-3
+
+
 def test_render_matches_reference(device):
     tf = vh.TransferFunction(SHELLS_TF.opacity, color=vh.ColorMap([0, 0.5, 1], [[1, 0, 0], [0, 1, 0], [0, 0, 1]]))
     cam = vh.Camera(azimuth=-40, elevation=10)
