@@ -87,6 +87,21 @@ def test_views_look_at_the_centre():
         assert np.allclose(v.eye + np.dot(SHELLS.center - v.eye, v.forward) * v.forward, SHELLS.center, atol=1e-9)
 
 
+def test_view_sets_are_placed_as_their_cameras():
+    """`ViewSet.views` places all views at once (`Camera.place_orbits`): bit-identical to placing each camera; polar
+    orbits get a finite frame."""
+    for vs in (viewsets.sphere(65), viewsets.sphere(9, hemisphere=True, orthographic=False, up=(0.3, -0.2, 1.0)),
+               viewsets.cylinder(5, 3, max_elevation=80.0)):  # fmt: skip
+        together = vs.views(SHELLS, 12, 7)
+        one_by_one = [c.place(SHELLS, 12, 7) for c in vs.cameras()]
+        for a, b in zip(together, one_by_one, strict=True):
+            for field in ("eye", "forward", "right", "up"):
+                assert np.array_equal(getattr(a, field), getattr(b, field))
+    polar = vh.Camera(azimuth=30.0, elevation=90.0)
+    v = polar.place_orbits(SHELLS, 8, 8, [30.0, 30.0], [90.0, -90.0])
+    assert v[0].up.tolist() == polar.place(SHELLS, 8, 8).up.tolist() and np.isfinite(v[1].right).all()
+
+
 # --- omni-directional -----------------------------------------------------------------------------------------
 
 

@@ -16,7 +16,7 @@ AXIS_VIEWS = {
     "+z": ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)),
     "-z": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
 }
-#: |forward x up| below this counts as a polar view: the up vector is replaced (see `Camera.basis`).
+#: |forward x up| below this counts as a polar view: the up vector is replaced (see `_orbit`).
 POLAR_EPS = 1e-6
 
 
@@ -111,6 +111,13 @@ class Camera:
 
     def place(self, volume, width: int, height: int) -> View:
         """The `View` of this camera for ``volume`` and an image of ``width`` x ``height`` rays."""
+        return self.place_orbits(volume, width, height, [self.azimuth], [self.elevation])[0]
+
+    def place_orbits(self, volume, width: int, height: int, azimuth, elevation) -> list[View]:
+        """The `View`s of this camera moved to each (``azimuth[i]``, ``elevation[i]``), degrees: `place` of each,
+        vectorised (a view set of thousands of views is placed in milliseconds instead of a second)."""
+        az = np.radians(np.asarray(azimuth, dtype=np.float64)).reshape(-1)
+        el = np.radians(np.asarray(elevation, dtype=np.float64)).reshape(-1)
         center = volume.center if self.center is None else np.asarray(self.center, dtype=np.float64)
         radius = volume.radius
         if self.view is not None:
@@ -119,7 +126,7 @@ class Camera:
         else:
             up = _unit(self.up, "up")
             back = np.array([1.0, 0.0, 0.0])
-        forward, up = self._orbit(back, up)
+        forward, up = _orbit(back, up, az, el)
         aspect = width / height
         if self.orthographic:
             distance = self.distance if self.distance is not None else 1.5 * radius
@@ -129,30 +136,33 @@ class Camera:
             distance = self.distance if self.distance is not None else 1.05 * radius / np.sin(np.radians(self.fov) / 2)
             hh = t / self.zoom * (1.0 if aspect >= 1 else 1.0 / aspect)
         eye = center - distance * forward
-        right = _cross(forward, up)
-        right /= _norm(right)
-        true_up = _cross(right, forward)
+        right = np.cross(forward, up)
+        right /= np.linalg.norm(right, axis=1, keepdims=True)
+        true_up = np.cross(right, forward)
         c, s = np.cos(np.radians(self.roll)), np.sin(np.radians(self.roll))
         right, true_up = c * right + s * true_up, c * true_up - s * right
-        return View(eye, forward, right, true_up, hh * aspect, hh, self.orthographic)
+        return [View(eye[i], forward[i], right[i], true_up[i], hh * aspect, hh, self.orthographic)
+                for i in range(len(az))]  # fmt: skip
 
-    def _orbit(self, back: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Forward direction after orbiting the eye direction ``back`` by azimuth/elevation, and a usable up."""
-        side = _cross(up, back)
-        if _norm(side) < POLAR_EPS:  # named view along up is impossible; axis views never are
-            side = _cross(up, [1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else _cross(up, [0.0, 1.0, 0.0])
-        side /= _norm(side)
-        base = _cross(side, up)  # horizontal part of back, unit
-        h = back - up * np.dot(back, up)
-        el0 = np.arctan2(np.dot(back, up), _norm(h))
-        az, el = np.radians(self.azimuth), np.radians(self.elevation) + el0
-        eye_dir = np.cos(el) * (np.cos(az) * base + np.sin(az) * side) + np.sin(el) * up
-        forward = -eye_dir / _norm(eye_dir)
-        if _norm(_cross(forward, up)) < POLAR_EPS:
-            # polar view: use the horizontal direction the orbit came from as up, so the image keeps turning
-            up = np.cos(az) * base + np.sin(az) * side
-            up = -up if np.sin(el) > 0 else up
-        return forward, up
+
+def _orbit(back: np.ndarray, up: np.ndarray, az: np.ndarray, el: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forward directions (n, 3) after orbiting the eye direction ``back`` by azimuths/elevations ``az``, ``el``
+    (radians, shape (n,)) about ``up``, and a usable up for each (``up``, or at the poles the horizontal direction
+    the orbit came from, so that the image keeps turning)."""
+    side = _cross(up, back)
+    if _norm(side) < POLAR_EPS:  # named view along up is impossible; axis views never are
+        side = _cross(up, [1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else _cross(up, [0.0, 1.0, 0.0])
+    side /= _norm(side)
+    base = _cross(side, up)  # horizontal part of back, unit
+    h = back - up * np.dot(back, up)
+    el = el + np.arctan2(np.dot(back, up), _norm(h))
+    horizontal = np.cos(az)[:, None] * base + np.sin(az)[:, None] * side
+    eye_dir = np.cos(el)[:, None] * horizontal + np.sin(el)[:, None] * up
+    forward = -eye_dir / np.linalg.norm(eye_dir, axis=1, keepdims=True)
+    ups = np.repeat(up[None, :], len(az), axis=0)
+    polar = np.linalg.norm(np.cross(forward, up), axis=1) < POLAR_EPS
+    ups[polar] = np.where((np.sin(el) > 0)[:, None], -horizontal, horizontal)[polar]
+    return forward, ups
 
 
 #: The 8 corners of a box as (x, y, z) choices of hi (True) or lo.

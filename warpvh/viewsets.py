@@ -109,8 +109,10 @@ class ViewSet:
         ]  # fmt: skip
 
     def views(self, volume, width: int, height: int, indices=None) -> list[View]:
-        """The placed `View`s for ``volume`` and a ``width`` x ``height`` ray grid."""
-        return [c.place(volume, width, height) for c in self.cameras(indices)]
+        """The placed `View`s for ``volume`` and a ``width`` x ``height`` ray grid (placed together)."""
+        ang = self.angles() if indices is None else self.angles()[np.asarray(indices, dtype=np.int64)]
+        camera = Camera(up=self.up, fov=self.fov, orthographic=self.orthographic, zoom=self.zoom)
+        return camera.place_orbits(volume, width, height, ang[:, 0], ang[:, 1])
 
     def to_dict(self) -> dict:
         """A JSON description from which `from_dict` rebuilds the same set."""
