@@ -18,7 +18,7 @@ from typing import Any
 import warp as wp
 
 from .numerics import GAUSS_CUTOFF, accumulate, log_transparency, segment_opacity, value_bin
-from .sampling import lerp_at, nearest, texture_value, trilinear, trilinear_vector
+from .sampling import lerp_at, nearest, texture_value, trilinear
 
 OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE = 0, 1, 2
 MOD_NONE, MOD_GLOBAL, MOD_TABLE = 0, 1, 2
@@ -416,7 +416,7 @@ def march_kernel(flags: MarchFlags):
                 val = vg[0]
                 g = vg[1]
             elif wp.static(PAIR):
-                vg = trilinear_vector(vol, f)
+                vg = trilinear(vol, f)
                 val = vg[0]
                 g = vg[1]
             elif wp.static(MODE == HIST_NEAREST):
@@ -502,7 +502,7 @@ def march_kernel(flags: MarchFlags):
             if wp.static(RENDER):
                 c = color_lookup(color_table, x)
                 if wp.static(SHADE):
-                    gv3 = trilinear_vector(grad, f)
+                    gv3 = trilinear(grad, f)
                     gl = wp.length(gv3)
                     lit = float(1.0)
                     spec = float(0.0)

@@ -82,16 +82,8 @@ def lerp_at(table: wp.array(dtype=float), i: int, u: float) -> float:
 
 
 @wp.func
-def trilinear(vol: Any, f: wp.vec3) -> float:
-    """Trilinear interpolation of a scalar array3d at index f (clamped), in float32."""
-    g = clamp_index(f, vol)
-    c = cell_of(g, vol)
-    return cell_lerp(vol, c[0], c[1], c[2], g - wp.vec3(float(c[0]), float(c[1]), float(c[2])))
-
-
-@wp.func
-def trilinear_vector(vol: Any, f: wp.vec3):
-    """Trilinear interpolation of a vector-valued array3d (vec2, vec3) at index f (clamped)."""
+def trilinear(vol: Any, f: wp.vec3):
+    """Trilinear interpolation of an array3d at index f (clamped): float32 for scalar dtypes, vec2/vec3 for those."""
     g = clamp_index(f, vol)
     c = cell_of(g, vol)
     return cell_lerp(vol, c[0], c[1], c[2], g - wp.vec3(float(c[0]), float(c[1]), float(c[2])))
