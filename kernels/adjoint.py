@@ -120,6 +120,13 @@ def knot_value(kx: wp.array(dtype=float), ky: wp.array(dtype=float), x: float, i
     return wp.lerp(ky[i], ky[i + 1], (x - kx[i]) / h)
 
 
+@wp.func
+def add_node_pair(out: wp.array2d(dtype=wp.float64), row: int, col: int, lo: float, hi: float):
+    """dE/dS of a run of samples in one table cell onto its two nodes, columns col and col + 1."""
+    wp.atomic_add(out, row, col, wp.float64(lo))
+    wp.atomic_add(out, row, col + 1, wp.float64(hi))
+
+
 @cache
 def adjoint_kernel(flags: AdjointFlags):
     """The energy/adjoint kernel specialised for ``flags``. One thread marches one ray (both passes)."""
@@ -339,8 +346,7 @@ def adjoint_kernel(flags: AdjointFlags):
                         node = int(cell[0])
                         if node != run_node:
                             if run_node >= 0:
-                                wp.atomic_add(out_acc, row, q.node_col + run_node, wp.float64(run_lo))
-                                wp.atomic_add(out_acc, row, q.node_col + run_node + 1, wp.float64(run_hi))
+                                add_node_pair(out_acc, row, q.node_col + run_node, run_lo, run_hi)
                             run_node = node
                             run_lo = float(0.0)
                             run_hi = float(0.0)
@@ -388,8 +394,7 @@ def adjoint_kernel(flags: AdjointFlags):
 
         if wp.static(TABLE):
             if run_node >= 0:
-                wp.atomic_add(out_acc, row, q.node_col + run_node, wp.float64(run_lo))
-                wp.atomic_add(out_acc, row, q.node_col + run_node + 1, wp.float64(run_hi))
+                add_node_pair(out_acc, row, q.node_col + run_node, run_lo, run_hi)
         if wp.static(PARAM_VECS):
             for gi in range(ng):
                 wp.atomic_add(out_acc, row, 3 + gi, wp.float64(g_a[gi]))

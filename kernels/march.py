@@ -203,14 +203,12 @@ def table_lookup(table: wp.array(dtype=float), x: float) -> float:
 
 @wp.func
 def table2d_lookup(table: wp.array2d(dtype=float), x: float, y: float) -> float:
-    n = table.shape[0]
-    m = table.shape[1]
-    u = wp.clamp(x, 0.0, 1.0) * float(n - 1)
-    v = wp.clamp(y, 0.0, 1.0) * float(m - 1)
-    i = wp.min(int(u), n - 2)
-    j = wp.min(int(v), m - 2)
-    fu = u - float(i)
-    fv = v - float(j)
+    cu = table_cell(table.shape[0], x)
+    cv = table_cell(table.shape[1], y)
+    i = int(cu[0])
+    j = int(cv[0])
+    fu = cu[1]
+    fv = cv[1]
     a = wp.lerp(table[i, j], table[i + 1, j], fu)
     b = wp.lerp(table[i, j + 1], table[i + 1, j + 1], fu)
     return wp.lerp(a, b, fv)
@@ -218,10 +216,9 @@ def table2d_lookup(table: wp.array2d(dtype=float), x: float, y: float) -> float:
 
 @wp.func
 def color_lookup(table: wp.array(dtype=wp.vec3), x: float) -> wp.vec3:
-    n = table.shape[0]
-    u = wp.clamp(x, 0.0, 1.0) * float(n - 1)
-    i = wp.min(int(u), n - 2)
-    return wp.lerp(table[i], table[i + 1], u - float(i))
+    c = table_cell(table.shape[0], x)
+    i = int(c[0])
+    return wp.lerp(table[i], table[i + 1], c[1])
 
 
 @wp.func
