@@ -497,13 +497,12 @@ class VisibilityEnergy:
         mode = self.settings.tf_eval
         if mode == "analytic":
             return False
-        n_nodes, dev = self._nodes.shape[0], self.device
+        n_nodes, dev, n = self._nodes.shape[0], self.device, self.layout.n
+        if mode == "auto" and np.any((theta[:n] > 0) & (theta[2 * n : 3 * n] < 2.0 / (n_nodes - 1))):
+            return False  # narrower than two cells: unresolved, as `table_error` (no table to fill)
         wp.launch(ak.node_table_kernel, dim=n_nodes, inputs=[gauss], outputs=[self._nodes], device=dev)
         if mode == "table":
             return True
-        n = self.layout.n
-        if np.any((theta[:n] > 0) & (theta[2 * n : 3 * n] < 2.0 / (n_nodes - 1))):
-            return False  # narrower than two cells: unresolved, as `table_error`
         self._node_err.zero_()
         wp.launch(ak.node_error_kernel, dim=7 * (n_nodes - 1), inputs=[gauss, self._nodes], outputs=[self._node_err],
                   device=dev)  # fmt: skip
