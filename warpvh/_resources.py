@@ -164,7 +164,7 @@ def dummy_texture(device) -> wp.Texture3D:
 
 
 @cache
-def _sum_replicas(dtype) -> wp.Kernel:
+def _row_sum_kernel(dtype) -> wp.Kernel:
     """`sum_replicas_kernel` for rows of ``dtype``, resolved once: a launch of the generic kernel resolves its
     overload on every call (~80 us, as much as the launch itself)."""
     types = {"reps": wp.array2d(dtype=dtype), "scale": wp.float64, "chunk": int, "out": wp.array(dtype=wp.float64)}
@@ -180,6 +180,6 @@ def add_rows(reps: wp.array, out: wp.array, scale: float = 1.0) -> None:
         kernel, inputs, chunk = add_rows_i64_kernel, [reps], ROW_CHUNK if dev.is_cuda else reps.shape[0]
     else:
         chunk = ROW_CHUNK if dev.is_cuda else max(reps.shape[0], 1)
-        kernel, inputs = _sum_replicas(reps.dtype), [reps, wp.float64(scale)]
+        kernel, inputs = _row_sum_kernel(reps.dtype), [reps, wp.float64(scale)]
     wp.launch(kernel, dim=(reps.shape[1], -(-reps.shape[0] // chunk)), inputs=[*inputs, chunk], outputs=[out],
               device=dev)  # fmt: skip

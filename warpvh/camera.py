@@ -21,7 +21,7 @@ POLAR_EPS = 1e-6
 
 
 def _cross(a, b) -> np.ndarray:
-    """a x b of two 3-vectors (np.cross costs ~10x more per call: the placement of thousands of views)."""
+    """a x b of two 3-vectors (np.cross costs ~10x more on a single pair)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 

@@ -70,7 +70,7 @@ class ViewSet:
         if not (np.isfinite(self.max_elevation) and 0.0 <= self.max_elevation < 90.0):
             raise ValueError(f"max_elevation must be in [0, 90) degrees, got {self.max_elevation!r}")
         object.__setattr__(self, "up", tuple(float(c) for c in _unit(self.up, "up")))
-        Camera(up=self.up, fov=self.fov, zoom=self.zoom)  # validates the camera model
+        self.camera()  # validates the camera model
 
     def __len__(self) -> int:
         return self.count * self.heights
@@ -98,21 +98,21 @@ class ViewSet:
         az, el = a[:, 0], a[:, 1]
         return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
 
+    def camera(self, azimuth: float = 0.0, elevation: float = 0.0) -> Camera:
+        """The set's camera model (projection, fov, zoom, up) at one orbit position."""
+        return Camera(azimuth=azimuth, elevation=elevation, up=self.up, fov=self.fov, orthographic=self.orthographic,
+                      zoom=self.zoom)  # fmt: skip
+
     def cameras(self, indices=None) -> list[Camera]:
         """The `Camera` of each view (all of them, or those at ``indices``)."""
         ang = self.angles()
         idx = range(len(self)) if indices is None else indices
-        return [
-            Camera(azimuth=float(ang[i, 0]), elevation=float(ang[i, 1]), up=self.up, fov=self.fov,
-                   orthographic=self.orthographic, zoom=self.zoom)
-            for i in idx
-        ]  # fmt: skip
+        return [self.camera(float(ang[i, 0]), float(ang[i, 1])) for i in idx]
 
     def views(self, volume, width: int, height: int, indices=None) -> list[View]:
         """The placed `View`s for ``volume`` and a ``width`` x ``height`` ray grid (placed together)."""
         ang = self.angles() if indices is None else self.angles()[np.asarray(indices, dtype=np.int64)]
-        camera = Camera(up=self.up, fov=self.fov, orthographic=self.orthographic, zoom=self.zoom)
-        return camera.place_orbits(volume, width, height, ang[:, 0], ang[:, 1])
+        return self.camera().place_orbits(volume, width, height, ang[:, 0], ang[:, 1])
 
     def to_dict(self) -> dict:
         """A JSON description from which `from_dict` rebuilds the same set."""
