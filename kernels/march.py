@@ -20,7 +20,10 @@ import warp as wp
 from .numerics import GAUSS_CUTOFF, accumulate, log_transparency, segment_opacity, value_bin
 from .sampling import lerp_at, nearest, texture_value, trilinear
 
-OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE = 0, 1, 2
+OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE, OPACITY_LOG_TABLE = 0, 1, 2, 3
+#: Opacity kinds read from ``opacity_table``: the opacity, or log(1 - opacity) (no log per sample; a TF without
+#: gradient modulation or 2D part only).
+TABULATED = (OPACITY_TABLE, OPACITY_LOG_TABLE)
 MOD_NONE, MOD_GLOBAL, MOD_TABLE = 0, 1, 2
 HIST_POST, HIST_FRACTIONAL, HIST_NEAREST = 0, 1, 2
 RAYS_CAMERA, RAYS_SPHERICAL, RAYS_CYLINDRICAL = 0, 1, 2
@@ -429,24 +432,29 @@ def march_kernel(flags: MarchFlags):
                 else:
                     g = trilinear(gmag_array, f)
             gn = wp.clamp(g * p.gmag_scale, 0.0, 1.0)
-            # opacity per unit distance
-            if wp.static(OPACITY == OPACITY_GAUSSIANS):
-                a = gaussian_mixture(gauss, x)
-            elif wp.static(OPACITY == OPACITY_PIECEWISE):
-                a = piecewise_linear(pw_x, pw_y, x)
-            else:  # the table holds a mixture's sum before its clip to 1: clipped here, the kink stays exact
-                a = wp.min(table_lookup(opacity_table, x), 1.0)
-            if wp.static(TF2D):
-                a = a * table2d_lookup(tf2d, x, gn)
-            if wp.static(MOD == MOD_GLOBAL):
-                a = a * modulation_factor(gn, p.k_global)
-            if wp.static(MOD == MOD_TABLE):
-                a = a * modulation_factor(gn, table_lookup(k_table, x))
+            # log-transparency of the segment: log(1 - a) seg / unit for the opacity a per unit distance
             i += 1
-            if a <= 0.0:
-                continue
+            if wp.static(OPACITY == OPACITY_LOG_TABLE):
+                lt = table_lookup(opacity_table, x) * (seg * p.inv_unit)
+                if lt >= 0.0:
+                    continue
+            else:
+                if wp.static(OPACITY == OPACITY_GAUSSIANS):
+                    a = gaussian_mixture(gauss, x)
+                elif wp.static(OPACITY == OPACITY_PIECEWISE):
+                    a = piecewise_linear(pw_x, pw_y, x)
+                else:  # the table holds a mixture's sum before its clip to 1: clipped here, the kink stays exact
+                    a = wp.min(table_lookup(opacity_table, x), 1.0)
+                if wp.static(TF2D):
+                    a = a * table2d_lookup(tf2d, x, gn)
+                if wp.static(MOD == MOD_GLOBAL):
+                    a = a * modulation_factor(gn, p.k_global)
+                if wp.static(MOD == MOD_TABLE):
+                    a = a * modulation_factor(gn, table_lookup(k_table, x))
+                if a <= 0.0:
+                    continue
+                lt = log_transparency(a) * (seg * p.inv_unit)
             # segment opacity 1 - (1 - a)^(seg / unit), and its transparency, both without cancellation
-            lt = log_transparency(a) * (seg * p.inv_unit)
             at = segment_opacity(lt)
             alpha = at[0]
             vis = T * alpha

@@ -115,7 +115,7 @@ def test_delta_like_gaussian(device):
     does not resolve the peak, so "auto" takes the analytic model, as the forward march does."""
     tf = warpvh.gaussians([(0.9, 0.25, 1e-3), (0.5, 0.45, 0.05)])
     e = energy_for("nested_shells", tf, device, importance=[(0.4, 0.5)])
-    assert not e.uses_table(e.theta0) and _opacity_kind(tf, MarchSettings()) != mk.OPACITY_TABLE
+    assert not e.uses_table(e.theta0) and _opacity_kind(tf, MarchSettings()) not in mk.TABULATED
     _, g, _ = e(e.theta0)
     assert abs(g[2]) > 0.1 * np.abs(g).max()  # the narrow peak is hit and matters
     assert gradient_error(e, e.theta0, rel=1e-4) < 5e-3
@@ -148,7 +148,7 @@ def test_auto_takes_the_model_the_forward_march_takes(device):
     for tf, tabulated in ((smooth, True), (sharp, False)):
         e = energy_for("nested_shells", tf, device, weights=(1.0, 1.0, 1.0))
         assert e.uses_table(e.theta0) is tabulated
-        assert (_opacity_kind(tf, MarchSettings()) == mk.OPACITY_TABLE) is tabulated
+        assert (_opacity_kind(tf, MarchSettings()) in mk.TABULATED) is tabulated
     table, analytic = (energy_for("nested_shells", smooth, device, m, weights=(1.0, 1.0, 1.0))
                        for m in ("table", "analytic"))  # fmt: skip
     (et, gt, _), (ea, ga, _) = table(table.theta0), analytic(analytic.theta0)

@@ -34,11 +34,14 @@ def test_constant_volume_fills_one_bin(device):
 
 
 @pytest.mark.parametrize("a", [1e-9, 0.05, 0.5, 1.0 - 1e-7])
-def test_homogeneous_slab_closed_form(device, a):
+@pytest.mark.parametrize("tf_eval, form", [("analytic", "auto"), ("table", "opacity"), ("table", "log")])
+def test_homogeneous_slab_closed_form(device, a, tf_eval, form):
     vol = vh.Volume(np.ones((5, 6, 9), np.float32), spacing=(0.5, 1.0, 1.0))
     tf = vh.piecewise([(0.0, a), (1.0, a)], unit_distance=0.7)
     cam = vh.Camera(view="+x", orthographic=True)
-    h = vh.visibility_histogram(vol, tf, cam, rays=16, early_termination=0.0, step=0.37, device=device)
+    h = vh.visibility_histogram(vol, tf, cam, rays=16, early_termination=0.0, step=0.37, tf_eval=tf_eval,
+                                table_form=form, device=device)  # fmt: skip
+    assert h.settings["table_form"] == (None if tf_eval == "analytic" else form)
     length = 8 * 0.5
     expected = -np.expm1(length / 0.7 * np.log1p(-min(a, 1 - 2**-24)))
     opacity_per_ray = h.vh.sum() / h.rays_hit
@@ -179,26 +182,39 @@ def test_table_and_texture_paths_are_close(device):
 @pytest.mark.parametrize(
     "tf, kind",
     [
-        (SHELLS_TF, "table"),  # smooth peaks (sigma 0.02): table error ~2e-5 of the peak
+        (SHELLS_TF, "log"),  # smooth peaks (sigma 0.02): table error ~2e-5 of the peak
         (vh.gaussians([(0.8, 0.5, 1e-4)]), "analytic"),  # narrower than two table cells
-        (vh.piecewise([(0.0, 0.0), (1.0, 0.7)]), "table"),  # linear: the table is exact
-        # overlapping above 1: the table holds the sum and the lookup clips, so the clip's kink costs nothing
-        (vh.gaussians([(0.8, 0.45, 0.05), (0.8, 0.52, 0.05)]), "table"),
+        (vh.piecewise([(0.0, 0.0), (1.0, 0.7)]), "log"),  # linear: the opacity table is exact, the log one ~1e-8
+        # overlapping above 1: the opacity table holds the sum and the lookup clips, so the clip's kink costs
+        # nothing; log(1 - a) has a kink there that its table does not resolve
+        (vh.gaussians([(0.8, 0.45, 0.05), (0.8, 0.52, 0.05)]), "opacity"),
         (vh.piecewise([(0.0, 0.0), (0.25, 0.0), (0.5, 0.7), (1.0, 0.7)]), "analytic"),  # corners between nodes
         (vh.piecewise([(0.0, 0.0), (0.3, 0.0), (0.3, 0.9), (1.0, 0.9)]), "analytic"),  # a step
-        (vh.piecewise([(0.0, 0.0), (1.0, 0.0)]), "table"),  # transparent: the table is exact
+        (vh.piecewise([(0.0, 0.0), (1.0, 0.0)]), "log"),  # transparent: the table is exact
+        (vh.gaussians([(0.5, 0.5, 0.05)], gradient_exponent=1.0), "opacity"),  # modulated: no log table
     ],
 )
 def test_auto_tf_eval_tabulates_only_within_tolerance(device, tf, kind):
     auto = vh.visibility_histogram(SHELLS, tf, rays=16, device=device)
-    assert auto.settings["tf_eval"] == kind
-    if kind == "table":
+    assert auto.settings["tf_eval"] == ("analytic" if kind == "analytic" else "table")
+    assert auto.settings["table_form"] == (None if kind == "analytic" else kind)
+    if kind != "analytic":
         assert auto.settings["table_error"] <= vh.engine.TABLE_RTOL
+        if kind == "opacity" and tf.gradient_exponent is None:
+            assert vh.engine.table_error(tf, vh.MarchSettings().table_size, True) > vh.engine.TABLE_RTOL
         analytic = vh.visibility_histogram(SHELLS, tf, rays=16, tf_eval="analytic", device=device)
         assert l1(auto.vh, analytic.vh) < 1e-3
     else:
         assert auto.settings["table_error"] is None
         assert vh.engine.table_error(tf, vh.MarchSettings().table_size) > vh.engine.TABLE_RTOL
+
+
+def test_log_table_needs_an_unmodulated_tf(device):
+    tf = vh.gaussians([(0.5, 0.5, 0.05)], gradient_exponent=1.0)
+    with pytest.raises(ValueError, match="table_form='log'"):
+        vh.visibility_histogram(SHELLS, tf, rays=8, table_form="log", device=device)
+    with pytest.raises(ValueError, match="table_form"):
+        vh.MarchSettings(table_form="logarithmic")
 
 
 def test_early_termination_is_accounted(device):

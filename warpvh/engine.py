@@ -17,7 +17,7 @@ from warpvh import __version__
 from warpvh._resources import BRICK, TEXTURE_SCALE, add_rows, dummy, resolve_device, volume_resources
 from warpvh.camera import Camera, View
 from warpvh.kernels import march as mk
-from warpvh.kernels.numerics import FIXED_SCALE
+from warpvh.kernels.numerics import ALPHA_MAX, FIXED_SCALE
 from warpvh.kernels.tally import TALLY_ROWS, ray_tally_kernel
 from warpvh.tf import TABLE_SIZE, GaussianMixture, PiecewiseLinear, TransferFunction
 from warpvh.volume import Volume
@@ -27,6 +27,7 @@ MODES = {"post": mk.HIST_POST, "fractional": mk.HIST_FRACTIONAL, "nearest": mk.H
 SAMPLING = ("auto", "array", "texture")
 RAYS = {"camera": mk.RAYS_CAMERA, "spherical": mk.RAYS_SPHERICAL, "cylindrical": mk.RAYS_CYLINDRICAL}
 TF_EVAL = ("auto", "analytic", "table")
+TABLE_FORMS = ("auto", "opacity", "log")
 #: ``tf_eval="auto"`` uses the table where its linear interpolation stays within this fraction of the TF's peak
 #: opacity (checked on 7 points inside every cell and at every corner of a piecewise TF), else the analytic TF.
 TABLE_RTOL = 1e-4
@@ -57,6 +58,10 @@ class MarchSettings:
             (linear interpolation); "auto" (default) takes the table where its error is below ``TABLE_RTOL`` of
             the peak opacity (smooth TFs: the table is ~1.4x faster on CUDA), else the analytic TF (narrow peaks,
             steps). The result's settings say which was used and the table's measured error.
+        table_form: what a table holds. "opacity": the opacity per unit distance, clipped to 1 after the lookup;
+            "log": log(1 - opacity), so that a sample needs no log (a TF without gradient modulation or 2D part
+            only); "auto" (default): "log" where allowed and its error is within ``TABLE_RTOL`` (or no larger
+            than the opacity table's), else "opacity".
         skip_empty: skip bricks the TF maps to zero opacity (exact: the same samples are taken).
         jitter: seed (> 0) of a per-ray random offset of the first sample, in [0, step): trades the wood-grain
             banding of regular sampling for noise; 0 (default) samples every ray from its entry point.
@@ -70,6 +75,7 @@ class MarchSettings:
     sampling: str = "auto"
     tf_eval: str = "auto"
     table_size: int = TABLE_SIZE
+    table_form: str = "auto"
     skip_empty: bool = True
     deterministic: bool = False
     fast_math: bool = False
@@ -84,6 +90,8 @@ class MarchSettings:
             raise ValueError(f"sampling must be one of {SAMPLING}, got {self.sampling!r}")
         if self.tf_eval not in TF_EVAL:
             raise ValueError(f"tf_eval must be one of {TF_EVAL}, got {self.tf_eval!r}")
+        if self.table_form not in TABLE_FORMS:
+            raise ValueError(f"table_form must be one of {TABLE_FORMS}, got {self.table_form!r}")
         if not (isinstance(self.jitter, int) and 0 <= self.jitter < 1 << 31):
             raise ValueError(f"jitter must be an integer seed in [0, 2^31), got {self.jitter!r}")
         if not (isinstance(self.table_size, int) and 2 <= self.table_size <= 1 << 20):
@@ -317,7 +325,8 @@ class Marcher:
         self.out_depth = wp.empty(n_rays, dtype=f32, device=dev) if render else None
         self.out_t = wp.empty(n_rays, dtype=f32, device=dev)
         self.out_state = wp.empty(n_rays, dtype=wp.uint8, device=dev)
-        table = settings.table_size if flags.opacity == mk.OPACITY_TABLE else 0
+        tabulated = flags.opacity in mk.TABULATED
+        table = settings.table_size if tabulated else 0
         bricks = _brick_mask(res, vol, tf, dev, table) if flags.skip else dummy(dev, wp.uint8, 3)
         gmag = res.gradient_magnitude if flags.needs_gmag else dummy(dev, f32, 3)
         if flags.pair:
@@ -341,9 +350,10 @@ class Marcher:
             self.out_state,
         ]
         self.shape = (len(views), height, width)
-        tabulated = flags.opacity == mk.OPACITY_TABLE
+        log_table = flags.opacity == mk.OPACITY_LOG_TABLE
         self.settings = {**vars(settings), "tf_eval": "table" if tabulated else "analytic",
-                         "table_error": table_error(tf, settings.table_size) if tabulated else None,
+                         "table_form": ("log" if log_table else "opacity") if tabulated else None,
+                         "table_error": table_error(tf, settings.table_size, log_table) if tabulated else None,
                          "unit_distance": unit, "step_world": ds, "gradient_max": gmax, "device": str(dev),
                          "warpvh": __version__}  # fmt: skip
         self._worker_params = worker_params(p, n_rays, self.workers, dev.is_cuda)
@@ -435,17 +445,25 @@ def march(volume: Volume, tf: TransferFunction, views: list[View], width: int, h
 
 
 def _opacity_kind(tf: TransferFunction, settings: MarchSettings) -> int:
-    auto = settings.tf_eval == "auto"
-    if settings.tf_eval == "table" or (auto and table_error(tf, settings.table_size) <= TABLE_RTOL):
-        return mk.OPACITY_TABLE
-    return mk.OPACITY_GAUSSIANS if isinstance(tf.opacity, GaussianMixture) else mk.OPACITY_PIECEWISE
+    n, form = settings.table_size, settings.table_form
+    opacity_error = table_error(tf, n)
+    if not (settings.tf_eval == "table" or (settings.tf_eval == "auto" and opacity_error <= TABLE_RTOL)):
+        return mk.OPACITY_GAUSSIANS if isinstance(tf.opacity, GaussianMixture) else mk.OPACITY_PIECEWISE
+    k = tf.gradient_exponent
+    plain = tf.opacity_2d is None and (k is None or (not isinstance(k, PiecewiseLinear) and float(k) == 0.0))
+    if form == "log" and not plain:
+        raise ValueError("table_form='log' needs a TF without gradient modulation or 2D part")
+    if form == "log" or (form == "auto" and plain and table_error(tf, n, True) <= max(TABLE_RTOL, opacity_error)):
+        return mk.OPACITY_LOG_TABLE
+    return mk.OPACITY_TABLE
 
 
 _TABLE_ERRORS: OrderedDict = OrderedDict()
 
 
-def table_error(tf: TransferFunction, n: int) -> float:
-    """Largest |table lookup - opacity| over x in [0, 1], relative to the peak opacity (cached per TF and size).
+def table_error(tf: TransferFunction, n: int, log: bool = False) -> float:
+    """Largest |table lookup - opacity| over x in [0, 1], relative to the peak opacity (cached per TF, size and
+    form: ``log`` for a table of log(1 - opacity), see `MarchSettings.table_form`).
 
     Measured at 7 points inside every cell and at the corners of a piecewise TF (where its error peaks); a Gaussian
     narrower than two cells counts as unresolved (inf).
@@ -459,12 +477,20 @@ def table_error(tf: TransferFunction, n: int) -> float:
         x = (np.arange(n - 1)[:, None] + np.arange(1, 8)[None, :] / 8.0).ravel() * h
         if isinstance(o, PiecewiseLinear):
             x = np.concatenate([x, np.clip(np.concatenate([o.xs, o.xs - 1e-9, o.xs + 1e-9]), 0.0, 1.0)])
-        exact, nodes = o(x), tf.table(n).astype(np.float64)
-        looked_up = np.minimum(np.interp(x, np.linspace(0.0, 1.0, n), nodes), 1.0)  # as the kernels
+        exact, grid, nodes = o(x), np.linspace(0.0, 1.0, n), tf.table(n).astype(np.float64)
+        if log:  # as the kernels
+            looked_up = -np.expm1(np.interp(x, grid, log_table(tf, n).astype(np.float64)))
+        else:
+            looked_up = np.minimum(np.interp(x, grid, nodes), 1.0)
         peak = max(float(exact.max()), min(float(nodes.max()), 1.0))
         return float(np.abs(looked_up - exact).max()) / peak if peak > 0 else 0.0
 
-    return _cached(_TABLE_ERRORS, (tf.digest, n), measure, 64)
+    return _cached(_TABLE_ERRORS, (tf.digest, n, log), measure, 64)
+
+
+def log_table(tf: TransferFunction, n: int) -> np.ndarray:
+    """float32 log(1 - a) of the TF's table, a clipped to the kernels' largest opacity (1 - 2^-24)."""
+    return np.log1p(-np.minimum(tf.table(n).astype(np.float64), ALPHA_MAX)).astype(np.float32)
 
 
 def _sum_replicas(reps: wp.array, dev) -> np.ndarray:
@@ -486,11 +512,13 @@ def _tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettin
 
 def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettings, dev) -> list:
     f32 = wp.float32
-    table = (
-        wp.array(tf.table(settings.table_size), dtype=f32, device=dev)
-        if flags.opacity == mk.OPACITY_TABLE
-        else dummy(dev, f32)
-    )
+    n = settings.table_size
+    if flags.opacity == mk.OPACITY_LOG_TABLE:
+        table = wp.array(log_table(tf, n), dtype=f32, device=dev)
+    elif flags.opacity == mk.OPACITY_TABLE:
+        table = wp.array(tf.table(n), dtype=f32, device=dev)
+    else:
+        table = dummy(dev, f32)
     if flags.opacity == mk.OPACITY_GAUSSIANS:
         o = tf.opacity
         gauss = wp.array(np.stack([o.a, o.mu, 1.0 / o.sigma], axis=1).astype(np.float32), dtype=wp.vec3, device=dev)
