@@ -142,8 +142,14 @@ def run(args) -> dict:
     # a2. the same with the analytic TF ("auto", the default, tabulates a TF whose table error is < TABLE_RTOL)
     t = C.timed(vh_call(vol, tf, view, nr, replace(dense, tf_eval="analytic"), dev), dev, reps)
     record(cases, "a2_vh_analytic_tf", t, default_tf_eval=base.settings["tf_eval"],
-           table_error=base.settings["table_error"], l1_vs_a=C.l1(t["last"].vh, base.vh),
-           l1_2d_vs_a=C.l1(t["last"].vh2d, base.vh2d))  # fmt: skip
+           default_table_form=base.settings["table_form"], table_error=base.settings["table_error"],
+           l1_vs_a=C.l1(t["last"].vh, base.vh), l1_2d_vs_a=C.l1(t["last"].vh2d, base.vh2d))  # fmt: skip
+    analytic = t["last"]
+
+    # a3. the table of opacities instead of log(1 - a) (what a gradient-modulated TF gets)
+    t = C.timed(vh_call(vol, tf, view, nr, replace(dense, table_form="opacity"), dev), dev, reps)
+    record(cases, "a3_vh_opacity_table", t, table_error=t["last"].settings["table_error"],
+           l1_vs_analytic=C.l1(t["last"].vh, analytic.vh), l1_a_vs_analytic=C.l1(base.vh, analytic.vh))  # fmt: skip
 
     # b. the same march, no scatter at all (the floor)
     t = C.timed(vh_call(vol, tf, view, nr, dense, dev, bins=0, gbins=0), dev, reps)
@@ -388,6 +394,8 @@ def summary(cases: dict, cuda: bool) -> dict:
     out["no_scatter_ms"] = b
     out["analytic_tf_ms"] = get("a2_vh_analytic_tf", key)
     out["analytic_tf_l1"] = get("a2_vh_analytic_tf", "l1_vs_a")
+    out["table_form"] = get("a2_vh_analytic_tf", "default_table_form")
+    out["opacity_table_ms"] = get("a3_vh_opacity_table", key)
     out["vh_over_no_scatter"] = a / b if a and b else None
     out["naive_atomics_ms"] = c
     out["naive_over_vh"] = c / a if a and c else None
