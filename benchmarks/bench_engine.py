@@ -146,7 +146,7 @@ def run(args) -> dict:
            l1_vs_a=C.l1(t["last"].vh, base.vh), l1_2d_vs_a=C.l1(t["last"].vh2d, base.vh2d))  # fmt: skip
     analytic = t["last"]
 
-    # a3. the table of opacities instead of log(1 - a) (what a gradient-modulated TF gets)
+    # a3. the table of opacities instead of full steps (what a gradient-modulated TF gets)
     t = C.timed(vh_call(vol, tf, view, nr, replace(dense, table_form="opacity"), dev), dev, reps)
     record(cases, "a3_vh_opacity_table", t, table_error=t["last"].settings["table_error"],
            l1_vs_analytic=C.l1(t["last"].vh, analytic.vh), l1_a_vs_analytic=C.l1(base.vh, analytic.vh))  # fmt: skip

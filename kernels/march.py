@@ -17,13 +17,13 @@ from typing import Any
 
 import warp as wp
 
-from .numerics import GAUSS_CUTOFF, accumulate, log_transparency, segment_opacity, value_bin
+from .numerics import GAUSS_CUTOFF, accumulate, log_transparency, segment_opacity, step_log_transparency, value_bin
 from .sampling import lerp_at, nearest, texture_value, trilinear
 
-OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE, OPACITY_LOG_TABLE = 0, 1, 2, 3
-#: Opacity kinds read from ``opacity_table``: the opacity, or log(1 - opacity) (no log per sample; a TF without
-#: gradient modulation or 2D part only).
-TABULATED = (OPACITY_TABLE, OPACITY_LOG_TABLE)
+OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE, OPACITY_STEP_TABLE = 0, 1, 2, 3
+#: Opacity kinds read from ``opacity_table``: the opacity per unit distance, or the (alpha, transparency) of one
+#: full step (no log or exp per sample; a TF without gradient modulation or 2D part only).
+TABULATED = (OPACITY_TABLE, OPACITY_STEP_TABLE)
 MOD_NONE, MOD_GLOBAL, MOD_TABLE = 0, 1, 2
 HIST_POST, HIST_FRACTIONAL, HIST_NEAREST = 0, 1, 2
 RAYS_CAMERA, RAYS_SPHERICAL, RAYS_CYLINDRICAL = 0, 1, 2
@@ -198,8 +198,8 @@ def table_cell(n: int, x: float) -> wp.vec2:
 
 
 @wp.func
-def table_lookup(table: wp.array(dtype=float), x: float) -> float:
-    """Linear interpolation of a table sampled at x = i / (n - 1)."""
+def table_lookup(table: Any, x: float):
+    """Linear interpolation of a table (float or vec2) sampled at x = i / (n - 1)."""
     c = table_cell(table.shape[0], x)
     return lerp_at(table, int(c[0]), c[1])
 
@@ -326,6 +326,7 @@ def march_kernel(flags: MarchFlags):
     RENDER = flags.render
     SHADE = flags.shading
     SKIP = flags.skip
+    STEP_TABLE = OPACITY == OPACITY_STEP_TABLE
     NEED_GMAG_VALUE = MOD != MOD_NONE or TF2D or (H2 and MODE != HIST_FRACTIONAL)
     HIST = H1 or H2
     RAYS = flags.rays
@@ -340,7 +341,7 @@ def march_kernel(flags: MarchFlags):
         gmag_array: wp.array3d(dtype=float),
         grad: wp.array3d(dtype=wp.vec3),
         bricks: wp.array3d(dtype=wp.uint8),
-        opacity_table: wp.array(dtype=float),
+        opacity_table: wp.array(dtype=wp.vec2 if STEP_TABLE else float),
         gauss: wp.array(dtype=wp.vec3),
         pw_x: wp.array(dtype=float),
         pw_y: wp.array(dtype=float),
@@ -383,6 +384,11 @@ def march_kernel(flags: MarchFlags):
             n = p.max_steps
             ds = length / float(n)
             off = 0.0
+        # segments [full_lo, full_hi) have length p.ds (the step table's); the first with jitter, the last and all
+        # of a stretched ray have their own
+        full_lo = wp.where(off > 0.0, 1, 0)
+        full_hi = wp.where(ds == p.ds, n - 1, -1)
+        inv_ds = 1.0 / p.ds
         rep = p.rep_base + tid % p.n_rep
         rep2 = p.rep_base + tid % p.n_rep2
         T = float(1.0)
@@ -432,13 +438,15 @@ def march_kernel(flags: MarchFlags):
                 else:
                     g = trilinear(gmag_array, f)
             gn = wp.clamp(g * p.gmag_scale, 0.0, 1.0)
-            # log-transparency of the segment: log(1 - a) seg / unit for the opacity a per unit distance
             i += 1
-            if wp.static(OPACITY == OPACITY_LOG_TABLE):
-                lt = table_lookup(opacity_table, x) * (seg * p.inv_unit)
-                if lt >= 0.0:
+            if wp.static(STEP_TABLE):  # (alpha, transparency) of a full step, corrected for a partial one
+                at = table_lookup(opacity_table, x)
+                if at[0] <= 0.0:
                     continue
+                if i <= full_lo or i > full_hi:  # segment i - 1 is not a full step
+                    at = segment_opacity(step_log_transparency(at) * (seg * inv_ds))
             else:
+                # opacity per unit distance
                 if wp.static(OPACITY == OPACITY_GAUSSIANS):
                     a = gaussian_mixture(gauss, x)
                 elif wp.static(OPACITY == OPACITY_PIECEWISE):
@@ -453,9 +461,8 @@ def march_kernel(flags: MarchFlags):
                     a = a * modulation_factor(gn, table_lookup(k_table, x))
                 if a <= 0.0:
                     continue
-                lt = log_transparency(a) * (seg * p.inv_unit)
-            # segment opacity 1 - (1 - a)^(seg / unit), and its transparency, both without cancellation
-            at = segment_opacity(lt)
+                # segment opacity 1 - (1 - a)^(seg / unit), and its transparency, both without cancellation
+                at = segment_opacity(log_transparency(a) * (seg * p.inv_unit))
             alpha = at[0]
             vis = T * alpha
             if wp.static(RAYS != RAYS_CAMERA):  # histogram weight r^2 sin(phi) / R^2 or r / R

@@ -74,6 +74,15 @@ def log_transparency(a: float) -> float:
 
 
 @wp.func
+def step_log_transparency(at: wp.vec2) -> float:
+    """log(1 - alpha) of a step's (alpha, transparency): the series for small alpha, else the log of the
+    transparency (accurate where alpha is near 1, unlike 1 - alpha)."""
+    if at[0] < LOG1P_SERIES:
+        return log_transparency(at[0])
+    return wp.log(at[1])
+
+
+@wp.func
 def value_bin(x: float, nbins: int) -> int:
     """Bin of a classification value x in [0, 1]: min(floor(x * n), n - 1)."""
     return wp.clamp(int(x * float(nbins)), 0, nbins - 1)

@@ -72,13 +72,19 @@ def cell_lerp(vol: wp.array3d(dtype=wp.vec2), i: int, j: int, k: int, t: wp.vec3
 def cell_lerp(vol: wp.array3d(dtype=wp.vec3), i: int, j: int, k: int, t: wp.vec3) -> wp.vec3: ...  # noqa: F811
 
 
-@wp.func_native(
-    """const char* p = (const char*)table.data + (wp::int64)i * table.strides[0];
-return wp::lerp(*(const float*)p, *(const float*)(p + table.strides[0]), u);"""
-)
-def lerp_at(table: wp.array(dtype=float), i: int, u: float) -> float:
-    """lerp(table[i], table[i + 1], u) for 0 <= i < len(table) - 1 (no index wrap: the caller clamps i)."""
-    ...
+# lerp_at(table, i, u): lerp(table[i], table[i + 1], u) for 0 <= i < len(table) - 1 (no index wrap: the caller
+# clamps i). One overload per table dtype.
+_LERP = """typedef decltype(table.data) P;
+const char* p = (const char*)table.data + (wp::int64)i * table.strides[0];
+return wp::lerp(*(const P)p, *(const P)(p + table.strides[0]), u);"""
+
+
+@wp.func_native(_LERP)
+def lerp_at(table: wp.array(dtype=float), i: int, u: float) -> float: ...
+
+
+@wp.func_native(_LERP)
+def lerp_at(table: wp.array(dtype=wp.vec2), i: int, u: float) -> wp.vec2: ...  # noqa: F811
 
 
 @wp.func

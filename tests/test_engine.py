@@ -34,7 +34,7 @@ def test_constant_volume_fills_one_bin(device):
 
 
 @pytest.mark.parametrize("a", [1e-9, 0.05, 0.5, 1.0 - 1e-7])
-@pytest.mark.parametrize("tf_eval, form", [("analytic", "auto"), ("table", "opacity"), ("table", "log")])
+@pytest.mark.parametrize("tf_eval, form", [("analytic", "auto"), ("table", "opacity"), ("table", "step")])
 def test_homogeneous_slab_closed_form(device, a, tf_eval, form):
     vol = vh.Volume(np.ones((5, 6, 9), np.float32), spacing=(0.5, 1.0, 1.0))
     tf = vh.piecewise([(0.0, a), (1.0, a)], unit_distance=0.7)
@@ -182,15 +182,15 @@ def test_table_and_texture_paths_are_close(device):
 @pytest.mark.parametrize(
     "tf, kind",
     [
-        (SHELLS_TF, "log"),  # smooth peaks (sigma 0.02): table error ~2e-5 of the peak
+        (SHELLS_TF, "step"),  # smooth peaks (sigma 0.02): table error ~2e-5 of the peak
         (vh.gaussians([(0.8, 0.5, 1e-4)]), "analytic"),  # narrower than two table cells
-        (vh.piecewise([(0.0, 0.0), (1.0, 0.7)]), "log"),  # linear: the opacity table is exact, the log one ~1e-8
+        (vh.piecewise([(0.0, 0.0), (1.0, 0.7)]), "step"),  # linear: the opacity table is exact, the step one ~1e-8
         # overlapping above 1: the opacity table holds the sum and the lookup clips, so the clip's kink costs
-        # nothing; log(1 - a) has a kink there that its table does not resolve
+        # nothing; a step's opacity has a kink there that its table does not resolve
         (vh.gaussians([(0.8, 0.45, 0.05), (0.8, 0.52, 0.05)]), "opacity"),
         (vh.piecewise([(0.0, 0.0), (0.25, 0.0), (0.5, 0.7), (1.0, 0.7)]), "analytic"),  # corners between nodes
         (vh.piecewise([(0.0, 0.0), (0.3, 0.0), (0.3, 0.9), (1.0, 0.9)]), "analytic"),  # a step
-        (vh.piecewise([(0.0, 0.0), (1.0, 0.0)]), "log"),  # transparent: the table is exact
+        (vh.piecewise([(0.0, 0.0), (1.0, 0.0)]), "step"),  # transparent: the table is exact
         (vh.gaussians([(0.5, 0.5, 0.05)], gradient_exponent=1.0), "opacity"),  # modulated: no log table
     ],
 )
@@ -201,7 +201,7 @@ def test_auto_tf_eval_tabulates_only_within_tolerance(device, tf, kind):
     if kind != "analytic":
         assert auto.settings["table_error"] <= vh.engine.TABLE_RTOL
         if kind == "opacity" and tf.gradient_exponent is None:
-            assert vh.engine.table_error(tf, vh.MarchSettings().table_size, True) > vh.engine.TABLE_RTOL
+            assert vh.engine.table_error(tf, vh.MarchSettings().table_size, 0.5) > vh.engine.TABLE_RTOL
         analytic = vh.visibility_histogram(SHELLS, tf, rays=16, tf_eval="analytic", device=device)
         assert l1(auto.vh, analytic.vh) < 1e-3
     else:
@@ -209,10 +209,10 @@ def test_auto_tf_eval_tabulates_only_within_tolerance(device, tf, kind):
         assert vh.engine.table_error(tf, vh.MarchSettings().table_size) > vh.engine.TABLE_RTOL
 
 
-def test_log_table_needs_an_unmodulated_tf(device):
+def test_step_table_needs_an_unmodulated_tf(device):
     tf = vh.gaussians([(0.5, 0.5, 0.05)], gradient_exponent=1.0)
-    with pytest.raises(ValueError, match="table_form='log'"):
-        vh.visibility_histogram(SHELLS, tf, rays=8, table_form="log", device=device)
+    with pytest.raises(ValueError, match="table_form='step'"):
+        vh.visibility_histogram(SHELLS, tf, rays=8, table_form="step", device=device)
     with pytest.raises(ValueError, match="table_form"):
         vh.MarchSettings(table_form="logarithmic")
 
@@ -295,3 +295,22 @@ def test_radial_centre_must_lie_in_the_volume():
     for bad in (hi + 1e-3, (1e40, 0.0, 0.0), (np.nan, 0.0, 0.0)):
         with pytest.raises(ValueError, match="center"):
             radial_frame(SHELLS, "cylindrical", center=bad)
+
+
+@pytest.mark.parametrize("stretched", [False, True])
+def test_step_table_corrects_partial_segments(device, monkeypatch, stretched):
+    """The step table holds full steps; jittered first segments, last segments and stretched rays (more samples
+    than MAX_STEPS) are corrected for their own length: every ray's transmittance matches the analytic TF."""
+    if stretched:
+        monkeypatch.setattr(vh.engine, "MAX_STEPS", 9)
+    view = vh.Camera(azimuth=25, elevation=40).place(SHELLS, 12, 12)
+    runs = {}
+    for tf_eval, form in (("analytic", "auto"), ("table", "opacity"), ("table", "step")):
+        settings = vh.MarchSettings(step=0.7, early_termination=0.0, jitter=7, tf_eval=tf_eval, table_form=form)
+        runs[form] = vh.engine.march(SHELLS, SHELLS_TF, [view], 12, 12, settings=settings, bins=64, device=device)
+    assert runs["step"].settings["table_form"] == "step"
+    hit = runs["auto"].state != 0
+    assert hit.sum() > 50 and (runs["auto"].transmittance[hit] < 0.99).sum() > 20
+    for form in ("opacity", "step"):
+        np.testing.assert_allclose(runs[form].transmittance, runs["auto"].transmittance, atol=2e-5)
+        assert l1(runs[form].vh, runs["auto"].vh) < 1e-3

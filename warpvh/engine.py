@@ -27,7 +27,7 @@ MODES = {"post": mk.HIST_POST, "fractional": mk.HIST_FRACTIONAL, "nearest": mk.H
 SAMPLING = ("auto", "array", "texture")
 RAYS = {"camera": mk.RAYS_CAMERA, "spherical": mk.RAYS_SPHERICAL, "cylindrical": mk.RAYS_CYLINDRICAL}
 TF_EVAL = ("auto", "analytic", "table")
-TABLE_FORMS = ("auto", "opacity", "log")
+TABLE_FORMS = ("auto", "opacity", "step")
 #: ``tf_eval="auto"`` uses the table where its linear interpolation stays within this fraction of the TF's peak
 #: opacity (checked on 7 points inside every cell and at every corner of a piecewise TF), else the analytic TF.
 TABLE_RTOL = 1e-4
@@ -59,9 +59,11 @@ class MarchSettings:
             the peak opacity (smooth TFs: the table is ~1.4x faster on CUDA), else the analytic TF (narrow peaks,
             steps). The result's settings say which was used and the table's measured error.
         table_form: what a table holds. "opacity": the opacity per unit distance, clipped to 1 after the lookup;
-            "log": log(1 - opacity), so that a sample needs no log (a TF without gradient modulation or 2D part
-            only); "auto" (default): "log" where allowed and its error is within ``TABLE_RTOL`` (or no larger
-            than the opacity table's), else "opacity".
+            "step": the opacity and transparency of one full step, ``1 - (1 - a)^(ds / unit)`` and ``(1 - a)^(ds /
+            unit)``, so that a full step needs no log or exp (only the first and last segment of a ray are
+            corrected for their length; a TF without gradient modulation or 2D part only); "auto" (default):
+            "step" where allowed and its error is within ``TABLE_RTOL`` (or no larger than the opacity
+            table's), else "opacity".
         skip_empty: skip bricks the TF maps to zero opacity (exact: the same samples are taken).
         jitter: seed (> 0) of a per-ray random offset of the first sample, in [0, step): trades the wood-grain
             banding of regular sampling for noise; 0 (default) samples every ray from its entry point.
@@ -261,6 +263,10 @@ class Marcher:
         vol = classified(volume, tf)
         res = volume_resources(volume, dev)
         texture = settings.sampling == "texture"
+        spacing = np.asarray(volume.spacing)
+        unit = tf.unit_distance if tf.unit_distance is not None else float(spacing.min())
+        ds = settings.step * float(spacing.min())
+        step = ds / unit  # a full step in unit distances
         k = tf.gradient_exponent
         modulation = mk.MOD_NONE if k is None else mk.MOD_TABLE if isinstance(k, PiecewiseLinear) else mk.MOD_GLOBAL
         if modulation == mk.MOD_GLOBAL and float(k) == 0.0:
@@ -268,7 +274,7 @@ class Marcher:
         self.flags = flags = mk.MarchFlags(
             vol_dtype=res.array.dtype,
             texture=texture,
-            opacity=_opacity_kind(tf, settings),
+            opacity=_opacity_kind(tf, settings, step),
             modulation=modulation,
             tf_2d=tf.opacity_2d is not None,
             hist_1d=bins > 0,
@@ -283,10 +289,8 @@ class Marcher:
             fast_math=settings.fast_math and dev.is_cuda,
         )
         self.kernel = mk.march_kernel(flags)
+        table_step = step if flags.opacity == mk.OPACITY_STEP_TABLE else None
 
-        spacing = np.asarray(volume.spacing)
-        unit = tf.unit_distance if tf.unit_distance is not None else float(spacing.min())
-        ds = settings.step * float(spacing.min())
         lo, hi = volume.box
         gmax = (gradient_range[1] if gradient_range is not None else res.gradient_max) if flags.needs_gmag else 1.0
         self.n_rays = n_rays = len(views) * width * height
@@ -339,7 +343,7 @@ class Marcher:
             source, res.array,
             gmag,
             res.gradient if flags.needs_grad else dummy(dev, vec3, 3),
-            bricks, *_tf_arrays(tf, flags, settings, dev),
+            bricks, *_tf_arrays(tf, flags, settings, table_step, dev),
         ]  # fmt: skip
         self.outputs = [
             self.out_hist if flags.hist_1d else dummy(dev, acc, 2),
@@ -350,10 +354,9 @@ class Marcher:
             self.out_state,
         ]
         self.shape = (len(views), height, width)
-        log_table = flags.opacity == mk.OPACITY_LOG_TABLE
         self.settings = {**vars(settings), "tf_eval": "table" if tabulated else "analytic",
-                         "table_form": ("log" if log_table else "opacity") if tabulated else None,
-                         "table_error": table_error(tf, settings.table_size, log_table) if tabulated else None,
+                         "table_form": ("opacity" if table_step is None else "step") if tabulated else None,
+                         "table_error": table_error(tf, settings.table_size, table_step) if tabulated else None,
                          "unit_distance": unit, "step_world": ds, "gradient_max": gmax, "device": str(dev),
                          "warpvh": __version__}  # fmt: skip
         self._worker_params = worker_params(p, n_rays, self.workers, dev.is_cuda)
@@ -444,26 +447,30 @@ def march(volume: Volume, tf: TransferFunction, views: list[View], width: int, h
     return m.result(per_ray)
 
 
-def _opacity_kind(tf: TransferFunction, settings: MarchSettings) -> int:
+def _opacity_kind(tf: TransferFunction, settings: MarchSettings, step: float | None = None) -> int:
+    """The kernel's opacity kind; ``step``: a full step in unit distances (default ``settings.step``, the unit
+    being the smallest voxel spacing)."""
+    step = settings.step if step is None else step
     n, form = settings.table_size, settings.table_form
     opacity_error = table_error(tf, n)
     if not (settings.tf_eval == "table" or (settings.tf_eval == "auto" and opacity_error <= TABLE_RTOL)):
         return mk.OPACITY_GAUSSIANS if isinstance(tf.opacity, GaussianMixture) else mk.OPACITY_PIECEWISE
     k = tf.gradient_exponent
     plain = tf.opacity_2d is None and (k is None or (not isinstance(k, PiecewiseLinear) and float(k) == 0.0))
-    if form == "log" and not plain:
-        raise ValueError("table_form='log' needs a TF without gradient modulation or 2D part")
-    if form == "log" or (form == "auto" and plain and table_error(tf, n, True) <= max(TABLE_RTOL, opacity_error)):
-        return mk.OPACITY_LOG_TABLE
+    if form == "step" and not plain:
+        raise ValueError("table_form='step' needs a TF without gradient modulation or 2D part")
+    if form == "step" or (form == "auto" and plain and table_error(tf, n, step) <= max(TABLE_RTOL, opacity_error)):
+        return mk.OPACITY_STEP_TABLE
     return mk.OPACITY_TABLE
 
 
 _TABLE_ERRORS: OrderedDict = OrderedDict()
 
 
-def table_error(tf: TransferFunction, n: int, log: bool = False) -> float:
+def table_error(tf: TransferFunction, n: int, step: float | None = None) -> float:
     """Largest |table lookup - opacity| over x in [0, 1], relative to the peak opacity (cached per TF, size and
-    form: ``log`` for a table of log(1 - opacity), see `MarchSettings.table_form`).
+    form). With ``step`` (the step over the unit distance), of the step table's opacity of a full step (see
+    `MarchSettings.table_form`).
 
     Measured at 7 points inside every cell and at the corners of a piecewise TF (where its error peaks); a Gaussian
     narrower than two cells counts as unresolved (inf).
@@ -478,19 +485,27 @@ def table_error(tf: TransferFunction, n: int, log: bool = False) -> float:
         if isinstance(o, PiecewiseLinear):
             x = np.concatenate([x, np.clip(np.concatenate([o.xs, o.xs - 1e-9, o.xs + 1e-9]), 0.0, 1.0)])
         exact, grid, nodes = o(x), np.linspace(0.0, 1.0, n), tf.table(n).astype(np.float64)
-        if log:  # as the kernels
-            looked_up = -np.expm1(np.interp(x, grid, log_table(tf, n).astype(np.float64)))
-        else:
+        if step is None:  # as the kernels
             looked_up = np.minimum(np.interp(x, grid, nodes), 1.0)
+        else:
+            exact, nodes = step_opacity(exact, step)[0], step_table(tf, n, step)[:, 0].astype(np.float64)
+            looked_up = np.interp(x, grid, nodes)
         peak = max(float(exact.max()), min(float(nodes.max()), 1.0))
         return float(np.abs(looked_up - exact).max()) / peak if peak > 0 else 0.0
 
-    return _cached(_TABLE_ERRORS, (tf.digest, n, log), measure, 64)
+    return _cached(_TABLE_ERRORS, (tf.digest, n, step), measure, 64)
 
 
-def log_table(tf: TransferFunction, n: int) -> np.ndarray:
-    """float32 log(1 - a) of the TF's table, a clipped to the kernels' largest opacity (1 - 2^-24)."""
-    return np.log1p(-np.minimum(tf.table(n).astype(np.float64), ALPHA_MAX)).astype(np.float32)
+def step_opacity(a: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """float64 (alpha, transparency) of a step of ``step`` unit distances at opacity a (clipped to the kernels'
+    largest opacity, 1 - 2^-24); the transparency is kept above 1e-30 (float32 normal, so its log is finite)."""
+    lt = step * np.log1p(-np.clip(a, 0.0, ALPHA_MAX))
+    return -np.expm1(lt), np.maximum(np.exp(lt), 1e-30)
+
+
+def step_table(tf: TransferFunction, n: int, step: float) -> np.ndarray:
+    """(n, 2) float32 (alpha, transparency) of a full step over the TF's table (`MarchSettings.table_form`)."""
+    return np.stack(step_opacity(tf.table(n).astype(np.float64), step), axis=1).astype(np.float32)
 
 
 def _sum_replicas(reps: wp.array, dev) -> np.ndarray:
@@ -503,18 +518,19 @@ def _sum_replicas(reps: wp.array, dev) -> np.ndarray:
 _TF_ARRAYS: OrderedDict = OrderedDict()
 
 
-def _tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettings, dev) -> list:
+def _tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettings, step: float | None, dev) -> list:
     """Device arrays of the TF for the kernel variant (dummies for what it does not read), cached for the last
-    few TFs: an optimiser or a view sweep reuses them instead of tabulating and uploading again."""
-    key = (tf.digest, flags.opacity, flags.modulation, flags.tf_2d, flags.render, settings.table_size, str(dev))
-    return _cached(_TF_ARRAYS, key, lambda: _make_tf_arrays(tf, flags, settings, dev), 16)
+    few TFs: an optimiser or a view sweep reuses them instead of tabulating and uploading again. ``step``: a full
+    step in unit distances (the step table's; None for other kinds)."""
+    key = (tf.digest, flags.opacity, flags.modulation, flags.tf_2d, flags.render, settings.table_size, step, str(dev))
+    return _cached(_TF_ARRAYS, key, lambda: _make_tf_arrays(tf, flags, settings, step, dev), 16)
 
 
-def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettings, dev) -> list:
+def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettings, step, dev) -> list:
     f32 = wp.float32
     n = settings.table_size
-    if flags.opacity == mk.OPACITY_LOG_TABLE:
-        table = wp.array(log_table(tf, n), dtype=f32, device=dev)
+    if flags.opacity == mk.OPACITY_STEP_TABLE:
+        table = wp.array(step_table(tf, n, step), dtype=wp.vec2, device=dev)
     elif flags.opacity == mk.OPACITY_TABLE:
         table = wp.array(tf.table(n), dtype=f32, device=dev)
     else:
