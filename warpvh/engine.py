@@ -267,10 +267,7 @@ class Marcher:
         unit = tf.unit_distance if tf.unit_distance is not None else float(spacing.min())
         ds = settings.step * float(spacing.min())
         step = ds / unit  # a full step in unit distances
-        k = tf.gradient_exponent
-        modulation = mk.MOD_NONE if k is None else mk.MOD_TABLE if isinstance(k, PiecewiseLinear) else mk.MOD_GLOBAL
-        if modulation == mk.MOD_GLOBAL and float(k) == 0.0:
-            modulation = mk.MOD_NONE
+        modulation = _modulation(tf)
         self.flags = flags = mk.MarchFlags(
             vol_dtype=res.array.dtype,
             texture=texture,
@@ -313,7 +310,7 @@ class Marcher:
         p.width, p.height = width, height
         p.nbins, p.gbins = max(bins, 1), max(gradient_bins, 1)
         p.n_rep, p.n_rep2 = n_rep, n_rep2
-        p.k_global = float(k) if modulation == mk.MOD_GLOBAL else 0.0
+        p.k_global = float(tf.gradient_exponent) if modulation == mk.MOD_GLOBAL else 0.0
         p.brick = BRICK
         p.ambient, p.diffuse, p.specular, p.shininess = 0.25, 0.75, 0.35, 24.0
         p.background = wp.vec4(*(float(c) for c in background))
@@ -447,6 +444,13 @@ def march(volume: Volume, tf: TransferFunction, views: list[View], width: int, h
     return m.result(per_ray)
 
 
+def _modulation(tf: TransferFunction) -> int:
+    k = tf.gradient_exponent
+    if k is None or (not isinstance(k, PiecewiseLinear) and float(k) == 0.0):
+        return mk.MOD_NONE
+    return mk.MOD_TABLE if isinstance(k, PiecewiseLinear) else mk.MOD_GLOBAL
+
+
 def _opacity_kind(tf: TransferFunction, settings: MarchSettings, step: float | None = None) -> int:
     """The kernel's opacity kind; ``step``: a full step in unit distances (default ``settings.step``, the unit
     being the smallest voxel spacing)."""
@@ -455,8 +459,7 @@ def _opacity_kind(tf: TransferFunction, settings: MarchSettings, step: float | N
     opacity_error = table_error(tf, n)
     if not (settings.tf_eval == "table" or (settings.tf_eval == "auto" and opacity_error <= TABLE_RTOL)):
         return mk.OPACITY_GAUSSIANS if isinstance(tf.opacity, GaussianMixture) else mk.OPACITY_PIECEWISE
-    k = tf.gradient_exponent
-    plain = tf.opacity_2d is None and (k is None or (not isinstance(k, PiecewiseLinear) and float(k) == 0.0))
+    plain = tf.opacity_2d is None and _modulation(tf) == mk.MOD_NONE
     if form == "step" and not plain:
         raise ValueError("table_form='step' needs a TF without gradient modulation or 2D part")
     if form == "step" or (form == "auto" and plain and table_error(tf, n, step) <= max(TABLE_RTOL, opacity_error)):
