@@ -18,7 +18,8 @@ implementation error from discretisation error.
 
 Sweeps (warp timed as median of reps after a warm-up, wall per march call; on CUDA also the march kernel):
   A. step {0.25, 0.5, 1, 2, 4} x rays {64^2 ... 1024^2}, sampling array and texture, analytic TF.
-  B. TF from tables of 256, 1024, 4096 entries vs analytic, every step, 512^2 rays, array and texture.
+  B. TF from tables of 256, 1024, 4096 entries vs analytic, every step, 512^2 rays, array and texture (each row
+     records the table form "auto" took: the step table where it is as accurate as the opacity table).
   C. float32 warp vs the float64 reference at the same settings (128^2 rays, every step, array and texture).
 """
 
@@ -186,6 +187,7 @@ def main(argv=None) -> int:
             "rays": rays,
             "sampling": sampling,
             "tf": tf_eval if tf_eval == "analytic" else f"table{table}",
+            "table_form": r.settings["table_form"],
             "ms": t["ms"],
             "kernel_ms": C.march_kernel_ms(t),
             "l1": C.l1(r.vh, ref["vh"]),
