@@ -342,16 +342,15 @@ def adjoint_kernel(flags: AdjointFlags):
                 gj = -de_dlt * r / (1.0 - a)  # dE/da at this sample
                 if wp.static(TABLE):  # dE/dS_k: the lookup's weights (none where the lookup clips)
                     if s < 1.0:
-                        cell = table_cell(n_nodes, x)
-                        node = int(cell[0])
+                        node, frac = table_cell(n_nodes, x)
                         if node != run_node:
                             if run_node >= 0:
                                 add_node_pair(out_acc, row, q.node_col + run_node, run_lo, run_hi)
                             run_node = node
                             run_lo = float(0.0)
                             run_hi = float(0.0)
-                        run_lo += gj * m * (1.0 - cell[1])
-                        run_hi += gj * m * cell[1]
+                        run_lo += gj * m * (1.0 - frac)
+                        run_hi += gj * m * frac
                 elif s < 1.0:
                     gm = gj * m
                     for gi in range(ng):

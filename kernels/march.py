@@ -190,28 +190,24 @@ def brick_span(o: wp.vec3, d: wp.vec3, cb: wp.vec3i, p: MarchParams) -> wp.vec2:
 
 
 @wp.func
-def table_cell(n: int, x: float) -> wp.vec2:
+def table_cell(n: int, x: float):
     """The cell (index i, fraction u) of x in a table of n entries sampled at x = i / (n - 1)."""
     u = wp.clamp(x, 0.0, 1.0) * float(n - 1)
     i = wp.min(int(u), n - 2)
-    return wp.vec2(float(i), u - float(i))
+    return i, u - float(i)
 
 
 @wp.func
 def table_lookup(table: Any, x: float):
     """Linear interpolation of a table (float or vec2) sampled at x = i / (n - 1)."""
-    c = table_cell(table.shape[0], x)
-    return lerp_at(table, int(c[0]), c[1])
+    i, u = table_cell(table.shape[0], x)
+    return lerp_at(table, i, u)
 
 
 @wp.func
 def table2d_lookup(table: wp.array2d(dtype=float), x: float, y: float) -> float:
-    cu = table_cell(table.shape[0], x)
-    cv = table_cell(table.shape[1], y)
-    i = int(cu[0])
-    j = int(cv[0])
-    fu = cu[1]
-    fv = cv[1]
+    i, fu = table_cell(table.shape[0], x)
+    j, fv = table_cell(table.shape[1], y)
     a = wp.lerp(table[i, j], table[i + 1, j], fu)
     b = wp.lerp(table[i, j + 1], table[i + 1, j + 1], fu)
     return wp.lerp(a, b, fv)
@@ -219,9 +215,8 @@ def table2d_lookup(table: wp.array2d(dtype=float), x: float, y: float) -> float:
 
 @wp.func
 def color_lookup(table: wp.array(dtype=wp.vec3), x: float) -> wp.vec3:
-    c = table_cell(table.shape[0], x)
-    i = int(c[0])
-    return wp.lerp(table[i], table[i + 1], c[1])
+    i, u = table_cell(table.shape[0], x)
+    return wp.lerp(table[i], table[i + 1], u)
 
 
 @wp.func
