@@ -456,9 +456,9 @@ def _opacity_kind(tf: TransferFunction, settings: MarchSettings, step: float | N
     being the smallest voxel spacing)."""
     step = settings.step if step is None else step
     n, form = settings.table_size, settings.table_form
-    opacity_error = table_error(tf, n)
-    if not (settings.tf_eval == "table" or (settings.tf_eval == "auto" and opacity_error <= TABLE_RTOL)):
+    if settings.tf_eval == "analytic" or (settings.tf_eval == "auto" and table_error(tf, n) > TABLE_RTOL):
         return mk.OPACITY_GAUSSIANS if isinstance(tf.opacity, GaussianMixture) else mk.OPACITY_PIECEWISE
+    opacity_error = table_error(tf, n)  # cached
     plain = tf.opacity_2d is None and _modulation(tf) == mk.MOD_NONE
     if form == "step" and not plain:
         raise ValueError("table_form='step' needs a TF without gradient modulation or 2D part")
