@@ -27,7 +27,7 @@ PARAM_HINTS = {
     "azimuth": "--azimuth", "elevation": "--elevation", "view": "--view", "mode": "--mode", "dims": "--dims",
     "dtype": "--dtype", "endian": "--endian", "spacing": "--spacing", "origin": "--origin", "nan_as": "--nan-as",
     "value_range": "--value-range", "seed": "--seed", "name": "SCENE", "views": "--views", "roll": "--roll",
-    "center": "--center",
+    "center": "--center", "table_form": "--table-form", "tf_eval": "--tf-eval", "sampling": "--sampling",
 }  # fmt: skip
 
 
@@ -268,12 +268,12 @@ def make_camera(opts: dict):
 
 
 def make_settings(step: float, jitter: bool = False, opts: dict | None = None):
-    """Settings for --step (and --sampling, --tf-eval where ``opts`` has them); renders pass ``jitter`` (a seeded
-    per-ray start offset against banding)."""
+    """Settings for --step (and --sampling, --tf-eval, --table-form where ``opts`` has them); renders pass
+    ``jitter`` (a seeded per-ray start offset against banding)."""
     from warpvh.engine import MarchSettings
     from warpvh.rendering import RENDER_JITTER
 
-    given = {k: v for k, v in (opts or {}).items() if k in ("sampling", "tf_eval")}
+    given = {k: v for k, v in (opts or {}).items() if k in ("sampling", "tf_eval", "table_form")}
     with library_errors(param_hint="'--step'"):
         return MarchSettings(step=step, jitter=RENDER_JITTER if jitter else 0, **given)
 

@@ -178,9 +178,10 @@ def camera_options(f):
 
 step_opt = click.option("--step", type=float, default=0.5, show_default=True,
                         help="Sample spacing along rays, in units of the smallest voxel spacing.")  # fmt: skip
-#: `warpvh.engine.SAMPLING` and `warpvh.engine.TF_EVAL`.
+#: `warpvh.engine.SAMPLING`, `warpvh.engine.TF_EVAL` and `warpvh.engine.TABLE_FORMS`.
 SAMPLING = ("auto", "array", "texture")
 TF_EVAL = ("auto", "analytic", "table")
+TABLE_FORMS = ("auto", "opacity", "step")
 
 
 tf_eval_opt = click.option(
@@ -191,13 +192,18 @@ tf_eval_opt = click.option(
 
 
 def march_options(f):
-    """--step, --sampling and --tf-eval: how rays sample the volume and the TF (`warpvh.MarchSettings`)."""
+    """--step, --sampling, --tf-eval and --table-form: how rays sample the volume and the TF
+    (`warpvh.MarchSettings`)."""
     opts = [
         step_opt,
         click.option("--sampling", type=click.Choice(SAMPLING), default="auto", show_default=True,
                      help="array (what auto takes): trilinear in float32 on every device; texture: hardware "
                           "filtering on CUDA, ~2x faster, 8-bit weights (see benchmarks/RESULTS.md)."),
         tf_eval_opt,
+        click.option("--table-form", type=click.Choice(TABLE_FORMS), default="auto", show_default=True,
+                     help="What a TF table holds: opacity, or step (a full step's opacity and transparency: no "
+                          "log or exp per sample; TFs without gradient modulation only); auto: step where it is "
+                          "as accurate."),
     ]  # fmt: skip
     for opt in reversed(opts):
         f = opt(f)

@@ -53,6 +53,21 @@ def test_sampling_and_tf_eval_options_reach_the_settings(run, data_dir, tmp_path
     assert r.exit_code == 2 and "--tf-eval" in r.output and not (tmp_path / "bad.npz").exists()
 
 
+def test_table_form_reaches_the_settings(run, data_dir, tmp_path):
+    for form in ("opacity", "step"):
+        out = tmp_path / f"{form}.npz"
+        r = run(*_args(data_dir, "-o", out, "--tf-eval", "table", "--table-form", form))
+        assert r.exit_code == 0, r.output
+        assert read_histogram(out)["meta"]["table_form"] == form
+    modulated = json.loads((data_dir / "tf.json").read_text()) | {"gradient_modulation": {"k": 1.0}}
+    (tmp_path / "mod.json").write_text(json.dumps(modulated))
+    bad = tmp_path / "bad.npz"
+    r = run("histogram", data_dir / "head.npy", "-t", tmp_path / "mod.json", "--rays", RAYS, "--table-form", "step",
+            "-o", bad)  # fmt: skip
+    assert r.exit_code == 2 and "--table-form" in r.output and "Traceback" not in r.output and not bad.exists()
+    assert len([ln for ln in r.output.splitlines() if "Error" in ln]) == 1
+
+
 def test_csv_is_1d(run, data_dir, tmp_path):
     out = tmp_path / "h.csv"
     r = run("histogram", data_dir / "head.npy", "-t", data_dir / "tf.json", "--rays", RAYS, "--bins", "16",

@@ -34,12 +34,12 @@ def test_choices_match_library():
 
     from warpvh import data_gen, histogram_io, image_io, io, plot
     from warpvh.camera import AXIS_VIEWS
-    from warpvh.engine import MODES, SAMPLING, TF_EVAL
+    from warpvh.engine import MODES, SAMPLING, TABLE_FORMS, TF_EVAL
     from warpvh.tf_io import PRESETS
 
     assert set(options.VIEWS) == set(AXIS_VIEWS)
     assert set(options.MODES) == set(MODES)
-    assert options.SAMPLING == SAMPLING and options.TF_EVAL == TF_EVAL
+    assert options.SAMPLING == SAMPLING and options.TF_EVAL == TF_EVAL and options.TABLE_FORMS == TABLE_FORMS
     assert set(options.SCENES) == set(data_gen.SCENES)
     assert set(options.GEN_DTYPES) == set(data_gen.DTYPES)
     assert set(render.IMAGE_EXTENSIONS) == set(image_io.IMAGE_EXTENSIONS)
