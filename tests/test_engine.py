@@ -191,7 +191,7 @@ def test_table_and_texture_paths_are_close(device):
         (vh.piecewise([(0.0, 0.0), (0.25, 0.0), (0.5, 0.7), (1.0, 0.7)]), "analytic"),  # corners between nodes
         (vh.piecewise([(0.0, 0.0), (0.3, 0.0), (0.3, 0.9), (1.0, 0.9)]), "analytic"),  # a step
         (vh.piecewise([(0.0, 0.0), (1.0, 0.0)]), "step"),  # transparent: the table is exact
-        (vh.gaussians([(0.5, 0.5, 0.05)], gradient_exponent=1.0), "opacity"),  # modulated: no log table
+        (vh.gaussians([(0.5, 0.5, 0.05)], gradient_exponent=1.0), "opacity"),  # modulated: no step table
     ],
 )
 def test_auto_tf_eval_tabulates_only_within_tolerance(device, tf, kind):
