@@ -491,7 +491,7 @@ def table_error(tf: TransferFunction, n: int, step: float | None = None) -> floa
         if step is None:  # as the kernels
             looked_up = np.minimum(np.interp(x, grid, nodes), 1.0)
         else:
-            exact, nodes = step_opacity(exact, step)[0], step_table(tf, n, step)[:, 0].astype(np.float64)
+            exact, nodes = step_opacity(exact, step)[0], step_table(nodes, step)[:, 0].astype(np.float64)
             looked_up = np.interp(x, grid, nodes)
         peak = max(float(exact.max()), min(float(nodes.max()), 1.0))
         return float(np.abs(looked_up - exact).max()) / peak if peak > 0 else 0.0
@@ -506,9 +506,10 @@ def step_opacity(a: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
     return -np.expm1(lt), np.maximum(np.exp(lt), 1e-30)
 
 
-def step_table(tf: TransferFunction, n: int, step: float) -> np.ndarray:
-    """(n, 2) float32 (alpha, transparency) of a full step over the TF's table (`MarchSettings.table_form`)."""
-    return np.stack(step_opacity(tf.table(n).astype(np.float64), step), axis=1).astype(np.float32)
+def step_table(opacity_table: np.ndarray, step: float) -> np.ndarray:
+    """(n, 2) float32 (alpha, transparency) of a full step over a TF's opacity table (``tf.table(n)``; see
+    `MarchSettings.table_form`)."""
+    return np.stack(step_opacity(np.asarray(opacity_table, np.float64), step), axis=1).astype(np.float32)
 
 
 def _sum_replicas(reps: wp.array, dev) -> np.ndarray:
@@ -533,7 +534,7 @@ def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchS
     f32 = wp.float32
     n = settings.table_size
     if flags.opacity == mk.OPACITY_STEP_TABLE:
-        table = wp.array(step_table(tf, n, step), dtype=wp.vec2, device=dev)
+        table = wp.array(step_table(tf.table(n), step), dtype=wp.vec2, device=dev)
     elif flags.opacity == mk.OPACITY_TABLE:
         table = wp.array(tf.table(n), dtype=f32, device=dev)
     else:

@@ -103,8 +103,7 @@ def march(
     grad = gradient(volume, dtype) if need_g else None
     gmag = np.linalg.norm(grad, axis=-1) if need_g else None
     box_lo, box_hi = volume.box
-    o, d = view.rays(width, height)
-    t0, t1 = _box(o, d, box_lo, box_hi)
+    o, d, t0, t1, _ = view_rays(view, "camera", width, height, box_lo, box_hi)
     length = t1 - t0
     hit = length > 0
     n = np.where(hit, np.ceil(np.where(hit, length, 0) / ds), 0).astype(np.int64)
