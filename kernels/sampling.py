@@ -28,24 +28,29 @@ def cell_of(f: wp.vec3, vol: Any) -> wp.vec3i:
     )
 
 
-# cell_lerp(vol, i, j, k, t): trilinear blend of the cell with lower corner [k, j, i] at fractions t, its 8 corner
-# loads from one base address plus the array's strides. Warp's own indexing redoes the negative-index wrap and a
-# 64-bit stride product per corner, and the march is bound by instruction issue. One overload per stored dtype.
+# cell_lerp(vol, i, j, k, t): trilinear blend of the cell with lower corner [k, j, i] at fractions t. The volumes are
+# contiguous C-order arrays (`Volume` and the gradient kernels make them so), so the 8 corners are read from one
+# element pointer: x neighbours at immediate offsets, the y/z rows one 32-bit-indexed step each. The march is bound
+# by instruction issue, and Warp's own indexing costs a 64-bit stride product and a negative-index wrap per corner.
+# AT(p) loads one element; a vec2 as one 8-byte load (Warp's vec2 is only 4-byte aligned, so it would take two).
+# One overload per stored dtype.
 _CELL = """
-const char* p = (const char*)vol.data + (wp::int64)k * vol.strides[0] + (wp::int64)j * vol.strides[1]
-    + (wp::int64)i * vol.strides[2];
-const wp::int64 sx = vol.strides[2], sy = vol.strides[1], sz = vol.strides[0];
 typedef decltype(vol.data) P;
-#define AT(o) CONVERT(*(const P)(p + (o)))
-auto c00 = wp::lerp(AT(0), AT(sx), t[0]);
-auto c10 = wp::lerp(AT(sy), AT(sy + sx), t[0]);
-auto c01 = wp::lerp(AT(sz), AT(sz + sx), t[0]);
-auto c11 = wp::lerp(AT(sz + sy), AT(sz + sy + sx), t[0]);
-#undef AT
+AT_DEF
+const int nx = vol.shape[2], plane = vol.shape[1] * vol.shape[2];
+const P q = vol.data + (wp::int64)k * plane + (j * nx + i);
+const P qy = q + nx, qz = q + plane, qzy = qz + nx;
+auto c00 = wp::lerp(AT(q), AT(q + 1), t[0]);
+auto c10 = wp::lerp(AT(qy), AT(qy + 1), t[0]);
+auto c01 = wp::lerp(AT(qz), AT(qz + 1), t[0]);
+auto c11 = wp::lerp(AT(qzy), AT(qzy + 1), t[0]);
 return wp::lerp(wp::lerp(c00, c10, t[1]), wp::lerp(c01, c11, t[1]), t[2]);
 """
-_CELL_SCALAR = _CELL.replace("CONVERT", "static_cast<float>")
-_CELL_VECTOR = _CELL.replace("CONVERT", "")
+_AT_SCALAR = "auto AT = [](P p) { return static_cast<float>(*p); };"
+_AT_VEC2 = """struct alignas(8) F2 { float x, y; };
+auto AT = [](P p) { const F2 v = *reinterpret_cast<const F2*>(p); return wp::vec2(v.x, v.y); };"""
+_AT_VEC3 = "auto AT = [](P p) { return *p; };"
+_CELL_SCALAR = _CELL.replace("AT_DEF", _AT_SCALAR)
 
 
 @wp.func_native(_CELL_SCALAR)
@@ -64,26 +69,27 @@ def cell_lerp(vol: wp.array3d(dtype=wp.uint16), i: int, j: int, k: int, t: wp.ve
 def cell_lerp(vol: wp.array3d(dtype=wp.int16), i: int, j: int, k: int, t: wp.vec3) -> float: ...  # noqa: F811
 
 
-@wp.func_native(_CELL_VECTOR)
+@wp.func_native(_CELL.replace("AT_DEF", _AT_VEC2))
 def cell_lerp(vol: wp.array3d(dtype=wp.vec2), i: int, j: int, k: int, t: wp.vec3) -> wp.vec2: ...  # noqa: F811
 
 
-@wp.func_native(_CELL_VECTOR)
+@wp.func_native(_CELL.replace("AT_DEF", _AT_VEC3))
 def cell_lerp(vol: wp.array3d(dtype=wp.vec3), i: int, j: int, k: int, t: wp.vec3) -> wp.vec3: ...  # noqa: F811
 
 
-# lerp_at(table, i, u): lerp(table[i], table[i + 1], u) for 0 <= i < len(table) - 1 (no index wrap: the caller
-# clamps i). One overload per table dtype.
-_LERP = """typedef decltype(table.data) P;
-const char* p = (const char*)table.data + (wp::int64)i * table.strides[0];
-return wp::lerp(*(const P)p, *(const P)(p + table.strides[0]), u);"""
+# lerp_at(table, i, u): lerp(table[i], table[i + 1], u) for 0 <= i < len(table) - 1 of a contiguous table (no index
+# wrap: the caller clamps i). One overload per table dtype.
+_LERP = "return wp::lerp(table.data[i], table.data[i + 1], u);"
+_LERP_VEC2 = f"""typedef decltype(table.data) P;
+{_AT_VEC2}
+return wp::lerp(AT(table.data + i), AT(table.data + i + 1), u);"""
 
 
 @wp.func_native(_LERP)
 def lerp_at(table: wp.array(dtype=float), i: int, u: float) -> float: ...
 
 
-@wp.func_native(_LERP)
+@wp.func_native(_LERP_VEC2)
 def lerp_at(table: wp.array(dtype=wp.vec2), i: int, u: float) -> wp.vec2: ...  # noqa: F811
 
 
