@@ -264,6 +264,11 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step, opts=opts), check_device(device)
     vol, tf = read_inputs(volume, opts)
+    from warpvh.tf import GaussianMixture
+
+    if gaussians is None and tf.opacity_2d is None and not isinstance(tf.opacity, GaussianMixture):
+        raise click.BadParameter(f"{type(tf.opacity).__name__} opacity, not a Gaussian mixture (eq. 13); pass "
+                                 "--gaussians N to fit one", param_hint="'--tf' / '-t'")  # fmt: skip
     views = None if radial else camera if viewset is None else viewset.views(vol, *rays)
     n_views = 1 if viewset is None else len(viewset)
 

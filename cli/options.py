@@ -73,10 +73,13 @@ def cb_triple(ctx, param, value):
 
 
 def cb_range(ctx, param, value):
-    """``LO,HI`` -> 2 floats."""
+    """``LO,HI`` -> 2 floats with LO < HI (a zero-width range would map every value to 0)."""
     if value is None:
         return None
-    return _numbers(value, (2,), "lo, hi", param)
+    lo, hi = _numbers(value, (2,), "lo, hi", param)
+    if not lo < hi:
+        raise click.BadParameter(f"need LO < HI, got {value!r}", param=param)
+    return lo, hi
 
 
 def cb_background(ctx, param, value):

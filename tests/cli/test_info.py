@@ -49,6 +49,8 @@ def test_nan_as_masks(run, data_dir):
         ("head.npy", ["--dims", "4x4x4"], 2, "--dims"),  # raw-only option
         ("head.npy", ["--spacing", "0"], 2, "--spacing"),
         ("head.npy", ["--value-range", "1"], 2, "--value-range"),
+        ("head.npy", ["--value-range", "0.5,0.5"], 2, "--value-range"),  # zero width
+        ("head.npy", ["--value-range", "1,0"], 2, "--value-range"),
     ],
 )
 def test_bad_volume_inputs(run, data_dir, name, extra, code, words):

@@ -80,7 +80,7 @@ def test_optimize_plots(run, head, data_dir, tmp_path, views):
     [(["--weights", "1,-1,1"], "weights"), (["--weights", "1,1"], "three"), (["--weights", "0,0,0"], "not all 0"),
      (["--importance", "5,6"], "nothing to make visible"), (["--box", "a=0.6,0.5"], "infeasible"),
      (["--box", "a:1"], "NAME=LO,HI"), (["--freeze", "zz"], "unknown parameter"),
-     (["--satisfaction-bins", "1"], "satisfaction-bins")],
+     (["--satisfaction-bins", "1"], "satisfaction-bins"), (["-t", "ramp"], "pass --gaussians N")],
 )  # fmt: skip
 def test_bad_options_exit_2(run, head, data_dir, tmp_path, args, words):
     assert_refused(run, head, data_dir, tmp_path, args, words)
