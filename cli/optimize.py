@@ -254,10 +254,10 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
 
         with library_errors():
             require()
-        plot_dir.mkdir(parents=True, exist_ok=True)
         plots = [plot_dir / n for n in ("energy.png", "vh-before.png", "vh-after.png")]
-        for p in plots:
-            check_output(p, overwrite, (".png",), option="--plot")
+        if plot_dir.is_dir():  # else made only when the plots are written, so a refused run leaves nothing behind
+            for p in plots:
+                check_output(p, overwrite, (".png",), option="--plot")
         outputs += plots
     if len({p.resolve() for p in outputs}) < len(outputs):
         raise click.UsageError("-o, its ParaView preset, --log and --plot files must be different")
@@ -300,6 +300,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
             text = r.log_csv() if log_path.suffix.lower() == ".csv" else r.log_json()
             stage(log_path).write_text(text)
         if plots:
+            plot_dir.mkdir(parents=True, exist_ok=True)
             seen = ("radial", radial, opts["center"]) if radial else camera if viewset is None else viewset
             _plots(vol, tf, r, seen, rays, settings, dev, [stage(p) for p in plots])
     summary = {"command": "optimize", "outputs": [str(p) for p in outputs], "volume": volume_summary(vol),

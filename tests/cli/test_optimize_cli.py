@@ -226,3 +226,11 @@ def test_optimize_over_radial_rays(run, head, data_dir, tmp_path, radial):
     assert f"{radial[1]} radial rays" in r.stdout
     assert json.loads(log.read_text())["problem"]["ray_kind"] == radial[1]
     assert (tmp_path / "plots" / "vh-after.png").exists()
+
+
+def test_refused_run_leaves_no_plot_directory(run, head, tmp_path):
+    """--plot DIR is made only when the plots are written: a run refused on its inputs leaves nothing behind."""
+    plots = tmp_path / "plots"
+    r = run("optimize", head, "-t", "ramp", "-o", tmp_path / "o.json", "--plot", plots)
+    assert r.exit_code == 2, r.output
+    assert not plots.exists()
