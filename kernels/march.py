@@ -537,5 +537,5 @@ def march_kernel(flags: MarchFlags):
             out_depth[ray] = depth
 
     options = {"fast_math": True} if flags.fast_math else None
-    # lean launch (no grid-stride loop): one ray a thread, fewer registers; measured 6% faster on the H100
+    # lean launch (no grid-stride loop), one ray a thread: on the H100 the no-scatter march 6% and the VH 2% faster
     return wp.kernel(enable_backward=False, module="unique", module_options=options, grid_stride=False)(march)

@@ -31,7 +31,8 @@ def cell_of(f: wp.vec3, vol: Any) -> wp.vec3i:
 # cell_lerp(vol, i, j, k, t): trilinear blend of the cell with lower corner [k, j, i] at fractions t. The volumes are
 # contiguous C-order arrays (`Volume` and the gradient kernels make them so), so the 8 corners are read from one
 # element pointer: x neighbours at immediate offsets, the y/z rows one 32-bit-indexed step each. The march is bound
-# by instruction issue, and Warp's own indexing costs a 64-bit stride product and a negative-index wrap per corner.
+# by instruction issue and loads; Warp's own indexing costs a 64-bit stride product and a negative-index wrap per
+# corner.
 # AT(p) loads one element; a vec2 as one 8-byte load (Warp's vec2 is only 4-byte aligned, so it would take two).
 # One overload per stored dtype.
 _CELL = """
