@@ -262,7 +262,9 @@ def test_jittered_rays_keep_the_closed_form_and_the_bookkeeping(device):
     a = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, jitter=3, device=device)
     b = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, jitter=3, device=device)
     plain = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, device=device)
-    assert conserved(a) and np.array_equal(a.vh, b.vh) and not np.array_equal(a.vh, plain.vh)
+    # same seed, same samples: equal up to the order of float atomics (not guaranteed on CUDA outside
+    # deterministic mode); another seed moves the samples by far more
+    assert conserved(a) and l1(a.vh, b.vh) < 1e-6 and l1(a.vh, plain.vh) > 1e-3
     # on this stiff scene (narrow peaks on partial-volume edges) jitter trades banding bias for noise: the
     # jittered VH is closer to the converged one (measured L1 0.32 vs 0.54 at step 0.5)
     fine = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, step=0.05, device=device)
