@@ -250,11 +250,17 @@ def check_tf_fits(tf, volume):
         raise click.BadParameter(f"{msg}; pick a TF for this data or set --tf-range", param_hint="'--tf'")
 
 
-def read_inputs(path: Path, opts: dict):
-    """The VOLUME argument and the -t TF, checked to fit each other: (volume, tf)."""
+def read_inputs(path: Path, opts: dict, settings=None):
+    """The VOLUME argument and the -t TF, checked to fit each other: (volume, tf). With the march ``settings``, a
+    warning on stderr where --step is so small that the longest rays are marched with longer steps."""
+    from warpvh.engine import MAX_STEPS, steps_capped
+
     vol = read_volume(path, opts)
     tf = load_tf(opts)
     check_tf_fits(tf, vol)
+    if settings is not None and steps_capped(vol, settings):
+        log.warning(f"--step {settings.step:g}: the longest rays need more than {MAX_STEPS} samples; they are "
+                    "marched with longer steps")  # fmt: skip
     return vol, tf
 
 

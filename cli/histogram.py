@@ -137,7 +137,7 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
     camera, settings = make_camera(opts), make_settings(step, opts=opts)
     dev = check_device(device, allow_all=kind == "omni" and not shard and not opts["scheduler"])
     with Progress(ctx, 4, "histogram") as bar:
-        vol, tf = read_inputs(volume, opts)
+        vol, tf = read_inputs(volume, opts, settings)
         bar.step("read")
         import warpvh
         from warpvh.histogram_io import write_histogram

@@ -263,7 +263,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
         raise click.UsageError("-o, its ParaView preset, --log and --plot files must be different")
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step, opts=opts), check_device(device)
-    vol, tf = read_inputs(volume, opts)
+    vol, tf = read_inputs(volume, opts, settings)
     from warpvh.tf import GaussianMixture
 
     if gaussians is None and tf.opacity_2d is None and not isinstance(tf.opacity, GaussianMixture):

@@ -122,7 +122,7 @@ def render(ctx, volume, output, size, step, shading, jitter, background, depth, 
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step, jitter, opts), check_device(device)
     with Progress(ctx, 4, "render") as bar:
-        vol, tf = read_inputs(volume, opts)
+        vol, tf = read_inputs(volume, opts, settings)
         bar.step("read")
         import warpvh
         from warpvh.image_io import write_image

@@ -316,3 +316,12 @@ def test_step_table_corrects_partial_segments(device, monkeypatch, stretched):
     for form in ("opacity", "step"):
         np.testing.assert_allclose(runs[form].transmittance, runs["auto"].transmittance, atol=2e-5)
         assert l1(runs[form].vh, runs["auto"].vh) < 1e-3
+
+
+def test_capped_steps_are_reported(device, monkeypatch):
+    """A ray needing more than MAX_STEPS samples is marched with longer steps, and the result says so."""
+    h = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=8, device=device)
+    assert h.settings["steps_capped"] is False and h.settings["max_steps"] == vh.engine.MAX_STEPS
+    monkeypatch.setattr(vh.engine, "MAX_STEPS", 9)
+    h = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=8, device=device)
+    assert h.settings["steps_capped"] is True and h.settings["max_steps"] == 9 and conserved(h)

@@ -49,6 +49,7 @@ from warpvh.engine import (
     MarchSettings,
     classified,
     run_threads,
+    steps_capped,
     view_table,
     worker_params,
 )
@@ -698,7 +699,7 @@ class VisibilityEnergy:
              "free": int(self.free.sum()), "views": len(self.views), "rays": [self.width, self.height],
              "ray_kind": self.rays, "step": self.settings.step, "tf_eval": self.settings.tf_eval,
              "table_size": self.settings.table_size, "early_termination": self.settings.early_termination,
-             "device": str(self.device)}  # fmt: skip
+             "steps_capped": steps_capped(self.volume, self.settings), "device": str(self.device)}  # fmt: skip
         if self.target is not None:
             d["target"] = {"bins": int(self.target.size), "eps": TARGET_EPS, "q": self.target.tolist()}
         return d

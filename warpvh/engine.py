@@ -33,7 +33,8 @@ TABLE_FORMS = ("auto", "opacity", "step")
 TABLE_RTOL = 1e-4
 #: Default early-ray-termination threshold on the transmittance; what it drops is reported.
 EARLY_TERMINATION = 1e-4
-#: Upper bound on samples per ray (steps are stretched beyond it, and the result says so).
+#: Upper bound on samples per ray: a longer ray is marched with its steps stretched to cover it (see
+#: `steps_capped`; results report it as ``settings["steps_capped"]``).
 MAX_STEPS = 1 << 20
 #: Histogram replicas on CUDA (a ray adds to replica ray % n), chosen so that hot bins do not serialise and
 #: no float32 bin grows so large that one sample's visibility rounds away (CPU bins are float64).
@@ -230,6 +231,12 @@ def worker_params(p: mk.MarchParams, n_rays: int, workers: int, is_cuda: bool) -
     return out
 
 
+def steps_capped(volume: Volume, settings: MarchSettings) -> bool:
+    """Whether the longest chord through the box (its diagonal) needs more than `MAX_STEPS` samples at
+    ``settings.step``: such rays are marched with longer steps than asked for."""
+    return 2.0 * volume.radius > MAX_STEPS * settings.step * float(np.min(volume.spacing))
+
+
 class Marcher:
     """One march set up on the device: build once, `launch` any number of times, read back with `result`.
 
@@ -355,6 +362,7 @@ class Marcher:
                          "table_form": ("opacity" if table_step is None else "step") if tabulated else None,
                          "table_error": table_error(tf, settings.table_size, table_step) if tabulated else None,
                          "unit_distance": unit, "step_world": ds, "gradient_max": gmax, "device": str(dev),
+                         "max_steps": MAX_STEPS, "steps_capped": steps_capped(volume, settings),
                          "warpvh": __version__}  # fmt: skip
         self._worker_params = worker_params(p, n_rays, self.workers, dev.is_cuda)
         if self.workers > 1:

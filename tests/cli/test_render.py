@@ -107,3 +107,12 @@ def test_missing_volume_leaves_nothing(run, tmp_path):
     r = run("render", tmp_path / "nope.nrrd", "-t", "ramp", "-o", tmp_path / "x.png")
     assert r.exit_code == 1 and "no such file" in one_line_error(r)
     assert listing(tmp_path) == []
+
+
+def test_a_step_too_small_for_the_longest_rays_is_warned_about(run, data_dir, tmp_path):
+    args = ("render", data_dir / "head.npy", "-t", data_dir / "tf.json", "--size", "4")
+    r = run(*args, "-o", tmp_path / "fine.png", "--step", "1e-6")  # the diagonal needs ~2.7e7 samples
+    assert r.exit_code == 0, r.output
+    assert "longer steps" in r.stderr and "1048576" in r.stderr
+    r = run(*args, "-o", tmp_path / "plain.png")
+    assert r.exit_code == 0 and "longer steps" not in r.stderr
