@@ -18,6 +18,8 @@ Conventions (followed everywhere):
   where that table is as accurate (no log or exp per sample; ``table_form``).
 - Per view, ``vh.sum() + exit_transmittance + dropped_visibility == rays_hit`` (early ray termination drops at
   most the final transmittance of the rays it stops).
+- A ray takes at most ``max_steps`` (2^20) samples; a longer one is marched with longer steps, and results say
+  where that can happen (``settings["steps_capped"]``).
 - Named views give the viewing direction (ParaView's convention: "+z" looks along +z).
 - ``device=None`` picks CUDA when present, else the CPU.
 """
