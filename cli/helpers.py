@@ -27,7 +27,7 @@ PARAM_HINTS = {
     "azimuth": "--azimuth", "elevation": "--elevation", "view": "--view", "mode": "--mode", "dims": "--dims",
     "dtype": "--dtype", "endian": "--endian", "spacing": "--spacing", "origin": "--origin", "nan_as": "--nan-as",
     "value_range": "--value-range", "seed": "--seed", "name": "SCENE", "views": "--views", "roll": "--roll",
-    "center": "--center", "table_form": "--table-form", "tf_eval": "--tf-eval", "sampling": "--sampling",
+    "center": "--center", "tf": "--tf", "table_form": "--table-form", "tf_eval": "--tf-eval", "sampling": "--sampling",
 }  # fmt: skip
 
 
@@ -194,14 +194,15 @@ def emit(ctx, summary: dict, as_json: bool, text: str):
 
 
 @contextlib.contextmanager
-def _cli_words():
-    """Reword library advice in CLI terms (``nan_as=<value>`` -> ``--nan-as VALUE``)."""
+def cli_words():
+    """Reword library advice in CLI terms (``nan_as=<value>`` -> ``--nan-as VALUE``, ...)."""
     try:
         yield
     except ValueError as e:
         text = str(e)
-        if "nan_as=<value>" in text:
-            e.args = (text.replace("pass nan_as=<value>", "pass --nan-as VALUE"),)
+        for api, cli in (("pass nan_as=<value>", "pass --nan-as VALUE"), ("pass gaussians=N", "pass --gaussians N")):
+            if api in text:
+                e.args = (text.replace(api, cli),)
         raise
 
 
@@ -209,7 +210,7 @@ def read_volume(path: Path, opts: dict):
     """Read the VOLUME argument with the shared volume options."""
     from warpvh.io import read_volume as _read
 
-    with library_errors(), _cli_words():
+    with library_errors(), cli_words():
         return _read(path, dims=opts["dims"], dtype=opts["dtype"], endian=opts["endian"], spacing=opts["spacing"],
                      origin=opts["origin"], nan_as=opts["nan_as"], value_range=opts["value_range"])  # fmt: skip
 

@@ -226,6 +226,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
         check_device,
         check_independent,
         check_output,
+        cli_words,
         emit,
         library_errors,
         make_camera,
@@ -264,11 +265,6 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step, opts=opts), check_device(device)
     vol, tf = read_inputs(volume, opts, settings)
-    from warpvh.tf import GaussianMixture
-
-    if gaussians is None and tf.opacity_2d is None and not isinstance(tf.opacity, GaussianMixture):
-        raise click.BadParameter(f"{type(tf.opacity).__name__} opacity, not a Gaussian mixture (eq. 13); pass "
-                                 "--gaussians N to fit one", param_hint="'--tf' / '-t'")  # fmt: skip
     views = None if radial else camera if viewset is None else viewset.views(vol, *rays)
     n_views = 1 if viewset is None else len(viewset)
 
@@ -281,7 +277,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
             bar.step(f"iteration {it.iteration}: E = {it.energy:.6g}")
 
         t0 = time.perf_counter()
-        with library_errors():
+        with library_errors(), cli_words():
             r = run_optimize(vol, tf, views, rays=rays, weights=weights, method=method, scaling=scaling,
                              max_iter=max_iter, tol=tol, importance=importance or None,
                              visibility=None if target is not None else visibility,
