@@ -404,7 +404,7 @@ def adjoint_kernel(flags: AdjointFlags):
         if wp.static(MOD == K_GLOBAL):
             wp.atomic_add(out_acc, row, 3 + 3 * ng, wp.float64(g_kg))
 
-    return wp.kernel(enable_backward=False, module="unique", grid_stride=False)(adjoint)  # lean launch, as the march
+    return wp.kernel(enable_backward=False, module="unique", grid_stride=False)(adjoint)  # lean launch: a ray a thread
 
 
 @wp.kernel(enable_backward=False)

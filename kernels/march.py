@@ -397,11 +397,17 @@ def march_kernel(flags: MarchFlags):
         # voxel-index position along the ray: f(t) = (o + t d - origin) * inv_spacing
         f0 = wp.cw_mul(o - p.origin, p.inv_spacing)
         df = wp.cw_mul(d, p.inv_spacing)
+        tm0 = t[0] + 0.5 * ds - off  # midpoint of segment 0 were it a full step
         i = int(0)
         while i < n:
-            ta = t[0] + wp.max(float(i) * ds - off, 0.0)
-            seg = wp.min(t[0] + float(i + 1) * ds - off, t[1]) - ta
-            tm = ta + 0.5 * seg
+            # segment i: [ta, ta + seg), sampled at its midpoint tm; only the partial ones need the clamps
+            full = i >= full_lo and i < full_hi
+            seg = ds
+            tm = tm0 + float(i) * ds
+            if not full:
+                ta = t[0] + wp.max(float(i) * ds - off, 0.0)
+                seg = wp.min(t[0] + float(i + 1) * ds - off, t[1]) - ta
+                tm = ta + 0.5 * seg
             f = f0 + df * tm
             if wp.static(SKIP):
                 cb = brick_of(f, p, bricks)
@@ -438,7 +444,7 @@ def march_kernel(flags: MarchFlags):
                 at = table_lookup(opacity_table, x)
                 if at[0] <= 0.0:
                     continue
-                if i <= full_lo or i > full_hi:  # segment i - 1 is not a full step
+                if not full:
                     at = segment_opacity(step_log_transparency(at) * (seg * inv_ds))
             else:
                 # opacity per unit distance
@@ -537,5 +543,8 @@ def march_kernel(flags: MarchFlags):
             out_depth[ray] = depth
 
     options = {"fast_math": True} if flags.fast_math else None
-    # lean launch (no grid-stride loop), one ray a thread: on the H100 the no-scatter march 6% and the VH 2% faster
-    return wp.kernel(enable_backward=False, module="unique", module_options=options, grid_stride=False)(march)
+    # Launch form, measured on the H100 (kernel ms, same run): the lean launch (no grid-stride loop, one ray a
+    # thread) is faster for the 1D VH and the bin-less march (0.742 vs 0.765, 0.620 vs 0.653), slower for the 2D
+    # VH (1.008 vs 0.968) and the shaded render (1.786 vs 1.568: its registers grow from 64 to 121)
+    lean = not (RENDER or H2)
+    return wp.kernel(enable_backward=False, module="unique", module_options=options, grid_stride=not lean)(march)
