@@ -18,28 +18,18 @@ def clamp_index(f: wp.vec3, vol: Any) -> wp.vec3:
     )
 
 
-@wp.func
-def cell_of(f: wp.vec3, vol: Any) -> wp.vec3i:
-    """Lower corner (i, j, k) of the trilinear cell holding the (clamped) index f."""
-    return wp.vec3i(
-        wp.min(int(f[0]), vol.shape[2] - 2),
-        wp.min(int(f[1]), vol.shape[1] - 2),
-        wp.min(int(f[2]), vol.shape[0] - 2),
-    )
-
-
 # cell_lerp(vol, i, j, k, t): trilinear blend of the cell with lower corner [k, j, i] at fractions t. The volumes are
 # contiguous C-order arrays (`Volume` and the gradient kernels make them so), so the 8 corners are read from one
-# element pointer: x neighbours at immediate offsets, the y/z rows one 32-bit-indexed step each. The march is bound
-# by instruction issue and loads; Warp's own indexing costs a 64-bit stride product and a negative-index wrap per
-# corner.
+# element pointer: x neighbours at immediate offsets, the y/z rows one unsigned step each, only k * plane in 64 bits
+# (one wide multiply-add). The march is bound by instruction issue and loads; Warp's own indexing costs a 64-bit
+# stride product and a negative-index wrap per corner.
 # AT(p) loads one element; a vec2 as one 8-byte load (Warp's vec2 is only 4-byte aligned, so it would take two).
 # One overload per stored dtype.
 _CELL = """
 typedef decltype(vol.data) P;
 AT_DEF
-const int nx = vol.shape[2], plane = vol.shape[1] * vol.shape[2];
-const P q = vol.data + (wp::int64)k * plane + (j * nx + i);
+const unsigned nx = vol.shape[2], plane = vol.shape[1] * nx;
+const P q = vol.data + ((wp::uint64)(unsigned)k * plane + ((unsigned)j * nx + (unsigned)i));
 const P qy = q + nx, qz = q + plane, qzy = qz + nx;
 auto c00 = wp::lerp(AT(q), AT(q + 1), t[0]);
 auto c10 = wp::lerp(AT(qy), AT(qy + 1), t[0]);
@@ -95,11 +85,21 @@ def lerp_at(table: wp.array(dtype=wp.vec2), i: int, u: float) -> wp.vec2: ...  #
 
 
 @wp.func
+def cell_axis(f: float, n: int):
+    """Lower corner c in [0, n - 2] of the cell of index f along an axis of n >= 2 voxels, and the fraction of f
+    in it: the cell of f clamped to [0, n - 1], without the float clamp (f is a position in or near the box,
+    |f| < 2^31)."""
+    c = wp.clamp(int(f), 0, n - 2)
+    return c, wp.clamp(f - float(c), 0.0, 1.0)
+
+
+@wp.func
 def trilinear(vol: Any, f: wp.vec3):
     """Trilinear interpolation of an array3d at index f (clamped): float32 for scalar dtypes, vec2/vec3 for those."""
-    g = clamp_index(f, vol)
-    c = cell_of(g, vol)
-    return cell_lerp(vol, c[0], c[1], c[2], g - wp.vec3(float(c[0]), float(c[1]), float(c[2])))
+    i, u = cell_axis(f[0], vol.shape[2])
+    j, v = cell_axis(f[1], vol.shape[1])
+    k, w = cell_axis(f[2], vol.shape[0])
+    return cell_lerp(vol, i, j, k, wp.vec3(u, v, w))
 
 
 @wp.func
