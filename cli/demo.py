@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 import click
@@ -25,6 +26,17 @@ IMAGE_SIZE, RAYS, BINS, GRADIENT_BINS = (256, 256), (128, 128), 128, 64
 BACKGROUND = (0.02, 0.02, 0.03, 1.0)
 #: CT value intervals reported in the summary (the phantom's tissues, `warpvh.data_gen.STRUCTURE`).
 TISSUES = {"skin and muscle": (1000.0, 1250.0), "vessels": (1250.0, 1650.0), "bone": (1650.0, 4096.0)}
+
+
+@contextmanager
+def _removed_if_empty_on_error(directory: Path, created: bool):
+    """Remove `directory` again if the block fails and it was created for it and is still empty."""
+    try:
+        yield
+    except BaseException:
+        if created and directory.is_dir() and not any(directory.iterdir()):
+            directory.rmdir()
+        raise
 
 
 def _shares(h) -> dict[str, float]:
@@ -120,7 +132,8 @@ def demo(ctx, output, size, device, overwrite, as_json):
 
         from warpvh.histogram_io import to_jsonable
 
-        with library_errors(), staged_outputs() as stage:
+        created = not output.exists()
+        with library_errors(), _removed_if_empty_on_error(output, created), staged_outputs() as stage:
             output.mkdir(exist_ok=True)
             write_volume(vol, stage(paths["volume"]), overwrite=True)
             write_tf(tf, stage(paths["tf"]), overwrite=True)

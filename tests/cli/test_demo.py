@@ -29,3 +29,16 @@ def test_demo_needs_existing_parent(run, tmp_path):
     r = run("demo", "-o", tmp_path / "a" / "b")
     assert r.exit_code == 1 and "does not exist" in one_line_error(r)
     assert listing(tmp_path) == []
+
+
+def test_failed_write_leaves_no_directory(run, tmp_path, monkeypatch):
+    """The output directory made for a run that then fails is removed again: a refused run leaves nothing."""
+    import warpvh.plot
+
+    def boom(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(warpvh.plot, "save_figure", boom)
+    r = run("demo", "-o", tmp_path / "demo", "--size", "16")
+    assert r.exit_code == 1 and "disk full" in one_line_error(r)
+    assert list(tmp_path.iterdir()) == []
