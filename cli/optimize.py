@@ -34,6 +34,8 @@ MODULATION = ("none", "global", "per-gaussian")
 VISIBILITY = ("transmittance", "contribution")
 SATISFACTION = ("data", "uniform")
 LOG_EXTENSIONS = (".json", ".csv")
+#: warn where the optimised TF keeps less than this share of the important values' opacity
+OPACITY_KEPT_WARNING = 0.05
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
 
@@ -114,7 +116,9 @@ def cb_boxes(ctx, param, values):
     type=click.Choice(VISIBILITY),
     default="transmittance",
     show_default=True,
-    help="transmittance: sum of w T (paper eq. 10); contribution: sum of w T alpha (the VH mass).",
+    help="transmittance: sum of w T (paper eq. 10; it rewards transparency everywhere, so it needs b1, --box or "
+    "--importance to keep context: a TF left with < 5% of its important opacity is warned about); contribution: "
+    "sum of w T alpha (the VH mass).",
 )
 @click.option(
     "--target",
@@ -214,7 +218,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
     \b
     Examples:
       warpvh optimize head.npy -t gaussians-4 -o head-opt.json --importance 0.5,0.7 --visibility contribution
-      warpvh optimize ct.raw -t ct-skin-muscle-bone -o opt.json --gaussians 16 --weights 1,10,1 --log conv.csv
+      warpvh optimize ct.raw -t ct-skin-muscle-bone -o o.json --gaussians 16 --importance 1900,2600 --weights 1000,1,1
       warpvh optimize head.npy -t gaussians-4 -o head-omni.json --omni sphere --views 16 --visibility contribution
       warpvh optimize head.npy -t gaussians-4 -o head-flat.json --target uniform --target-bins 32
       warpvh optimize head.npy -t gaussians-4 -o head-kl.json --target wanted.csv --radial spherical
@@ -229,6 +233,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
         cli_words,
         emit,
         library_errors,
+        log,
         make_camera,
         make_settings,
         make_viewset,
@@ -299,11 +304,20 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
             plot_dir.mkdir(parents=True, exist_ok=True)
             seen = ("radial", radial, opts["center"]) if radial else camera if viewset is None else viewset
             _plots(vol, tf, r, seen, rays, settings, dev, [stage(p) for p in plots])
+    if r.opacity_kept is not None and r.opacity_kept < OPACITY_KEPT_WARNING:
+        transmittance = r.problem.get("visibility") == "transmittance"
+        log.warning(
+            f"the optimised TF keeps {r.opacity_kept:.1%} of the important values' opacity"
+            + (" (E_V's transmittance form rewards transparency, theirs included)" if transmittance else "")
+            + ": for context raise b1 (--weights) or bound the opacities (--box a=LO,HI, paper eq. 11)"
+            + (", or use --visibility contribution" if transmittance else "")
+        )
     summary = {"command": "optimize", "outputs": [str(p) for p in outputs], "volume": volume_summary(vol),
                "tf": opts["tf_spec"], "target": target_spec, "seconds": seconds, "reason": r.reason,
                "converged": r.converged,
                "iterations": len(r.iterations) - 1, "evaluations": r.evaluations, "n_views": n_views,
-               "energy_initial": r.iterations[0].energy, "energy_final": r.energy, "problem": r.problem}  # fmt: skip
+               "energy_initial": r.iterations[0].energy, "energy_final": r.energy, "opacity_kept": r.opacity_kept,
+               "problem": r.problem}  # fmt: skip
     rays_text = f"{radial} radial rays" if radial else f"{n_views} view{'s' * (n_views > 1)}"
     text = (
         f"wrote {', '.join(map(str, outputs))}: E {r.iterations[0].energy:.6g} -> {r.energy:.6g} in "

@@ -59,6 +59,21 @@ def test_visible_share_of_bone_rises(head, device):
     assert share(r.tf) > 1.5 * share(head_tf())
 
 
+def test_opacity_kept_flags_the_transparent_optimum(head, device):
+    """With E_V's transmittance form and the TF itself as importance (the paper's eq. 10 as it stands), equal
+    weights make everything transparent; the result says so. The contribution form keeps the opacity."""
+    kept = {}
+    for vis in ("transmittance", "contribution"):
+        e = problem(head, device, importance=None, visibility=vis)
+        r = minimize(e, max_iter=30)
+        assert r.opacity_kept == pytest.approx(e.important_opacity(r.theta) / e.important_opacity(e.theta0))
+        kept[vis] = r.opacity_kept
+    assert kept["transmittance"] < 0.05 < 0.5 < kept["contribution"]
+    # a target objective has no importance: nothing to compare
+    e = problem(head, device, importance=None, target="uniform", target_bins=8)
+    assert e.important_opacity(e.theta0) is None and minimize(e, max_iter=1).opacity_kept is None
+
+
 def test_cg_beats_sd_on_iterations(head, device):
     """On the analytic model (CG 15, SD 24 iterations to 1e-3 of their own final energy, on the CPU and on an H100).
     The two end in different basins, so this is fragile: on the table model of the same tiny scene CG needed 26 and

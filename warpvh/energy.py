@@ -641,6 +641,16 @@ class VisibilityEnergy:
         e = float((self._sw * r * r).sum()) + self._s_offset
         return e, (2.0 * (self._sw * r) @ J if grad else None)
 
+    def important_opacity(self, theta: np.ndarray) -> float | None:
+        """Mean of ``w(x) A(x; theta)`` over E_S's quadrature (the voxels with "data"; None with "target"), the
+        opacity the important values keep. Against its value at ``theta0`` it shows a TF that the transmittance
+        form of E_V (which rewards any transparency in front of a sample, its own included) has made
+        transparent everywhere."""
+        if self.importance is None:
+            return None
+        w = np.interp(self._sx, np.linspace(0.0, 1.0, self.importance.size), self.importance)
+        return float((self._sw * w * model(np.asarray(theta, np.float64), self.layout, self._sx, self._sg)).sum())
+
     def context_term(self, theta: np.ndarray, grad: bool = True):
         """E_C and its gradient."""
         below = np.where(theta < self.box_lo, self.box_lo - theta, 0.0)

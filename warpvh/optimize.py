@@ -92,6 +92,9 @@ class OptimizationResult:
     gradient_evaluations: int
     problem: dict = field(default_factory=dict)
     parameter_names: list[str] = field(default_factory=list)
+    #: the important values' opacity at ``theta`` over that at ``theta0`` (`VisibilityEnergy.important_opacity`;
+    #: None for a target objective or where the start has none). Near 0 the optimum is a transparent TF.
+    opacity_kept: float | None = None
 
     @property
     def energy(self) -> float:
@@ -105,7 +108,7 @@ class OptimizationResult:
         return {"method": self.method, "reason": self.reason, "converged": self.converged, "seconds": self.seconds,
                 "evaluations": self.evaluations, "gradient_evaluations": self.gradient_evaluations,
                 "energy_initial": self.iterations[0].energy, "energy_final": self.energy,
-                "problem": self.problem, "parameters": self.parameter_names,
+                "problem": self.problem, "parameters": self.parameter_names, "opacity_kept": self.opacity_kept,
                 "theta0": self.theta0.tolist(), "theta": self.theta.tolist(),
                 "iterations": [asdict(it) for it in self.iterations], "tf": self.tf.to_dict()}  # fmt: skip
 
@@ -230,7 +233,8 @@ def minimize(
                               converged=converged, iterations=its, seconds=time.perf_counter() - f.t_start,
                               evaluations=energy.evaluations - ev0,
                               gradient_evaluations=energy.grad_evaluations - gev0, problem=energy.describe(),
-                              parameter_names=energy.layout.names())  # fmt: skip
+                              parameter_names=energy.layout.names(),
+                              opacity_kept=_opacity_kept(energy, f.theta0, theta))  # fmt: skip
 
 
 def _record(f: _Scaled, its: list, k: int, parts: Parts, pg, step: float, restart: bool, callback) -> Iteration:
@@ -420,7 +424,13 @@ def _refined(energy, th0, th, its, reason, ok, t_start, ev0, gev0) -> Optimizati
     return OptimizationResult(tf=energy.to_tf(th), theta=th, theta0=th0, method="refine", reason=reason, converged=ok,
                               iterations=its, seconds=time.perf_counter() - t_start,
                               evaluations=energy.evaluations - ev0, gradient_evaluations=energy.grad_evaluations - gev0,
-                              problem=energy.describe(), parameter_names=energy.layout.names())  # fmt: skip
+                              problem=energy.describe(), parameter_names=energy.layout.names(),
+                              opacity_kept=_opacity_kept(energy, th0, th))  # fmt: skip
+
+
+def _opacity_kept(energy: VisibilityEnergy, theta0: np.ndarray, theta: np.ndarray) -> float | None:
+    w0 = energy.important_opacity(theta0)
+    return None if w0 is None or not w0 > 0 else energy.important_opacity(theta) / w0
 
 
 def optimize(

@@ -234,3 +234,17 @@ def test_refused_run_leaves_no_plot_directory(run, head, tmp_path):
     r = run("optimize", head, "-t", "ramp", "-o", tmp_path / "o.json", "--plot", plots)
     assert r.exit_code == 2, r.output
     assert not plots.exists()
+
+
+@pytest.mark.parametrize("visibility", ["transmittance", "contribution"])
+def test_transparent_optimum_warns(run, head, tmp_path, visibility):
+    """Eq. 10 as it stands (the TF's own opacity as importance, equal weights) optimises to a transparent TF: the
+    run succeeds, reports opacity_kept and warns with the remedies; the contribution form keeps the opacity."""
+    r = run("optimize", head, "-t", "gaussians-4", "-o", tmp_path / "o.json", "--rays", RAYS, "--max-iter", 30,
+            "--visibility", visibility, "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    kept = json.loads(r.stdout)["opacity_kept"]
+    if visibility == "transmittance":
+        assert kept < 0.05 and "keeps" in r.stderr and "--visibility contribution" in r.stderr
+    else:
+        assert kept > 0.5 and "keeps" not in r.stderr
