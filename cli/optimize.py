@@ -163,6 +163,17 @@ def cb_boxes(ctx, param, values):
     "--freeze", multiple=True, metavar="NAME", help="Keep parameters fixed (repeatable): a, mu, sigma, k, a2..."
 )
 @click.option("--gaussians", type=click.IntRange(1, 256), help="Fit this many Gaussians to a non-Gaussian TF first.")
+@click.option(
+    "--refine",
+    "refine_along",
+    metavar="NAME",
+    help="Instead of minimising: single-direction refinement (paper section 4.4), the first minimum of the "
+    "energy downhill along these parameters (a, mu, sigma, k, a2, ...) over --refine-steps scan points, "
+    "bisected on the exact directional derivative. Not with --method, --max-iter, --tol, --scaling.",
+)
+@click.option(
+    "--refine-steps", type=click.IntRange(1, 10000), default=16, show_default=True, help="--refine: scan points."
+)
 @camera_options
 @click.option(
     "--omni",
@@ -206,8 +217,9 @@ def cb_boxes(ctx, param, values):
 @json_opt
 @click.pass_context
 def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, importance, visibility, target_spec,
-             target_bins, satisfaction, satisfaction_bins, gradient_modulation, boxes, freeze, gaussians, rays, step,
-             log_path, plot_dir, device, overwrite, as_json, **opts):  # fmt: skip
+             target_bins, satisfaction, satisfaction_bins, gradient_modulation, boxes, freeze, gaussians,
+             refine_along, refine_steps, rays, step, log_path, plot_dir, device, overwrite, as_json,
+             **opts):  # fmt: skip
     """Optimise the opacity of the TF -t for VOLUME seen by the camera and write it to -o.
 
     Minimises b1 E_S + b2 E_V + b3 E_C over a Gaussian mixture (eqs. 9-13) with exact gradients. With --omni,
@@ -227,6 +239,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
 
     from warpvh.cli.helpers import (
         Progress,
+        _given,
         check_device,
         check_independent,
         check_output,
@@ -244,6 +257,11 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
     )
 
     kind = check_independent(ctx, {**opts, "hybrid": None, "shard": None, "scheduler": None})
+    if refine_along is None and _given(ctx, "refine_steps"):
+        raise click.UsageError("--refine-steps needs --refine")
+    clash = [f"--{n.replace('_', '-')}" for n in ("method", "max_iter", "tol", "scaling") if _given(ctx, n)]
+    if refine_along is not None and clash:
+        raise click.UsageError(f"--refine searches one direction instead of minimising: drop {', '.join(clash)}")
     viewset = make_viewset(opts) if kind == "omni" else None
     radial = opts["radial"]
     target = _target(ctx, target_spec, target_bins)
@@ -290,7 +308,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
                              satisfaction_bins=satisfaction_bins,
                              modulation=gradient_modulation, boxes=boxes, freeze=freeze, gaussians=gaussians,
                              radial=radial, center=opts["center"], settings=settings, device=dev,
-                             callback=step_cb)  # fmt: skip
+                             callback=step_cb, refine_along=refine_along, refine_steps=refine_steps)  # fmt: skip
         seconds = time.perf_counter() - t0
     if viewset is not None:
         r.problem["viewset"] = viewset.to_dict()  # the log names the view set (and its n_views)
@@ -313,7 +331,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
             + (", or use --visibility contribution" if transmittance else "")
         )
     summary = {"command": "optimize", "outputs": [str(p) for p in outputs], "volume": volume_summary(vol),
-               "tf": opts["tf_spec"], "target": target_spec, "seconds": seconds, "reason": r.reason,
+               "tf": opts["tf_spec"], "target": target_spec, "method": r.method, "seconds": seconds, "reason": r.reason,
                "converged": r.converged,
                "iterations": len(r.iterations) - 1, "evaluations": r.evaluations, "n_views": n_views,
                "energy_initial": r.iterations[0].energy, "energy_final": r.energy, "opacity_kept": r.opacity_kept,

@@ -191,6 +191,13 @@ def test_refine_along_one_parameter(head, device):
     r = refine(e, "a2")
     moved = np.flatnonzero(r.theta != r.theta0)
     assert set(moved) <= {2} and r.energy <= r.energies[0]
+    # the same through optimize(), which builds the energy
+    r2 = optimize(head, head_tf(), warpvh.Camera(azimuth=30), rays=RAYS, importance=BONE, visibility="contribution",
+                  refine_along="a2", device=device)  # fmt: skip
+    assert r2.method == "refine" and np.allclose(r2.theta, r.theta) and r2.opacity_kept is not None
+    for kw, match in (({"steps": 0}, "steps"), ({"bisections": -1}, "bisections"), ({"t_max": 0.0}, "t_max")):
+        with pytest.raises(ValueError, match=match):
+            refine(e, "a2", **kw)
 
 
 def test_logs(head, device, tmp_path):

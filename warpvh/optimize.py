@@ -352,6 +352,12 @@ def refine(
         t_max: the scan range in parameter units (default: up to the bounds, at most 1 per parameter unit).
         bisections: refinements of the bracketed minimum on the exact directional derivative.
     """
+    if not (isinstance(steps, int | np.integer) and steps >= 1):
+        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    if not (isinstance(bisections, int | np.integer) and bisections >= 0):
+        raise ValueError(f"bisections must be an integer >= 0, got {bisections!r}")
+    if t_max is not None and not (np.isfinite(t_max) and t_max > 0):
+        raise ValueError(f"t_max must be a number > 0, got {t_max!r}")
     lay = energy.layout
     th0 = (energy.theta0 if theta0 is None else np.asarray(theta0, np.float64)).copy()
     t_start = time.perf_counter()
@@ -460,6 +466,8 @@ def optimize(
     device=None,
     callback: Callable[[Iteration], None] | None = None,
     scaling: str = "width",
+    refine_along: str | None = None,
+    refine_steps: int = 16,
     **setting_overrides,
 ) -> OptimizationResult:
     """Optimise the opacity of ``tf`` for the visibility of important values seen by ``camera`` (section 4).
@@ -479,6 +487,9 @@ def optimize(
         settings: `MarchSettings`; keyword overrides (``step=...``) build one.
         device: "cpu", "cuda:N" or None.
         callback: called with every `Iteration`.
+        refine_along: instead of minimising, the single-direction refinement of section 4.4 (`refine`) downhill
+            along these parameters ("a2", "sigma", ...; ``method``, ``max_iter``, ``tol``, ``scaling`` unused) with
+            ``refine_steps`` scan points.
 
     Returns:
         An `OptimizationResult` (``.tf`` is the optimised TF).
@@ -502,4 +513,6 @@ def optimize(
                               satisfaction=satisfaction, satisfaction_bins=satisfaction_bins, modulation=modulation,
                               boxes=boxes, freeze=freeze, gaussians=gaussians, settings=settings,
                               rays=radial or "camera", device=device)  # fmt: skip
+    if refine_along is not None:
+        return refine(energy, refine_along, steps=refine_steps)
     return minimize(energy, method=method, max_iter=max_iter, tol=tol, callback=callback, scaling=scaling)

@@ -248,3 +248,27 @@ def test_transparent_optimum_warns(run, head, tmp_path, visibility):
         assert kept < 0.05 and "keeps" in r.stderr and "--visibility contribution" in r.stderr
     else:
         assert kept > 0.5 and "keeps" not in r.stderr
+
+
+def test_refine_along_one_parameter(run, head, tmp_path):
+    out = tmp_path / "r.json"
+    r = run("optimize", head, "-t", "gaussians-4", "-o", out, "--rays", RAYS, "--visibility", "contribution",
+            "--refine", "a1", "--refine-steps", 4, "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    s = json.loads(r.stdout)
+    assert s["method"] == "refine" and s["energy_final"] <= s["energy_initial"] and out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--refine", "a1", "--method", "sd"], "drop --method"),
+        (["--refine", "a1", "--max-iter", 3, "--tol", 0.1], "drop --max-iter, --tol"),
+        (["--refine-steps", 3], "--refine-steps needs --refine"),
+        (["--refine", "a99"], "unknown parameter 'a99'"),
+    ],
+)
+def test_refine_usage_errors(run, head, tmp_path, args, message):
+    r = run("optimize", head, "-t", "gaussians-4", "-o", tmp_path / "r.json", "--rays", RAYS, *args)
+    assert r.exit_code != 0 and message in one_line_error(r)
+    assert listing(tmp_path) == []
