@@ -69,6 +69,20 @@ def cb_boxes(ctx, param, values):
     return out
 
 
+def cb_direction(ctx, param, value):
+    """--refine: NAME (downhill along it) or a user direction NAME=V[,NAME=V...] (a dict)."""
+    if value is None or "=" not in value:
+        return value.strip() if value else value
+    out = {}
+    for part in value.split(","):
+        m = re.fullmatch(rf"\s*(\w+)\s*=\s*({_NUM})\s*", part)
+        if not m:
+            raise click.BadParameter(f"expected NAME or NAME=V[,NAME=V...] (e.g. a2 or a1=1,mu2=-0.5), got {value!r}",
+                                     param=param)  # fmt: skip
+        out[m[1]] = float(m[2])
+    return out
+
+
 @click.command(short_help="Optimise a TF for the visibility of important values (paper section 4).")
 @volume_arg
 @tf_options
@@ -166,10 +180,12 @@ def cb_boxes(ctx, param, values):
 @click.option(
     "--refine",
     "refine_along",
-    metavar="NAME",
+    metavar="NAME|NAME=V,...",
+    callback=cb_direction,
     help="Instead of minimising: single-direction refinement (paper section 4.4), the first minimum of the "
-    "energy downhill along these parameters (a, mu, sigma, k, a2, ...) over --refine-steps scan points, "
-    "bisected on the exact directional derivative. Not with --method, --max-iter, --tol, --scaling.",
+    "energy downhill along these parameters (a, mu, sigma, k, a2, ...), or along a user direction (a1=1,mu2=-0.5), "
+    "over --refine-steps scan points, bisected on the exact directional derivative. Not with --method, "
+    "--max-iter, --tol, --scaling.",
 )
 @click.option(
     "--refine-steps", type=click.IntRange(1, 10000), default=16, show_default=True, help="--refine: scan points."

@@ -195,6 +195,12 @@ def test_refine_along_one_parameter(head, device):
     r2 = optimize(head, head_tf(), warpvh.Camera(azimuth=30), rays=RAYS, importance=BONE, visibility="contribution",
                   refine_along="a2", device=device)  # fmt: skip
     assert r2.method == "refine" and np.allclose(r2.theta, r.theta) and r2.opacity_kept is not None
+    # a user direction: only the named parameters move, in the given ratio
+    r3 = refine(e, {"a1": 1.0, "mu2": -0.5}, t_max=0.05)
+    dth = r3.theta - r3.theta0
+    assert set(np.flatnonzero(dth)) <= {1, 6} and np.isclose(dth[6], -0.5 * dth[1])
+    with pytest.raises(ValueError, match="finite"):
+        refine(e, {"a1": np.nan})
     for kw, match in (({"steps": 0}, "steps"), ({"bisections": -1}, "bisections"), ({"t_max": 0.0}, "t_max")):
         with pytest.raises(ValueError, match=match):
             refine(e, "a2", **kw)

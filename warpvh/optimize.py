@@ -335,7 +335,7 @@ def _lbfgs(f: _Scaled, max_iter: int, tol: float, callback):
 
 def refine(
     energy: VisibilityEnergy,
-    direction: str | np.ndarray,
+    direction: str | dict | np.ndarray,
     *,
     theta0: np.ndarray | None = None,
     steps: int = 16,
@@ -346,7 +346,9 @@ def refine(
 
     Args:
         energy: the problem.
-        direction: a parameter spec ("a2", "sigma", ...: downhill along those parameters) or a full-layout vector.
+        direction: a parameter spec ("a2", "sigma", ...: downhill along those parameters), a user direction
+            ``{spec: component}`` (``{"a1": 1.0, "mu2": -0.5}``; a group spec gives each of its parameters that
+            component) or a full-layout vector.
         theta0: the start (default: the user's TF).
         steps: scan points over [0, t_max] (the paper's t in [1..n]).
         t_max: the scan range in parameter units (default: up to the bounds, at most 1 per parameter unit).
@@ -367,6 +369,12 @@ def refine(
         d = np.zeros(lay.size)
         idx = lay.select(direction)
         d[idx] = -np.sign(g0[idx])
+    elif isinstance(direction, dict):
+        d = np.zeros(lay.size)
+        for spec, v in direction.items():
+            if not np.isfinite(v):
+                raise ValueError(f"direction component of {spec!r} must be finite, got {v!r}")
+            d[lay.select(spec)] = float(v)
     else:
         d = np.asarray(direction, np.float64).copy()
         if d.shape != (lay.size,) or not np.isfinite(d).all():
@@ -466,7 +474,7 @@ def optimize(
     device=None,
     callback: Callable[[Iteration], None] | None = None,
     scaling: str = "width",
-    refine_along: str | None = None,
+    refine_along: str | dict | None = None,
     refine_steps: int = 16,
     **setting_overrides,
 ) -> OptimizationResult:
@@ -487,9 +495,9 @@ def optimize(
         settings: `MarchSettings`; keyword overrides (``step=...``) build one.
         device: "cpu", "cuda:N" or None.
         callback: called with every `Iteration`.
-        refine_along: instead of minimising, the single-direction refinement of section 4.4 (`refine`) downhill
-            along these parameters ("a2", "sigma", ...; ``method``, ``max_iter``, ``tol``, ``scaling`` unused) with
-            ``refine_steps`` scan points.
+        refine_along: instead of minimising, the single-direction refinement of section 4.4 (`refine`): downhill
+            along these parameters ("a2", "sigma", ...) or along a user direction ``{spec: component}``, with
+            ``refine_steps`` scan points (``method``, ``max_iter``, ``tol``, ``scaling`` unused).
 
     Returns:
         An `OptimizationResult` (``.tf`` is the optimised TF).

@@ -257,6 +257,10 @@ def test_refine_along_one_parameter(run, head, tmp_path):
     assert r.exit_code == 0, r.output
     s = json.loads(r.stdout)
     assert s["method"] == "refine" and s["energy_final"] <= s["energy_initial"] and out.exists()
+    r = run("optimize", head, "-t", "gaussians-4", "-o", out, "--rays", RAYS, "--refine", "a1=-1,sigma2=0.5",
+            "--overwrite", "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["energy_final"] <= json.loads(r.stdout)["energy_initial"]
 
 
 @pytest.mark.parametrize(
@@ -266,6 +270,7 @@ def test_refine_along_one_parameter(run, head, tmp_path):
         (["--refine", "a1", "--max-iter", 3, "--tol", 0.1], "drop --max-iter, --tol"),
         (["--refine-steps", 3], "--refine-steps needs --refine"),
         (["--refine", "a99"], "unknown parameter 'a99'"),
+        (["--refine", "a1=up"], "expected NAME or NAME=V"),
     ],
 )
 def test_refine_usage_errors(run, head, tmp_path, args, message):
