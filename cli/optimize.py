@@ -310,7 +310,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
     from warpvh.optimize import optimize as run_optimize
     from warpvh.tf_io import write_paraview, write_tf
 
-    with Progress(ctx, max_iter + 1, "optimize") as bar:
+    with Progress(ctx, max_iter + 1 if refine_along is None else refine_steps + 2, "optimize") as bar:
 
         def step_cb(it):
             bar.step(f"iteration {it.iteration}: E = {it.energy:.6g}")

@@ -188,7 +188,9 @@ def test_non_gaussian_tf_needs_a_fit(head):
 
 def test_refine_along_one_parameter(head, device):
     e = problem(head, device, visibility="contribution")
-    r = refine(e, "a2")
+    seen = []
+    r = refine(e, "a2", callback=seen.append)
+    assert seen == r.iterations
     moved = np.flatnonzero(r.theta != r.theta0)
     assert set(moved) <= {2} and r.energy <= r.energies[0]
     # the same through optimize(), which builds the energy

@@ -341,6 +341,7 @@ def refine(
     steps: int = 16,
     t_max: float | None = None,
     bisections: int = 12,
+    callback: Callable[[Iteration], None] | None = None,
 ) -> OptimizationResult:
     """Single-direction refinement (section 4.4): the first local minimum of ``E(theta0 + t * dtheta)``, t >= 0.
 
@@ -353,6 +354,7 @@ def refine(
         steps: scan points over [0, t_max] (the paper's t in [1..n]).
         t_max: the scan range in parameter units (default: up to the bounds, at most 1 per parameter unit).
         bisections: refinements of the bracketed minimum on the exact directional derivative.
+        callback: called with every logged `Iteration` (the start, each scan point, the result).
     """
     if not (isinstance(steps, int | np.integer) and steps >= 1):
         raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
@@ -380,8 +382,15 @@ def refine(
         if d.shape != (lay.size,) or not np.isfinite(d).all():
             raise ValueError(f"direction must be a finite vector of {lay.size} parameters")
     d[~energy.free] = 0.0
-    its = [Iteration(0, e0, p0.satisfaction, p0.visibility, p0.context, float(np.abs(g0).max()), 0.0,
-                     time.perf_counter() - t_start, 1)]  # fmt: skip
+    its = []
+
+    def log(it: Iteration):
+        its.append(it)
+        if callback is not None:
+            callback(it)
+
+    log(Iteration(0, e0, p0.satisfaction, p0.visibility, p0.context, float(np.abs(g0).max()), 0.0,
+                  time.perf_counter() - t_start, 1))  # fmt: skip
     if not np.abs(d).max() > 0:
         return _refined(energy, th0, th0, its, "stopped: the direction is zero", False, t_start, ev0, gev0)
     # largest t keeping theta0 + t d inside the bounds
@@ -403,8 +412,8 @@ def refine(
         es.append(e)
         slopes.append(float(g @ d))
         step = float(t * np.abs(d).max())
-        its.append(Iteration(i, e, p.satisfaction, p.visibility, p.context, float(np.abs(g).max()), step,
-                             time.perf_counter() - t_start, energy.evaluations - ev0))  # fmt: skip
+        log(Iteration(i, e, p.satisfaction, p.visibility, p.context, float(np.abs(g).max()), step,
+                      time.perf_counter() - t_start, energy.evaluations - ev0))  # fmt: skip
         if e < es[best]:
             best = i
         elif e > es[best]:
@@ -424,8 +433,8 @@ def refine(
     th = np.clip(th0 + t_best * d, energy.lower, energy.upper)
     e, g, p = energy(th)
     step = float(t_best * np.abs(d).max())
-    its.append(Iteration(len(its), e, p.satisfaction, p.visibility, p.context, float(np.abs(g).max()), step,
-                         time.perf_counter() - t_start, energy.evaluations - ev0))  # fmt: skip
+    log(Iteration(len(its), e, p.satisfaction, p.visibility, p.context, float(np.abs(g).max()), step,
+                  time.perf_counter() - t_start, energy.evaluations - ev0))  # fmt: skip
     reason = (
         "converged: minimum along the direction"
         if 0 < t_best < t_hi
@@ -522,5 +531,5 @@ def optimize(
                               boxes=boxes, freeze=freeze, gaussians=gaussians, settings=settings,
                               rays=radial or "camera", device=device)  # fmt: skip
     if refine_along is not None:
-        return refine(energy, refine_along, steps=refine_steps)
+        return refine(energy, refine_along, steps=refine_steps, callback=callback)
     return minimize(energy, method=method, max_iter=max_iter, tol=tol, callback=callback, scaling=scaling)
