@@ -36,6 +36,8 @@ SATISFACTION = ("data", "uniform")
 LOG_EXTENSIONS = (".json", ".csv")
 #: warn where the optimised TF keeps less than this share of the important values' opacity
 OPACITY_KEPT_WARNING = 0.05
+PLOT_FILES = ("energy.png", "vh-before.png", "vh-after.png", "render-before.png", "render-after.png")
+PLOT_RENDER_SIZE = 512
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
 
@@ -225,7 +227,8 @@ def cb_direction(ctx, param, value):
     "plot_dir",
     type=click.Path(path_type=Path, file_okay=False),
     metavar="DIR",
-    help="Write energy.png (energy vs iteration) and vh-before.png / vh-after.png into DIR.",
+    help="Write energy.png (energy vs iteration), vh-before.png / vh-after.png (the VH over the TF) and "
+    f"render-before.png / render-after.png ({PLOT_RENDER_SIZE}^2, the camera options' view) into DIR.",
 )
 @volume_options
 @device_opt
@@ -294,7 +297,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
 
         with library_errors():
             require()
-        plots = [plot_dir / n for n in ("energy.png", "vh-before.png", "vh-after.png")]
+        plots = [plot_dir / n for n in PLOT_FILES]
         if plot_dir.is_dir():  # else made only when the plots are written, so a refused run leaves nothing behind
             for p in plots:
                 check_output(p, overwrite, (".png",), option="--plot")
@@ -337,7 +340,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
         if plots:
             plot_dir.mkdir(parents=True, exist_ok=True)
             seen = ("radial", radial, opts["center"]) if radial else camera if viewset is None else viewset
-            _plots(vol, tf, r, seen, rays, settings, dev, [stage(p) for p in plots])
+            _plots(vol, tf, r, seen, camera, rays, settings, dev, [stage(p) for p in plots])
     if r.opacity_kept is not None and r.opacity_kept < OPACITY_KEPT_WARNING:
         transmittance = r.problem.get("visibility") == "transmittance"
         log.warning(
@@ -381,10 +384,11 @@ def _target(ctx, spec: str | None, bins: int | None):
     return weights
 
 
-def _plots(vol, tf0, r, camera, rays, settings, dev, paths):
-    """Energy vs iteration (paper fig. 11) and the VH over the TF before and after (omni-directional for a set,
-    radial for ``("radial", kind, center)``)."""
+def _plots(vol, tf0, r, camera, render_camera, rays, settings, dev, paths):
+    """Energy vs iteration (paper fig. 11), the VH over the TF before and after (omni-directional for a set,
+    radial for ``("radial", kind, center)``) and renders before and after from ``render_camera``."""
     import warpvh
+    from warpvh.image_io import write_image
     from warpvh.plot import _matplotlib, plot_vh, save_figure
     from warpvh.viewsets import ViewSet
 
@@ -406,3 +410,6 @@ def _plots(vol, tf0, r, camera, rays, settings, dev, paths):
             h = warpvh.visibility_histogram(vol, tf, camera, rays=rays, gradient_bins=None, settings=settings,
                                             device=dev)  # fmt: skip
         save_figure(plot_vh(h, tf, title=f"Visibility histogram, {label}"), path, overwrite=True)
+    for tf, path in ((tf0, paths[3]), (r.tf, paths[4])):
+        image = warpvh.render(vol, tf, render_camera, size=PLOT_RENDER_SIZE, step=settings.step, device=dev)
+        write_image(image, path, overwrite=True)

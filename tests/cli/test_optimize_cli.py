@@ -7,6 +7,7 @@ import json
 
 import pytest
 from cli_util import listing, one_line_error
+from warpvh.cli.optimize import PLOT_FILES
 
 RAYS = "8x8"
 
@@ -72,7 +73,7 @@ def test_optimize_plots(run, head, data_dir, tmp_path, views):
         *views,
     )
     assert r.exit_code == 0, r.output
-    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == ["energy.png", "vh-after.png", "vh-before.png"]
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == sorted(PLOT_FILES)
 
 
 @pytest.mark.parametrize(
