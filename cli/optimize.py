@@ -81,6 +81,8 @@ def cb_direction(ctx, param, value):
         if not m:
             raise click.BadParameter(f"expected NAME or NAME=V[,NAME=V...] (e.g. a2 or a1=1,mu2=-0.5), got {value!r}",
                                      param=param)  # fmt: skip
+        if m[1] in out:
+            raise click.BadParameter(f"{m[1]} is given twice in {value!r}", param=param)
         out[m[1]] = float(m[2])
     return out
 

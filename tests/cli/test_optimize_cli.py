@@ -272,6 +272,7 @@ def test_refine_along_one_parameter(run, head, tmp_path):
         (["--refine-steps", 3], "--refine-steps needs --refine"),
         (["--refine", "a99"], "unknown parameter 'a99'"),
         (["--refine", "a1=up"], "expected NAME or NAME=V"),
+        (["--refine", "a1=1,a1=2"], "a1 is given twice"),
     ],
 )
 def test_refine_usage_errors(run, head, tmp_path, args, message):
