@@ -546,5 +546,5 @@ def march_kernel(flags: MarchFlags):
     # Launch form, measured on the H100 (kernel ms, same run): the lean launch (no grid-stride loop, one ray a
     # thread) is faster for the 1D VH and the bin-less march (0.742 vs 0.765, 0.620 vs 0.653), slower for the 2D
     # VH (1.008 vs 0.968) and the shaded render (1.786 vs 1.568: its registers grow from 64 to 121)
-    lean = not (RENDER or H2)
-    return wp.kernel(enable_backward=False, module="unique", module_options=options, grid_stride=not lean)(march)
+    grid_stride = RENDER or H2
+    return wp.kernel(enable_backward=False, module="unique", module_options=options, grid_stride=grid_stride)(march)
