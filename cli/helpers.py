@@ -46,17 +46,19 @@ def one_line(exc: BaseException | str) -> str:
     return text if len(text) <= 300 else text[:297] + "..."
 
 
-def _hint(msg: str) -> str | None:
-    """The CLI option of the first library argument a message names."""
+def _hint(msg: str, hints: dict[str, str] | None = None) -> str | None:
+    """The CLI option of the first library argument a message names (``hints``: a command's own names)."""
+    names = PARAM_HINTS | (hints or {})
     for word in re.findall(r"\w+", msg):
-        if word in PARAM_HINTS:
-            return PARAM_HINTS[word]
+        if word in names:
+            return names[word]
     return None
 
 
 @contextlib.contextmanager
-def library_errors(param_hint: str | None = None):
-    """Turn library exceptions into click exceptions: file problems exit 1, parameter problems exit 2."""
+def library_errors(param_hint: str | None = None, hints: dict[str, str] | None = None):
+    """Turn library exceptions into click exceptions: file problems exit 1, parameter problems exit 2 (naming the
+    option: ``param_hint``, else the first argument of the message in `PARAM_HINTS` or ``hints``)."""
     try:
         yield
     except click.ClickException:
@@ -73,10 +75,10 @@ def library_errors(param_hint: str | None = None):
         if isinstance(e, VolumeFormatError | TFFormatError | HistogramFormatError):
             raise OutputError(one_line(e)) from None
         msg = one_line(e)
-        raise click.BadParameter(msg, param_hint=param_hint or _hint(msg)) from None
+        raise click.BadParameter(msg, param_hint=param_hint or _hint(msg, hints)) from None
     except TypeError as e:
         msg = one_line(e)
-        raise click.BadParameter(msg, param_hint=param_hint or _hint(msg)) from None
+        raise click.BadParameter(msg, param_hint=param_hint or _hint(msg, hints)) from None
     except OSError as e:
         raise OutputError(one_line(e)) from None
 
@@ -200,7 +202,8 @@ def cli_words():
         yield
     except ValueError as e:
         text = str(e)
-        for api, cli in (("pass nan_as=<value>", "pass --nan-as VALUE"), ("pass gaussians=N", "pass --gaussians N")):
+        for api, cli in (("pass nan_as=<value>", "pass --nan-as VALUE"), ("pass gaussians=N", "pass --gaussians N"),
+                     ("gradient modulation (global", "--gradient-modulation (global")):  # fmt: skip
             if api in text:
                 e.args = (text.replace(api, cli),)
         raise

@@ -38,6 +38,9 @@ LOG_EXTENSIONS = (".json", ".csv")
 OPACITY_KEPT_WARNING = 0.05
 PLOT_FILES = ("energy.png", "vh-before.png", "vh-after.png", "render-before.png", "render-after.png")
 PLOT_RENDER_SIZE = 512
+#: The library arguments of `warpvh.optimize.optimize` that its errors name, as this command's options.
+OPTIMIZE_HINTS = {"freeze": "--freeze", "boxes": "--box", "direction": "--refine", "weights": "--weights",
+                  "importance": "--importance", "satisfaction_bins": "--satisfaction-bins"}  # fmt: skip
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
 
@@ -321,7 +324,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
             bar.step(f"iteration {it.iteration}: E = {it.energy:.6g}")
 
         t0 = time.perf_counter()
-        with library_errors(), cli_words():
+        with library_errors(hints=OPTIMIZE_HINTS), cli_words():
             r = run_optimize(vol, tf, views, rays=rays, weights=weights, method=method, scaling=scaling,
                              max_iter=max_iter, tol=tol, importance=importance or None,
                              visibility=None if target is not None else visibility,

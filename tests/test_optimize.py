@@ -133,7 +133,7 @@ def test_frozen_parameters_do_not_move(head, device):
     e = problem(head, device, freeze=("mu", "sigma", "a3"))
     r = minimize(e, max_iter=5)
     lay = e.layout
-    frozen = np.r_[lay.select("mu"), lay.select("sigma"), lay.select("a3")]
+    frozen = np.r_[lay.select("mu", "freeze"), lay.select("sigma", "freeze"), lay.select("a3", "freeze")]
     assert np.array_equal(r.theta[frozen], e.theta0[frozen])
 
 

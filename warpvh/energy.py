@@ -161,17 +161,19 @@ class Layout:
         out = [f"{g}{i}" for g in ("a", "mu", "sigma") for i in range(self.n)]
         return out + (["k"] if self.nk == 1 else [f"k{i}" for i in range(self.nk)])
 
-    def select(self, spec: str) -> np.ndarray:
-        """Indices named by ``"a"`` (a group), ``"a3"`` (one parameter) or ``"k"``."""
+    def select(self, spec: str, arg: str) -> np.ndarray:
+        """Indices named by ``"a"`` (a group), ``"a3"`` (one parameter) or ``"k"``; errors name the argument ``arg``."""
         spec = spec.strip()
         if spec in GROUPS:
             sl = self.group(spec)
             if spec == "k" and self.nk == 0:
-                raise ValueError("parameter 'k' needs gradient modulation (global or per-gaussian)")
+                raise ValueError(f"{arg}: parameter 'k' needs gradient modulation (global or per-gaussian)")
             return np.arange(sl.start, sl.stop)
         names = self.names()
         if spec not in names:
-            raise ValueError(f"unknown parameter {spec!r}: use a, mu, sigma, k or one of {names[0]}..{names[-1]}")
+            raise ValueError(
+                f"{arg}: unknown parameter {spec!r}: use a, mu, sigma, k or one of {names[0]}..{names[-1]}"
+            )
         return np.array([names.index(spec)])
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -357,7 +359,7 @@ class VisibilityEnergy:
 
         self.free = np.ones(lay.size, bool)
         for spec in freeze:
-            self.free[lay.select(spec)] = False
+            self.free[lay.select(spec, "freeze")] = False
         if not self.free.any():
             raise ValueError("freeze: every parameter is frozen; nothing to optimise")
         self.box_lo, self.box_hi = np.full(lay.size, -np.inf), np.full(lay.size, np.inf)
@@ -365,12 +367,12 @@ class VisibilityEnergy:
             try:
                 lo, hi = (float(v) for v in rng)
             except (TypeError, ValueError):
-                raise ValueError(f"box {spec!r} must be (lo, hi), got {rng!r}") from None
-            idx = lay.select(spec)
+                raise ValueError(f"boxes: box {spec!r} must be (lo, hi), got {rng!r}") from None
+            idx = lay.select(spec, "boxes")
             if not (lo <= hi) or hi < self.lower[idx].max() or lo > self.upper[idx].min():
                 raise ValueError(
-                    f"box {spec!r} = [{lo:g}, {hi:g}] is infeasible: need lo <= hi inside the parameter's bounds "
-                    f"[{self.lower[idx].max():g}, {self.upper[idx].min():g}]"
+                    f"boxes: box {spec!r} = [{lo:g}, {hi:g}] is infeasible: need lo <= hi inside the parameter's "
+                    f"bounds [{self.lower[idx].max():g}, {self.upper[idx].min():g}]"
                 )
             self.box_lo[idx], self.box_hi[idx] = lo, hi
 

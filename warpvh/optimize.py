@@ -369,14 +369,14 @@ def refine(
     e0, g0, p0 = energy(th0)
     if isinstance(direction, str):
         d = np.zeros(lay.size)
-        idx = lay.select(direction)
+        idx = lay.select(direction, "direction")
         d[idx] = -np.sign(g0[idx])
     elif isinstance(direction, dict):
         d = np.zeros(lay.size)
         for spec, v in direction.items():
             if not np.isfinite(v):
-                raise ValueError(f"direction component of {spec!r} must be finite, got {v!r}")
-            d[lay.select(spec)] = float(v)
+                raise ValueError(f"direction: component of {spec!r} must be finite, got {v!r}")
+            d[lay.select(spec, "direction")] = float(v)
     else:
         d = np.asarray(direction, np.float64).copy()
         if d.shape != (lay.size,) or not np.isfinite(d).all():

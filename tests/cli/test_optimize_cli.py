@@ -80,7 +80,7 @@ def test_optimize_plots(run, head, data_dir, tmp_path, views):
     "args, words",
     [(["--weights", "1,-1,1"], "weights"), (["--weights", "1,1"], "three"), (["--weights", "0,0,0"], "not all 0"),
      (["--importance", "5,6"], "nothing to make visible"), (["--box", "a=0.6,0.5"], "infeasible"),
-     (["--box", "a:1"], "NAME=LO,HI"), (["--freeze", "zz"], "unknown parameter"),
+     (["--box", "a:1"], "NAME=LO,HI"), (["--freeze", "zz"], "--freeze: freeze: unknown parameter"),
      (["--satisfaction-bins", "1"], "satisfaction-bins"), (["-t", "ramp"], "pass --gaussians N")],
 )  # fmt: skip
 def test_bad_options_exit_2(run, head, data_dir, tmp_path, args, words):
@@ -270,7 +270,8 @@ def test_refine_along_one_parameter(run, head, tmp_path):
         (["--refine", "a1", "--method", "sd"], "drop --method"),
         (["--refine", "a1", "--max-iter", 3, "--tol", 0.1], "drop --max-iter, --tol"),
         (["--refine-steps", 3], "--refine-steps needs --refine"),
-        (["--refine", "a99"], "unknown parameter 'a99'"),
+        (["--refine", "a99"], "Invalid value for --refine: direction: unknown parameter 'a99'"),
+        (["--refine", "k"], "--refine: direction: parameter 'k' needs --gradient-modulation (global"),
         (["--refine", "a1=up"], "expected NAME or NAME=V"),
         (["--refine", "a1=1,a1=2"], "a1 is given twice"),
     ],
