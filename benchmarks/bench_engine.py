@@ -224,17 +224,22 @@ def run(args) -> dict:
             o_t = torch.as_tensor(o.astype(np.float32), device=peer.device)
             d_t = torch.as_tensor(d.astype(np.float32), device=peer.device)
             ds = base.settings["step_world"]
-            t = C.timed_torch(lambda: peer.histogram(o_t, d_t, ds, BINS, GBINS, chunk=args.chunk), cfg["peer_reps"])
-            pvh, pvh2d = t["last"]
-            record(
-                cases,
-                "f_torch_peer",
-                t,
-                l1_vs_warp=C.l1(pvh, base.vh),
-                l1_2d_vs_warp=C.l1(pvh2d, base.vh2d),
-                chunk_rays=args.chunk,
-                torch=torch.__version__,
-            )
+            for name, scatter in (("f_torch_peer", "bincount"), ("f2_torch_peer_scatter_add", "scatter_add")):
+                t = C.timed_torch(
+                    lambda s=scatter: peer.histogram(o_t, d_t, ds, BINS, GBINS, chunk=args.chunk, scatter=s),
+                    cfg["peer_reps"],
+                )
+                pvh, pvh2d = t["last"]
+                record(
+                    cases,
+                    name,
+                    t,
+                    l1_vs_warp=C.l1(pvh, base.vh),
+                    l1_2d_vs_warp=C.l1(pvh2d, base.vh2d),
+                    chunk_rays=args.chunk,
+                    scatter=scatter,
+                    torch=torch.__version__,
+                )
             torch.cuda.empty_cache()
         except Exception as e:  # a failing peer must not lose the warp numbers
             skipped["f_torch_peer"] = f"{type(e).__name__}: {e}"
@@ -404,8 +409,10 @@ def summary(cases: dict, cuda: bool) -> dict:
     e = get("e_texture", key)
     out["texture_over_array"] = e / a if a and e else None
     out["texture_l1"] = get("e_texture", "l1_vs_array")
-    p = get("f_torch_peer")
+    peers = [v for v in (get("f_torch_peer"), get("f2_torch_peer_scatter_add")) if v]
+    p = min(peers) if peers else None  # the faster of the two scatter forms is the peer
     out["torch_peer_ms"] = p
+    out["torch_peer_scatter_add_ms"] = get("f2_torch_peer_scatter_add")
     out["warp_speedup_vs_torch_wall"] = p / get("a_vh_1d2d") if p else None
     out["warp_speedup_vs_torch_kernel"] = p / a if p and cuda and a else None
     out["torch_l1"] = get("f_torch_peer", "l1_vs_warp")

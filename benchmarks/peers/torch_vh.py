@@ -3,8 +3,9 @@
 Deliberately plain (what one would write first with PyTorch): per chunk of rays, every sample point of every
 ray is materialised, the value and gradient magnitude are fetched with one trilinear ``grid_sample``, the
 Gaussian TF is evaluated, opacity is corrected exactly for the segment length, transmittance comes from
-``torch.cumprod`` and visibility is ``scatter_add_``-ed into the 1D and 2D bins (float64: float32 bins stop
-absorbing single samples once they hold a few 1e4). It follows warpvh's conventions (see the ``warpvh``
+``torch.cumprod`` and visibility is summed into the 1D and 2D bins by ``torch.bincount`` (shared-memory bins
+where they fit) or ``scatter_add_`` (global atomics, which serialise on hot bins), both float64: float32 bins stop
+absorbing single samples once they hold a few 1e4. It follows warpvh's conventions (see the ``warpvh``
 docstring): segments of length ``ds`` over the chord through the box of voxel centres (the last one shorter),
 midpoint samples, ``1 - (1 - a)^(seg / unit)``, ``bin(x) = min(floor(x n), n - 1)``, gradients by central
 differences in world units (one-sided at the border). No early ray termination and no empty-space skipping.
@@ -85,13 +86,23 @@ class TorchVH:
 
     @torch.no_grad()
     def histogram(
-        self, origins, directions, step_world: float, bins: int = 256, gradient_bins: int = 64, chunk: int = 65536
+        self,
+        origins,
+        directions,
+        step_world: float,
+        bins: int = 256,
+        gradient_bins: int = 64,
+        chunk: int = 65536,
+        scatter: str = "bincount",
     ) -> tuple[np.ndarray, np.ndarray]:
-        """1D and 2D visibility histograms of the rays ``origins + t directions`` ((n, 3) each, world units).
+        """1D and 2D visibility histograms of the rays ``origins + t directions`` ((n, 3) each, world units);
+        ``scatter`` is ``"bincount"`` or ``"scatter_add"``.
 
         Returns:
             vh: (bins,) float64 and vh2d: (bins, gradient_bins) float64 indexed [value_bin, gradient_bin].
         """
+        if scatter not in ("bincount", "scatter_add"):
+            raise ValueError(f"scatter must be 'bincount' or 'scatter_add', got {scatter!r}")
         dev = self.device
         o_all, d_all = (self._tensor(v) for v in (origins, directions))
         # float64 bins: a float32 bin stops absorbing the ~1e-3 contributions of single samples once it holds
@@ -126,6 +137,11 @@ class TorchVH:
             vis = (t_before * alpha).reshape(-1).double()
             xb = (x * bins).long().clamp(0, bins - 1)
             gb = ((gm / self.gradient_max).clamp(0.0, 1.0) * gradient_bins).long().clamp(0, gradient_bins - 1)
-            vh.scatter_add_(0, xb.reshape(-1), vis)
-            vh2d.scatter_add_(0, (xb * gradient_bins + gb).reshape(-1), vis)
+            b1, b2 = xb.reshape(-1), (xb * gradient_bins + gb).reshape(-1)
+            if scatter == "bincount":
+                vh += torch.bincount(b1, weights=vis, minlength=bins)
+                vh2d += torch.bincount(b2, weights=vis, minlength=bins * gradient_bins)
+            else:
+                vh.scatter_add_(0, b1, vis)
+                vh2d.scatter_add_(0, b2, vis)
         return vh.cpu().numpy(), vh2d.cpu().numpy().reshape(bins, gradient_bins)
