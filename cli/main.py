@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import warnings
 
 import click
 from warpvh.cli.demo import demo
@@ -23,6 +24,11 @@ class _ClickHandler(logging.Handler):
             click.echo(self.format(record), err=True)
         except Exception:  # never let logging break a command
             self.handleError(record)
+
+
+def _log_warning(message, category, filename, lineno, file=None, line=None):
+    """Library warnings (e.g. what a ParaView preset cannot hold) as one ``warpvh:`` line, not Python's two."""
+    logging.getLogger("warpvh").warning(" ".join(str(message).split()))
 
 
 def _version() -> str:
@@ -56,6 +62,8 @@ def cli(ctx, verbose, quiet):
         handler.setFormatter(logging.Formatter("warpvh: %(message)s"))
         logger.addHandler(handler)
         logger.propagate = False
+    ctx.with_resource(warnings.catch_warnings())  # restored when the command ends
+    warnings.showwarning = _log_warning
     ctx.obj = {"verbosity": verbosity}
 
 

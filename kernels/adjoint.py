@@ -22,7 +22,8 @@ of `warpvh.energy` calls pass 1 alone for V (which also stores each ray's ``L`` 
 ray), then pass 2 alone from the stored state with ``w_b = -dE/dV_b`` for the gradient.
 Radial rays (``AdjointFlags.rays``, as the march kernel's) multiply each sample's ``w`` by the Jacobian
 ``sin(phi) r^2 / R^2`` or ``r / R``. ``dlt/da = -r / (1 - a)`` for ``a < ALPHA_MAX`` (0 where the
-forward clamps), and the opacity model is ``a = min(sum_i a_i G_i(x), 1) * (g / g_max)^k`` with each Gaussian
+forward clamps), and the opacity model is ``a = min(sum_i a_i G_i(x), 1) * (g / g_max)^k`` (times the user TF's
+fixed 2D table ``M(x, g / g_max)`` with ``AdjointFlags.tf_2d``) with each Gaussian
 zero beyond ``GAUSS_CUTOFF`` sigmas, so its parameter derivatives are 0 where the sum is clipped.
 
 With ``AdjointFlags.table`` the mixture S(x) is looked up in a node table (``S_k`` at x = k / (n - 1), linear in
@@ -56,6 +57,7 @@ from .march import (
     modulation_factor,
     radial_ray,
     radial_weight,
+    table2d_lookup,
     table_cell,
     table_lookup,
 )
@@ -85,6 +87,7 @@ class AdjointFlags:
     target: bool = False  # binned importance (one weight per value bin) and the raw per-bin VH (contribution only)
     rays: int = RAYS_CAMERA  # camera rays, or radial rays (views are `radial_frame`s) with Jacobian weights
     table: bool = False  # the mixture S(x) from a node table; pass 2 then splats dE/dS onto the nodes
+    tf_2d: bool = False  # the user TF's fixed 2D table over (x, g / g_max) multiplies the opacity
 
 
 @wp.struct
@@ -136,6 +139,8 @@ def adjoint_kernel(flags: AdjointFlags):
     VEC = wp.types.vector(length=NMAX, dtype=float)
     BINNED = flags.target
     TABLE = flags.table
+    TF2D = flags.tf_2d
+    GMAG = MOD != K_NONE or TF2D
     # per-thread parameter accumulators: the table kernel needs them only for K(x)'s knots (fewer registers)
     PARAM_VECS = not TABLE or flags.modulation == K_PER_GAUSSIAN
     RAYS = flags.rays
@@ -154,6 +159,7 @@ def adjoint_kernel(flags: AdjointFlags):
         bricks: wp.array3d(dtype=wp.uint8),
         gauss: wp.array(dtype=wp.vec3),
         s_table: wp.array(dtype=float),
+        tf2d: wp.array2d(dtype=float),
         importance: wp.array(dtype=float),
         knot_x: wp.array(dtype=float),
         knot_y: wp.array(dtype=float),
@@ -225,12 +231,15 @@ def adjoint_kernel(flags: AdjointFlags):
                 a = wp.min(table_lookup(s_table, x), 1.0)
             else:
                 a = gaussian_mixture(gauss, x)
-            if wp.static(MOD != K_NONE):
+            if wp.static(GMAG):
                 gn = wp.clamp(trilinear(gmag, f) * p.gmag_scale, 0.0, 1.0)
-                kk = p.k_global
-                if wp.static(MOD == K_PER_GAUSSIAN):
-                    kk = knot_value(knot_x, knot_y, x, knot_interval(knot_x, x))
-                a = a * modulation_factor(gn, kk)
+                if wp.static(MOD != K_NONE):
+                    kk = p.k_global
+                    if wp.static(MOD == K_PER_GAUSSIAN):
+                        kk = knot_value(knot_x, knot_y, x, knot_interval(knot_x, x))
+                    a = a * modulation_factor(gn, kk)
+                if wp.static(TF2D):
+                    a = a * table2d_lookup(tf2d, x, gn)
             i += 1
             norm += w * r
             if wp.static(VIS == VIS_TRANSMITTANCE):
@@ -315,15 +324,18 @@ def adjoint_kernel(flags: AdjointFlags):
             logg = float(0.0)
             kk = float(0.0)
             ki = int(0)
-            if wp.static(MOD != K_NONE):
+            if wp.static(GMAG):
                 gn = wp.clamp(trilinear(gmag, f) * p.gmag_scale, 0.0, 1.0)
-                kk = p.k_global
-                if wp.static(MOD == K_PER_GAUSSIAN):
-                    ki = knot_interval(knot_x, x)
-                    kk = knot_value(knot_x, knot_y, x, ki)
-                m = modulation_factor(gn, kk)
-                if gn > 0.0:
-                    logg = wp.log(gn)
+                if wp.static(MOD != K_NONE):
+                    kk = p.k_global
+                    if wp.static(MOD == K_PER_GAUSSIAN):
+                        ki = knot_interval(knot_x, x)
+                        kk = knot_value(knot_x, knot_y, x, ki)
+                    m = modulation_factor(gn, kk)
+                    if gn > 0.0:
+                        logg = wp.log(gn)
+                if wp.static(TF2D):
+                    m = m * table2d_lookup(tf2d, x, gn)  # a fixed factor: dA/dS = m, dA/dk = A log(g)
             a = s * m
             lt = float(0.0)
             tr = float(1.0)

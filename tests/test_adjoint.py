@@ -198,3 +198,29 @@ def test_host_terms_match_finite_differences(device):
         tm[i] -= h
         fd[i] = (e(tp, grad=False)[0] - e(tm, grad=False)[0]) / (2 * h)
     assert np.abs(g - fd).max() <= 1e-6 * np.abs(fd).max()
+
+
+def boundary_table() -> np.ndarray:
+    """A 2D TF table over (x, g / g_max) that favours boundaries, not separable: 0.2 at g = 0 up to 1."""
+    x, g = np.meshgrid(np.linspace(0, 1, 9), np.linspace(0, 1, 5), indexing="ij")
+    return np.clip(0.2 + 0.8 * g * (0.5 + 0.5 * np.cos(3 * x)), 0.0, 1.0)
+
+
+@pytest.mark.parametrize("modulation", ["none", "global"])
+@MODELS
+def test_fixed_2d_table_gradient(device, modulation, tf_eval):
+    """The user TF's 2D table multiplies the optimised opacity: energy against the reference, gradient against
+    central differences, with every term on (E_S over (value, gradient) bins)."""
+    tf = shells_tf(opacity_2d=boundary_table())
+    e = energy_for("nested_shells", tf, device, tf_eval, modulation=modulation, weights=(1.0, 1.0, 1.0),
+                   boxes={"a": (0.0, 0.55)})  # fmt: skip
+    th = e.theta0.copy()
+    if modulation == "global":
+        th[-1] = 1.5
+    parts = e(th)[2]
+    assert parts.visibility == pytest.approx(reference_energy(e, th).visibility, rel=1e-5)
+    plain = energy_for("nested_shells", shells_tf(), device, tf_eval, modulation=modulation,
+                       weights=(1.0, 1.0, 1.0), boxes={"a": (0.0, 0.55)})  # fmt: skip
+    assert parts.visibility < plain(th)[2].visibility - 1e-3  # the table lets more through
+    assert gradient_error(e, th) < 1e-4
+    assert e.to_tf(th).opacity_2d is tf.opacity_2d

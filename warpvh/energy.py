@@ -1,7 +1,8 @@
 """The energy of visibility-driven transfer functions (paper section 4.2, eqs. 9-13) and its exact gradient.
 
 ``E(theta) = b1 * E_S + b2 * E_V + b3 * E_C`` over the parameters of a Gaussian-mixture opacity (eq. 13),
-``A(x, g) = min(sum_i a_i exp(-(x - mu_i)^2 / (2 sigma_i^2)), 1) * (g / g_max)^k``, each Gaussian cut at 6 sigma:
+``A(x, g) = min(sum_i a_i exp(-(x - mu_i)^2 / (2 sigma_i^2)), 1) * (g / g_max)^k``, each Gaussian cut at 6 sigma,
+times the user TF's 2D table ``M(x, g / g_max)`` where it has one (fixed: its mixture and k are optimised):
 
 - ``E_S`` (eq. 9), user satisfaction: ``sum_p (A(X(p)) - A0(X(p)))^2`` over the voxels p of the volume, as the
   paper's ``p in Omega``, normalised by the voxel count (``satisfaction="data"``, the default: it is view
@@ -58,7 +59,7 @@ from warpvh.kernels import adjoint as ak
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
 from warpvh.target import TARGET_EPS, kl_divergence, target_distribution
-from warpvh.tf import SIGMA_MIN, GaussianMixture, PiecewiseLinear, TransferFunction
+from warpvh.tf import SIGMA_MIN, GaussianMixture, PiecewiseLinear, TransferFunction, bilinear
 from warpvh.volume import Volume
 
 VISIBILITY = ("transmittance", "contribution", "target")
@@ -184,10 +185,11 @@ class Layout:
         return lo, hi
 
 
-def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, jac: bool = False, table: int = 0):
+def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, jac: bool = False, table: int = 0,
+          opacity_2d: np.ndarray | None = None):  # fmt: skip
     """Opacity A(x, gn) of the parametric TF (float64) and, with ``jac``, dA/dtheta of shape x.shape + (size,).
     With ``table`` the mixture is interpolated from that many nodes and then clipped, as the kernels' table (no
-    ``jac``)."""
+    ``jac``); ``opacity_2d`` is the user TF's fixed 2D table over (x, gn), a factor of A."""
     n = lay.n
     a, mu, sig = theta[:n], theta[n : 2 * n], theta[2 * n : 3 * n]
     xs = np.linspace(0.0, 1.0, table) if table else x  # where the Gaussians are evaluated
@@ -209,6 +211,8 @@ def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, 
         with np.errstate(divide="ignore"):
             logg = np.where(gq > 0, np.log(np.where(gq > 0, gq, 1.0)), 0.0)
             m = np.where(kx == 0, 1.0, np.where(gq > 0, np.exp(kx * logg), 0.0))
+    if opacity_2d is not None:
+        m = m * bilinear(opacity_2d, x, gn)
     A = np.minimum(s, 1.0) * m
     if not jac:
         return A
@@ -259,7 +263,8 @@ class VisibilityEnergy:
 
     Args:
         volume: the volume.
-        tf: the user's TF ``A0`` (its opacity must be a `GaussianMixture`, or pass ``gaussians`` to fit one).
+        tf: the user's TF ``A0`` (its opacity must be a `GaussianMixture`, or pass ``gaussians`` to fit one); its
+            2D table, if any, is a fixed factor of the optimised opacity.
         views: placed `View`s (marched together: an omni-directional set when several).
         width, height: rays per view.
         weights: (b1, b2, b3) of E_S, E_V, E_C (>= 0, not all 0).
@@ -335,8 +340,6 @@ class VisibilityEnergy:
         w = np.asarray(weights, dtype=np.float64).ravel()
         if w.size != 3 or not np.isfinite(w).all() or w.min() < 0 or not w.max() > 0:
             raise ValueError(f"weights must be three finite numbers b1, b2, b3 >= 0, not all 0, got {weights!r}")
-        if tf.opacity_2d is not None:
-            raise ValueError("tf: 2D opacity tables are not optimised; use a 1D Gaussian-mixture TF")
         if not views:
             raise ValueError("views must hold at least one View")
         self.volume, self.tf0, self.views = volume, tf, list(views)
@@ -392,7 +395,8 @@ class VisibilityEnergy:
         spacing = np.asarray(volume.spacing)
         self.unit = tf.unit_distance if tf.unit_distance is not None else float(spacing.min())
         self.ds = self.settings.step * float(spacing.min())
-        self.gmax = res.gradient_max if lay.nk else 1.0
+        gmag = lay.nk or tf.opacity_2d is not None  # the kernels read g / g_max
+        self.gmax = res.gradient_max if gmag else 1.0
         n_rays = len(self.views) * self.width * self.height
         self.workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_rays))
         n_rep = CUDA_REPLICAS if dev.is_cuda else 1
@@ -414,7 +418,7 @@ class VisibilityEnergy:
         vmode = ak.VIS_TRANSMITTANCE if self.visibility == "transmittance" else ak.VIS_CONTRIBUTION
         target = self.target is not None
         self.flags = ak.AdjointFlags(vol_dtype=res.array.dtype, modulation=kmode, visibility=vmode, n_max=n_max,
-                                     target=target, rays=RAYS[self.rays])  # fmt: skip
+                                     target=target, rays=RAYS[self.rays], tf_2d=tf.opacity_2d is not None)  # fmt: skip
         self._kernels = {}
         nb = self.target.size if target else 0
         self._node_col = ak.COL_PARAMS + lay.size + nb
@@ -430,7 +434,9 @@ class VisibilityEnergy:
         table = np.zeros(nb) if target else self.importance
         self._importance = wp.array(table.astype(np.float32), dtype=float, device=dev)
         self._ray_state = wp.zeros(n_rays, dtype=wp.vec2, device=dev) if target else _dummy(dev, wp.vec2)
-        self._gmag = res.gradient_magnitude if lay.nk else _dummy(dev, float, 3)
+        self._gmag = res.gradient_magnitude if gmag else _dummy(dev, float, 3)
+        t2 = tf.opacity_2d
+        self._tf2d = _dummy(dev, float, 2) if t2 is None else wp.array(t2.astype(np.float32), dtype=float, device=dev)
         self._array = res.array
         # bricks: value ranges in x, and where the importance is non-zero (fixed)
         rng = res.brick_ranges
@@ -569,7 +575,8 @@ class VisibilityEnergy:
             kernel = self._kernel(use_table)
             mask = self._brick_mask(theta, use_table, gauss)
             self._acc.zero_()
-            inputs_tail = [self._array, self._gmag, mask, gauss, self._nodes, importance, *knots, self._ray_state]
+            inputs_tail = [self._array, self._gmag, mask, gauss, self._nodes, self._tf2d, importance, *knots,
+                           self._ray_state]  # fmt: skip
 
             def run(wk: int):
                 pw, count = self._worker[wk]
@@ -636,9 +643,9 @@ class VisibilityEnergy:
     def satisfaction_term(self, theta: np.ndarray, grad: bool = True):
         """E_S and its gradient (host, float64)."""
         if grad:
-            A, J = model(theta, self.layout, self._sx, self._sg, jac=True)
+            A, J = model(theta, self.layout, self._sx, self._sg, jac=True, opacity_2d=self.tf0.opacity_2d)
         else:
-            A, J = model(theta, self.layout, self._sx, self._sg), None
+            A, J = model(theta, self.layout, self._sx, self._sg, opacity_2d=self.tf0.opacity_2d), None
         r = A - self._sa0
         e = float((self._sw * r * r).sum()) + self._s_offset
         return e, (2.0 * (self._sw * r) @ J if grad else None)
@@ -651,7 +658,8 @@ class VisibilityEnergy:
         if self.importance is None:
             return None
         w = np.interp(self._sx, np.linspace(0.0, 1.0, self.importance.size), self.importance)
-        return float((self._sw * w * model(np.asarray(theta, np.float64), self.layout, self._sx, self._sg)).sum())
+        a = model(np.asarray(theta, np.float64), self.layout, self._sx, self._sg, opacity_2d=self.tf0.opacity_2d)
+        return float((self._sw * w * a).sum())
 
     def context_term(self, theta: np.ndarray, grad: bool = True):
         """E_C and its gradient."""
@@ -772,7 +780,8 @@ def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
     volume = energy.volume
     vol = energy.classified
     data = volume.data.astype(np.float64)
-    gmag = np.linalg.norm(gradient(volume), axis=-1) if lay.nk else None
+    t2 = energy.tf0.opacity_2d
+    gmag = np.linalg.norm(gradient(volume), axis=-1) if lay.nk or t2 is not None else None
     spacing = np.asarray(volume.spacing, np.float64)
     origin = np.asarray(volume.origin, np.float64)
     lo_b, hi_b = volume.box
@@ -795,8 +804,8 @@ def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
             tm = ta + 0.5 * seg
             f = (o[r] + tm[:, None] * d[r] - origin) / spacing
             x = np.clip((_trilinear(data, f) - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
-            gn = np.clip(_trilinear(gmag, f) / energy.gmax, 0.0, 1.0) if lay.nk else None
-            a = np.clip(model(theta, lay, x, gn, table=table), 0.0, _F32_ALPHA_MAX)
+            gn = np.clip(_trilinear(gmag, f) / energy.gmax, 0.0, 1.0) if gmag is not None else None
+            a = np.clip(model(theta, lay, x, gn, table=table, opacity_2d=t2), 0.0, _F32_ALPHA_MAX)
             jw = 1.0
             if energy.rays != "camera":
                 rho = 1.0 - tm / view.half_width  # r / R

@@ -280,3 +280,22 @@ def test_refine_usage_errors(run, head, tmp_path, args, message):
     r = run("optimize", head, "-t", "gaussians-4", "-o", tmp_path / "r.json", "--rays", RAYS, *args)
     assert r.exit_code != 0 and message in one_line_error(r)
     assert listing(tmp_path) == []
+
+
+def test_2d_tf_keeps_its_table(run, head, data_dir, tmp_path):
+    """A TF with a 2D table: its mixture is optimised under the table, the output keeps the table, and the
+    ParaView preset's loss of it is one warning line."""
+    import numpy as np
+
+    tf = json.loads((data_dir / "tf.json").read_text())
+    table = np.clip(0.2 + 0.8 * np.linspace(0, 1, 5)[None, :] * np.ones((9, 1)), 0, 1)
+    tf["opacity_2d"] = table.tolist()
+    src = tmp_path / "tf2d.json"
+    src.write_text(json.dumps(tf))
+    out = tmp_path / "o.json"
+    r = run("optimize", head, "-t", src, "-o", out, "--rays", RAYS, "--max-iter", 2, "--importance", "0.3,0.7",
+            "--visibility", "contribution", "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert json.loads(out.read_text())["opacity_2d"] == table.tolist()
+    assert "warpvh: ParaView presets cannot hold opacity_2d; not written" in r.stderr.splitlines()
+    assert json.loads(r.stdout)["energy_final"] <= json.loads(r.stdout)["energy_initial"]
