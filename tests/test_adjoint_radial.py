@@ -20,10 +20,10 @@ NB = 16
 SHELLS = warpvh.Volume(make("nested_shells", N))
 
 
-def radial_energy(kind, device, center=None, **kw):
+def radial_energy(kind, device, center=None, tf=None, **kw):
     kw.setdefault("weights", (0.0, 1.0, 0.0))
     frame = radial_frame(SHELLS, kind, center)
-    return VisibilityEnergy(SHELLS, shells_tf(), [frame], *RADIAL_RAYS, rays=kind, settings=EXACT, device=device,
+    return VisibilityEnergy(SHELLS, tf or shells_tf(), [frame], *RADIAL_RAYS, rays=kind, settings=EXACT, device=device,
                             **kw)  # fmt: skip
 
 
@@ -43,6 +43,13 @@ def test_gradient_matches_finite_differences(device, kind, kw):
 
 def test_off_centre_gradient(device):
     e = radial_energy("spherical", device, center=SHELLS.center + np.array([2.0, -1.5, 1.0]), visibility="contribution")
+    assert gradient_error(e, e.theta0) < 1e-4
+
+
+def test_fixed_2d_table_gradient(device):
+    from test_adjoint import boundary_table
+
+    e = radial_energy("cylindrical", device, tf=shells_tf(opacity_2d=boundary_table()), weights=(1.0, 1.0, 1.0))
     assert gradient_error(e, e.theta0) < 1e-4
 
 

@@ -189,3 +189,12 @@ def test_target_files(tmp_path):
             read_target(tmp_path / name)
     with pytest.raises(FileNotFoundError):
         read_target(tmp_path / "missing.csv")
+
+
+def test_fixed_2d_table_gradient(device):
+    """The target objective with the user TF's 2D table as a fixed factor: pass 1's VH and pass 2's gradient."""
+    from test_adjoint import boundary_table
+
+    e = energy_for("nested_shells", shells_tf(opacity_2d=boundary_table()), device, target=RAMP,
+                   weights=(1.0, 1.0, 1.0))  # fmt: skip
+    assert gradient_error(e, e.theta0) < 1e-4
