@@ -18,7 +18,7 @@ from typing import Any
 import warp as wp
 
 from .numerics import GAUSS_CUTOFF, accumulate, log_transparency, segment_opacity, step_log_transparency, value_bin
-from .sampling import lerp_at, nearest, texture_value, trilinear
+from .sampling import cell_axis, lerp_at, nearest, texture_value, trilinear
 
 OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE, OPACITY_STEP_TABLE = 0, 1, 2, 3
 #: Opacity kinds read from ``opacity_table``: the opacity per unit distance, or the (alpha, transparency) of one
@@ -471,15 +471,10 @@ def march_kernel(flags: MarchFlags):
             if wp.static(HIST):
                 if wp.static(MODE == HIST_FRACTIONAL):
                     # split vis over the 8 voxels of the cell by their trilinear weights (pre-interpolation)
-                    gf = wp.vec3(
-                        wp.clamp(f[0], 0.0, float(vol_array.shape[2] - 1)),
-                        wp.clamp(f[1], 0.0, float(vol_array.shape[1] - 1)),
-                        wp.clamp(f[2], 0.0, float(vol_array.shape[0] - 1)),
-                    )
-                    ci = wp.min(int(gf[0]), vol_array.shape[2] - 2)
-                    cj = wp.min(int(gf[1]), vol_array.shape[1] - 2)
-                    ck = wp.min(int(gf[2]), vol_array.shape[0] - 2)
-                    w = wp.vec3(gf[0] - float(ci), gf[1] - float(cj), gf[2] - float(ck))
+                    ci, ux = cell_axis(f[0], vol_array.shape[2])  # the cell and fractions `trilinear` takes
+                    cj, uy = cell_axis(f[1], vol_array.shape[1])
+                    ck, uz = cell_axis(f[2], vol_array.shape[0])
+                    w = wp.vec3(ux, uy, uz)
                     for corner in range(8):
                         ox = corner & 1
                         oy = (corner >> 1) & 1
