@@ -395,8 +395,9 @@ class VisibilityEnergy:
         spacing = np.asarray(volume.spacing)
         self.unit = tf.unit_distance if tf.unit_distance is not None else float(spacing.min())
         self.ds = self.settings.step * float(spacing.min())
-        gmag = lay.nk or tf.opacity_2d is not None  # the kernels read g / g_max
-        self.gmax = res.gradient_max if gmag else 1.0
+        t2 = tf.opacity_2d
+        needs_gmag = lay.nk or t2 is not None  # the kernels read g / g_max
+        self.gmax = res.gradient_max if needs_gmag else 1.0
         n_rays = len(self.views) * self.width * self.height
         self.workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_rays))
         n_rep = CUDA_REPLICAS if dev.is_cuda else 1
@@ -418,7 +419,7 @@ class VisibilityEnergy:
         vmode = ak.VIS_TRANSMITTANCE if self.visibility == "transmittance" else ak.VIS_CONTRIBUTION
         target = self.target is not None
         self.flags = ak.AdjointFlags(vol_dtype=res.array.dtype, modulation=kmode, visibility=vmode, n_max=n_max,
-                                     target=target, rays=RAYS[self.rays], tf_2d=tf.opacity_2d is not None)  # fmt: skip
+                                     target=target, rays=RAYS[self.rays], tf_2d=t2 is not None)  # fmt: skip
         self._kernels = {}
         nb = self.target.size if target else 0
         self._node_col = ak.COL_PARAMS + lay.size + nb
@@ -434,8 +435,7 @@ class VisibilityEnergy:
         table = np.zeros(nb) if target else self.importance
         self._importance = wp.array(table.astype(np.float32), dtype=float, device=dev)
         self._ray_state = wp.zeros(n_rays, dtype=wp.vec2, device=dev) if target else _dummy(dev, wp.vec2)
-        self._gmag = res.gradient_magnitude if gmag else _dummy(dev, float, 3)
-        t2 = tf.opacity_2d
+        self._gmag = res.gradient_magnitude if needs_gmag else _dummy(dev, float, 3)
         self._tf2d = _dummy(dev, float, 2) if t2 is None else wp.array(t2.astype(np.float32), dtype=float, device=dev)
         self._array = res.array
         # bricks: value ranges in x, and where the importance is non-zero (fixed)
@@ -640,12 +640,13 @@ class VisibilityEnergy:
         raw = self._launch(theta, True, table, ak.PASS_2)  # pass 2 alone, from the ray state pass 1 left
         return e, raw[ak.COL_PARAMS : ak.COL_PARAMS + self.layout.size] * scale
 
+    def _quadrature_model(self, theta: np.ndarray, jac: bool = False):
+        """`model` (and with ``jac`` its Jacobian) at E_S's quadrature points, the user TF's 2D table included."""
+        return model(theta, self.layout, self._sx, self._sg, jac=jac, opacity_2d=self.tf0.opacity_2d)
+
     def satisfaction_term(self, theta: np.ndarray, grad: bool = True):
         """E_S and its gradient (host, float64)."""
-        if grad:
-            A, J = model(theta, self.layout, self._sx, self._sg, jac=True, opacity_2d=self.tf0.opacity_2d)
-        else:
-            A, J = model(theta, self.layout, self._sx, self._sg, opacity_2d=self.tf0.opacity_2d), None
+        A, J = self._quadrature_model(theta, jac=True) if grad else (self._quadrature_model(theta), None)
         r = A - self._sa0
         e = float((self._sw * r * r).sum()) + self._s_offset
         return e, (2.0 * (self._sw * r) @ J if grad else None)
@@ -658,8 +659,7 @@ class VisibilityEnergy:
         if self.importance is None:
             return None
         w = np.interp(self._sx, np.linspace(0.0, 1.0, self.importance.size), self.importance)
-        a = model(np.asarray(theta, np.float64), self.layout, self._sx, self._sg, opacity_2d=self.tf0.opacity_2d)
-        return float((self._sw * w * a).sum())
+        return float((self._sw * w * self._quadrature_model(np.asarray(theta, np.float64))).sum())
 
     def context_term(self, theta: np.ndarray, grad: bool = True):
         """E_C and its gradient."""
