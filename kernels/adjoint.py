@@ -88,6 +88,7 @@ class AdjointFlags:
     rays: int = RAYS_CAMERA  # camera rays, or radial rays (views are `radial_frame`s) with Jacobian weights
     table: bool = False  # the mixture S(x) from a node table; pass 2 then splats dE/dS onto the nodes
     tf_2d: bool = False  # the user TF's fixed 2D table over (x, g / g_max) multiplies the opacity
+    widgets: bool = False  # with tf_2d: the table holds optimised 2D widgets; pass 2 splats dE/dM onto its nodes
 
 
 @wp.struct
@@ -130,6 +131,16 @@ def add_node_pair(out: wp.array2d(dtype=wp.float64), row: int, col: int, lo: flo
     wp.atomic_add(out, row, col + 1, wp.float64(hi))
 
 
+@wp.func
+def add_node_quad(out: wp.array2d(dtype=wp.float64), row: int, k: int, ng: int, d: wp.vec4):
+    """dE/dM of a run of samples in one 2D table cell onto its four nodes (flat index k = i ng + j, then
+    (i + 1, j), (i, j + 1), (i + 1, j + 1))."""
+    wp.atomic_add(out, row, k, wp.float64(d[0]))
+    wp.atomic_add(out, row, k + ng, wp.float64(d[1]))
+    wp.atomic_add(out, row, k + 1, wp.float64(d[2]))
+    wp.atomic_add(out, row, k + ng + 1, wp.float64(d[3]))
+
+
 @cache
 def adjoint_kernel(flags: AdjointFlags):
     """The energy/adjoint kernel specialised for ``flags``. One thread marches one ray (both passes)."""
@@ -140,6 +151,7 @@ def adjoint_kernel(flags: AdjointFlags):
     BINNED = flags.target
     TABLE = flags.table
     TF2D = flags.tf_2d
+    WIDGETS = flags.widgets
     GMAG = MOD != K_NONE or TF2D
     # per-thread parameter accumulators: the table kernel needs them only for K(x)'s knots (fewer registers)
     PARAM_VECS = not TABLE or flags.modulation == K_PER_GAUSSIAN
@@ -147,6 +159,8 @@ def adjoint_kernel(flags: AdjointFlags):
     SPHERICAL = int(RAYS == RAYS_SPHERICAL)
     if BINNED and VIS != VIS_CONTRIBUTION:
         raise ValueError("AdjointFlags: target needs visibility=VIS_CONTRIBUTION")
+    if WIDGETS and not TF2D:
+        raise ValueError("AdjointFlags: widgets needs tf_2d (their node table)")
     if RAYS not in (RAYS_CAMERA, RAYS_SPHERICAL, RAYS_CYLINDRICAL):
         raise ValueError(f"AdjointFlags: unknown rays {RAYS!r}")
 
@@ -166,6 +180,7 @@ def adjoint_kernel(flags: AdjointFlags):
         knot_gauss: wp.array(dtype=int),
         ray_state: wp.array(dtype=wp.vec2),
         out_acc: wp.array2d(dtype=wp.float64),
+        node2d_acc: wp.array2d(dtype=wp.float64),
     ):
         tid = wp.tid()
         ray = tid + p.ray_offset
@@ -289,6 +304,12 @@ def adjoint_kernel(flags: AdjointFlags):
             run_node = int(-1)
             run_lo = float(0.0)
             run_hi = float(0.0)
+        if wp.static(WIDGETS):  # the 2D cell of the current run of samples and its four sums of dE/dM
+            n_gx = tf2d.shape[0]
+            n_gg = tf2d.shape[1]
+            row2 = row % node2d_acc.shape[0]
+            run_cell = int(-1)
+            run_quad = wp.vec4()
         i = n_end - 1
         while i >= 0:
             ta = t[0] + float(i) * ds
@@ -334,8 +355,16 @@ def adjoint_kernel(flags: AdjointFlags):
                     m = modulation_factor(gn, kk)
                     if gn > 0.0:
                         logg = wp.log(gn)
-                if wp.static(TF2D):
+                if wp.static(TF2D and not WIDGETS):
                     m = m * table2d_lookup(tf2d, x, gn)  # a fixed factor: dA/dS = m, dA/dk = A log(g)
+            if wp.static(WIDGETS):  # M = min(bilinear of the nodes, 1): dA/dM = s * (g / g_max)^k where not clipped
+                ci, cu = table_cell(n_gx, x)
+                cj, cv = table_cell(n_gg, gn)
+                m_sum = wp.lerp(
+                    wp.lerp(tf2d[ci, cj], tf2d[ci + 1, cj], cu), wp.lerp(tf2d[ci, cj + 1], tf2d[ci + 1, cj + 1], cu), cv
+                )
+                da_dm = wp.where(m_sum < 1.0, s * m, 0.0)
+                m = m * wp.min(m_sum, 1.0)
             a = s * m
             lt = float(0.0)
             tr = float(1.0)
@@ -373,6 +402,18 @@ def adjoint_kernel(flags: AdjointFlags):
                             g_a[gi] += gz
                             g_mu[gi] += gz * gg[0] * z * gg[2]
                             g_sig[gi] += gz * gg[0] * z * z * gg[2]
+                if wp.static(WIDGETS):
+                    if da_dm != 0.0:
+                        cell = ci * n_gg + cj
+                        if cell != run_cell:
+                            if run_cell >= 0:
+                                add_node_quad(node2d_acc, row2, run_cell, n_gg, run_quad)
+                            run_cell = cell
+                            run_quad = wp.vec4()
+                        gw = gj * da_dm
+                        run_quad += wp.vec4(
+                            gw * (1.0 - cu) * (1.0 - cv), gw * cu * (1.0 - cv), gw * (1.0 - cu) * cv, gw * cu * cv
+                        )
                 if wp.static(MOD != K_NONE):
                     gkk = gj * a * logg  # dE/dK(x)
                     if wp.static(MOD == K_GLOBAL):
@@ -406,6 +447,9 @@ def adjoint_kernel(flags: AdjointFlags):
         if wp.static(TABLE):
             if run_node >= 0:
                 add_node_pair(out_acc, row, q.node_col + run_node, run_lo, run_hi)
+        if wp.static(WIDGETS):
+            if run_cell >= 0:
+                add_node_quad(node2d_acc, row2, run_cell, n_gg, run_quad)
         if wp.static(PARAM_VECS):
             for gi in range(ng):
                 wp.atomic_add(out_acc, row, 3 + gi, wp.float64(g_a[gi]))

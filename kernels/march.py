@@ -206,11 +206,12 @@ def table_lookup(table: Any, x: float):
 
 @wp.func
 def table2d_lookup(table: wp.array2d(dtype=float), x: float, y: float) -> float:
+    """Bilinear lookup, clipped to 1 after interpolating (2D widgets' tables hold their sum before the clip)."""
     i, fu = table_cell(table.shape[0], x)
     j, fv = table_cell(table.shape[1], y)
     a = wp.lerp(table[i, j], table[i + 1, j], fu)
     b = wp.lerp(table[i, j + 1], table[i + 1, j + 1], fu)
-    return wp.lerp(a, b, fv)
+    return wp.min(wp.lerp(a, b, fv), 1.0)
 
 
 @wp.func

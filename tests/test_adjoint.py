@@ -14,6 +14,7 @@ from warpvh.kernels import march as mk
 
 import warpvh
 from warpvh.energy import VisibilityEnergy, reference_energy
+from warpvh.tf import GaussianMixture, PiecewiseLinear, TransferFunction, Widgets2D
 from warpvh.engine import MarchSettings, _opacity_kind
 
 N, RAYS = 16, 8
@@ -39,6 +40,8 @@ def central_differences(energy, theta, rel: float = 1e-5) -> np.ndarray:
     lay = energy.layout
     scale = np.ones(lay.size)
     scale[lay.group("mu")] = scale[lay.group("sigma")] = theta[lay.group("sigma")]
+    scale[lay.group("wx")] = scale[lay.group("wsx")] = theta[lay.group("wsx")]
+    scale[lay.group("wg")] = scale[lay.group("wsg")] = theta[lay.group("wsg")]
     fd = np.zeros(lay.size)
     for i in range(lay.size):
         h = rel * scale[i]
@@ -224,3 +227,31 @@ def test_fixed_2d_table_gradient(device, modulation, tf_eval):
     assert parts.visibility < plain(th)[2].visibility - 1e-3  # the table lets more through
     assert gradient_error(e, th) < 1e-4
     assert e.to_tf(th).opacity_2d is tf.opacity_2d
+
+
+WIDGETS = Widgets2D([0.7, 0.5], [0.45, 0.7], [0.3, 0.6], [0.1, 0.08], [0.2, 0.25])
+
+
+@pytest.mark.parametrize("fixed_1d", [False, True])
+@MODELS
+def test_widgets_gradient(device, fixed_1d, tf_eval):
+    """2D widgets as parameters: their node table in both passes, dE/dM splatted onto its nodes and the chain rule
+    on the host. Energy against the reference, gradient against central differences (every term on, a box on the
+    widget amplitudes), with the mixture optimised alongside or the 1D opacity fixed (a ramp: widgets only)."""
+    opacity = PiecewiseLinear([0.0, 1.0], [0.3, 0.9]) if fixed_1d else shells_tf().opacity
+    tf = TransferFunction(opacity, opacity_2d=WIDGETS)
+    e = energy_for("nested_shells", tf, device, tf_eval, weights=(1.0, 1.0, 1.0), boxes={"wa": (0.0, 0.6)},
+                   modulation="global")  # fmt: skip
+    lay = e.layout
+    assert (lay.n, lay.nw, lay.size) == ((0, 2, 11) if fixed_1d else (4, 2, 23))
+    th = e.theta0.copy()
+    th[lay.group("k")] = 0.5
+    parts = e(th)[2]
+    assert parts.visibility == pytest.approx(reference_energy(e, th).visibility, rel=1e-5)
+    assert gradient_error(e, th) < 1e-4
+    _, g, _ = e(th)
+    assert np.abs(g[lay.group("wsg")]).min() > 0  # every widget parameter gets a gradient
+    out = e.to_tf(th)
+    np.testing.assert_array_equal(out.widgets.mx, WIDGETS.mx)
+    assert out.opacity is opacity if fixed_1d else isinstance(out.opacity, GaussianMixture)
+

@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from warpvh.tf import ColorMap, GaussianMixture, PiecewiseLinear, TransferFunction
+from warpvh.tf import ColorMap, GaussianMixture, PiecewiseLinear, TransferFunction, Widgets2D, widget_table_error
 from warpvh.tf_io import (
     PARAVIEW_SEGMENT_SAMPLES,
     PRESETS,
@@ -89,6 +89,10 @@ def _tfs() -> list[TransferFunction]:
             value_range=(-1000.0, 3000.0),
         ),
         TransferFunction(PiecewiseLinear([0, 1], [1, 1]), opacity_2d=np.array([[0.0, 1.0], [0.5, 0.25], [1, 1]])),
+        TransferFunction(
+            PiecewiseLinear([0, 1], [1, 1]),
+            opacity_2d=Widgets2D([0.9, 0.4], [0.3, 0.7], [0.5, 0.2], [0.05, 0.1], [0.1, 0.3]),
+        ),
     ]
 
 
@@ -96,7 +100,7 @@ def _tfs() -> list[TransferFunction]:
 # our format
 
 
-@pytest.mark.parametrize("index", range(5))
+@pytest.mark.parametrize("index", range(6))
 def test_roundtrip_our_json(tmp_path, index):
     tf = _tfs()[index]
     assert tf_from_dict(tf.to_dict()).to_dict() == tf.to_dict()
@@ -131,6 +135,30 @@ def test_data_units_dict():
     np.testing.assert_allclose([g.opacity.mu[0], g.opacity.sigma[0]], [0.25, 0.05])
     with pytest.raises(TFFormatError, match="degenerate"):
         tf_from_dict({"units": "data", "opacity": {"type": "piecewise", "points": [[5, 0.1]]}})
+
+
+def test_widgets_2d():
+    """Data units map the widgets' x centres and widths; M is the clipped sum; the kernels' node table is within
+    its measured error of M, and that error shrinks as the square of the cell."""
+    d = {"units": "data", "value_range": [0, 200], "opacity": {"type": "piecewise", "points": [[0, 1], [200, 1]]},
+         "widgets_2d": [[0.9, 50, 0.2, 10, 0.1], [0.8, 60, 0.3, 20, 0.2]]}  # fmt: skip
+    tf = tf_from_dict(d)
+    w = tf.widgets
+    np.testing.assert_allclose(w.mx, [0.25, 0.3])
+    np.testing.assert_allclose(w.sx, [0.05, 0.1])
+    xx, gg = np.meshgrid(X, G, indexing="ij")
+    zx, zg = (xx[..., None] - w.mx) / w.sx, (gg[..., None] - w.mg) / w.sg
+    total = (w.a * np.exp(-0.5 * (zx**2 + zg**2)) * ((np.abs(zx) <= 6) & (np.abs(zg) <= 6))).sum(-1)
+    np.testing.assert_allclose(tf.opacity_at(xx, gg), np.minimum(total, 1.0), atol=1e-15)
+    assert total.max() > 1.0  # the clip is exercised
+    err = widget_table_error(w)
+    assert 0 < err < 1e-3
+    coarse = widget_table_error(w, (256, 128))
+    assert 3.0 < coarse / err < 5.0  # O(h^2)
+    assert widget_table_error(Widgets2D([1], [0.5], [0.5], [0.003], [0.1])) == np.inf  # under two cells
+    assert tf.table_2d().shape == (512, 256) and tf.table_2d().max() > 1.0
+    with pytest.raises(ValueError, match="widths must be"):
+        Widgets2D([1], [0.5], [0.5], [0.1], [0.0])
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -313,6 +341,11 @@ def _with(**changes):
         (_with(gradient_modulation={"k": 1, "points": [[0, 1]]}), "gradient_modulation must be"),
         (_with(opacity_2d=[[0, 1]]), "opacity_2d must be"),
         (_with(opacity_2d=[[0, 1], [2, 1]]), "opacity_2d: values must lie"),
+        (_with(widgets_2d=[[0.5, 0.5, 0.5, 0.1]]), r"\[a, mx, mg, sx, sg\] rows"),
+        (_with(widgets_2d=[[1.5, 0.5, 0.5, 0.1, 0.1]]), "widgets_2d: amplitudes must lie"),
+        (_with(widgets_2d=[[0.5, 0.5, 1.5, 0.1, 0.1]]), "widgets_2d: gradient centres mg must lie"),
+        (_with(widgets_2d=[[0.5, 0.5, 0.5, 0.1, 0]]), "widths sx, sg must be > 0"),
+        (_with(widgets_2d=[[0.5, 0.5, 0.5, 0.1, 0.1]], opacity_2d=[[0, 1], [1, 1]]), "cannot both be given"),
         (_with(unit_distance=0), "unit_distance must be > 0"),
         (_with(value_range=[3, 3]), r"value_range \[3, 3\] is degenerate"),
         (_with(value_range=[5, 1]), "degenerate"),

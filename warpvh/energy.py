@@ -59,28 +59,35 @@ from warpvh.kernels import adjoint as ak
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
 from warpvh.target import TARGET_EPS, kl_divergence, target_distribution
-from warpvh.tf import SIGMA_MIN, GaussianMixture, PiecewiseLinear, TransferFunction, bilinear
+from warpvh.tf import SIGMA_MIN, WIDGET_TABLE, GaussianMixture, PiecewiseLinear, TransferFunction, Widgets2D, bilinear
 from warpvh.volume import Volume
 
 VISIBILITY = ("transmittance", "contribution", "target")
 SATISFACTION = ("data", "uniform")
 MODULATION = ("none", "global", "per-gaussian")
-GROUPS = ("a", "mu", "sigma", "k")
+WIDGET_GROUPS = ("wa", "wx", "wg", "wsx", "wsg")
+GROUPS = ("a", "mu", "sigma", "k", *WIDGET_GROUPS)
 #: Hard bounds of the parameters (the optimisers project onto them).
 MU_BOUNDS = (0.0, 1.0)
 SIGMA_MAX = 1.0
 K_MAX = 64.0
+#: Smallest widget widths (x, g / g_max): two cells of the node table, which resolves them (`widget_table_error`).
+WIDGET_SIGMA_MIN = (2.0 / (WIDGET_TABLE[0] - 1), 2.0 / (WIDGET_TABLE[1] - 1))
 #: Resolution of the importance table w(x) (linearly interpolated, as `table_lookup`).
 IMPORTANCE_SIZE = 1024
 #: Value (and gradient) bins of the data histogram that E_S sums over.
 SATISFACTION_BINS = 256
 SATISFACTION_GRADIENT_BINS = 16
+#: Gradient bins of E_S where 2D widgets are optimised (they may be narrow in g).
+SATISFACTION_WIDGET_GRADIENT_BINS = 64
 #: CUDA gradient replicas (a ray adds to replica ray % n).
 CUDA_REPLICAS = 256
 #: Relative widening of the Gaussian support when deciding which bricks the adjoint may skip.
 SUPPORT_PAD = 1e-4
 #: Nodes per thread of the chain rule from dE/dS at the table's nodes to the parameters.
 NODE_CHUNK = 64
+#: CUDA rows of the widgets' dE/dM accumulator (a ray adds to row ray % n).
+CUDA_NODE2D_ROWS = 16
 _F32_ALPHA_MAX = 1.0 - 2.0**-24
 
 
@@ -110,11 +117,15 @@ def importance_table(volume: Volume, tf: TransferFunction, importance) -> np.nda
     """The importance w(x) at ``IMPORTANCE_SIZE`` points x = i / (n - 1), float64.
 
     Args:
-        importance: None (the TF's opacity A0(x), as the paper), an array of table values over x in [0, 1], or a
-            sequence of ``(lo, hi[, weight])`` intervals in data units (weight 1 by default).
+        importance: None (the TF's opacity A0(x), as the paper; for a TF with a 2D term its largest value over the
+            gradient magnitude), an array of table values over x in [0, 1], or a sequence of ``(lo, hi[, weight])``
+            intervals in data units (weight 1 by default).
     """
     x = np.linspace(0.0, 1.0, IMPORTANCE_SIZE)
-    if importance is None:
+    if importance is None and tf.opacity_2d is not None:
+        xx, gg = np.meshgrid(x, np.linspace(0.0, 1.0, 257), indexing="ij")
+        w = tf.opacity_at(xx, gg).max(axis=1)
+    elif importance is None:
         w = tf.opacity(x)
     elif isinstance(importance, np.ndarray) and importance.ndim == 1 and importance.dtype.kind == "f":
         if importance.size < 2:
@@ -145,22 +156,31 @@ def importance_table(volume: Volume, tf: TransferFunction, importance) -> np.nda
 
 
 class Layout:
-    """Where each parameter lives in the full vector ``[a (n), mu (n), sigma (n), k (0, 1 or n)]``."""
+    """Where each parameter lives in the full vector ``[a (n), mu (n), sigma (n), k (0, 1 or n), wa, wx, wg, wsx,
+    wsg (nw each)]``: the mixture, the modulation exponents and the 2D widgets (amplitude, centre in x and g / g_max,
+    widths). ``n`` is 0 where the 1D opacity is fixed (a TF with widgets and a non-Gaussian opacity)."""
 
-    def __init__(self, n: int, modulation: str):
-        self.n = n
+    def __init__(self, n: int, modulation: str, widgets: int = 0):
+        self.n, self.nw = n, widgets
         self.modulation = modulation
         self.nk = {"none": 0, "global": 1, "per-gaussian": n}[modulation]
-        self.size = 3 * n + self.nk
+        self.size = 3 * n + self.nk + 5 * widgets
 
     def group(self, name: str) -> slice:
-        n = self.n
+        n, nw = self.n, self.nw
+        if name in WIDGET_GROUPS:
+            start = 3 * n + self.nk + nw * WIDGET_GROUPS.index(name)
+            return slice(start, start + nw)
         return {"a": slice(0, n), "mu": slice(n, 2 * n), "sigma": slice(2 * n, 3 * n),
                 "k": slice(3 * n, 3 * n + self.nk)}[name]  # fmt: skip
 
     def names(self) -> list[str]:
         out = [f"{g}{i}" for g in ("a", "mu", "sigma") for i in range(self.n)]
-        return out + (["k"] if self.nk == 1 else [f"k{i}" for i in range(self.nk)])
+        out += ["k"] if self.nk == 1 else [f"k{i}" for i in range(self.nk)]
+        return out + [f"{g}{j}" for g in WIDGET_GROUPS for j in range(self.nw)]
+
+    def widgets(self, theta: np.ndarray) -> Widgets2D:
+        return Widgets2D(*(theta[self.group(g)] for g in WIDGET_GROUPS))
 
     def select(self, spec: str, arg: str) -> np.ndarray:
         """Indices named by ``"a"`` (a group), ``"a3"`` (one parameter) or ``"k"``; errors name the argument ``arg``."""
@@ -169,11 +189,15 @@ class Layout:
             sl = self.group(spec)
             if spec == "k" and self.nk == 0:
                 raise ValueError(f"{arg}: parameter 'k' needs gradient modulation (global or per-gaussian)")
+            if spec in WIDGET_GROUPS and self.nw == 0:
+                raise ValueError(f"{arg}: parameter {spec!r} needs a TF with 2D widgets")
             return np.arange(sl.start, sl.stop)
         names = self.names()
+        present = [g for g in GROUPS if self.group(g).stop > self.group(g).start]
         if spec not in names:
             raise ValueError(
-                f"{arg}: unknown parameter {spec!r}: use a, mu, sigma, k or one of {names[0]}..{names[-1]}"
+                f"{arg}: unknown parameter {spec!r}: use a group ({', '.join(present)}) or a group and an index "
+                f"(e.g. {present[0]}0)"
             )
         return np.array([names.index(spec)])
 
@@ -182,21 +206,29 @@ class Layout:
         lo[self.group("mu")], hi[self.group("mu")] = MU_BOUNDS
         lo[self.group("sigma")], hi[self.group("sigma")] = SIGMA_MIN, SIGMA_MAX
         lo[self.group("k")], hi[self.group("k")] = 0.0, K_MAX
+        lo[self.group("wsx")], hi[self.group("wsx")] = WIDGET_SIGMA_MIN[0], SIGMA_MAX
+        lo[self.group("wsg")], hi[self.group("wsg")] = WIDGET_SIGMA_MIN[1], SIGMA_MAX
         return lo, hi
 
 
 def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, jac: bool = False, table: int = 0,
-          opacity_2d: np.ndarray | None = None):  # fmt: skip
+          tf0: TransferFunction | None = None, widget_nodes: bool = False):  # fmt: skip
     """Opacity A(x, gn) of the parametric TF (float64) and, with ``jac``, dA/dtheta of shape x.shape + (size,).
-    With ``table`` the mixture is interpolated from that many nodes and then clipped, as the kernels' table (no
-    ``jac``); ``opacity_2d`` is the user TF's fixed 2D table over (x, gn), a factor of A."""
+
+    With ``table`` the 1D factor (the mixture, or ``tf0``'s fixed opacity where ``lay.n`` is 0) is interpolated from
+    that many nodes and then clipped, and with ``widget_nodes`` the widgets from their `WIDGET_TABLE` nodes, as in
+    the kernels (neither with ``jac``). ``tf0``, the user TF, gives its fixed 2D table (a factor of A) and the fixed
+    1D opacity."""
     n = lay.n
     a, mu, sig = theta[:n], theta[n : 2 * n], theta[2 * n : 3 * n]
     xs = np.linspace(0.0, 1.0, table) if table else x  # where the Gaussians are evaluated
     z = (xs[..., None] - mu) / sig
     inside = np.abs(z) <= GAUSS_CUTOFF_SIGMAS
     g = np.where(inside, np.exp(-0.5 * z * z), 0.0)
-    s = (a * g).sum(axis=-1)
+    if n:
+        s = (a * g).sum(axis=-1)
+    else:  # fixed: as the kernels' node table (`TransferFunction.table`), or exactly
+        s = tf0.table(table).astype(np.float64) if table else tf0.opacity(x)
     if table:
         s = np.interp(x, xs, s)
     clipped = s >= 1.0
@@ -211,9 +243,15 @@ def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, 
         with np.errstate(divide="ignore"):
             logg = np.where(gq > 0, np.log(np.where(gq > 0, gq, 1.0)), 0.0)
             m = np.where(kx == 0, 1.0, np.where(gq > 0, np.exp(kx * logg), 0.0))
-    if opacity_2d is not None:
-        m = m * bilinear(opacity_2d, x, gn)
-    A = np.minimum(s, 1.0) * m
+    s1 = np.minimum(s, 1.0)
+    if lay.nw:
+        w = lay.widgets(theta)
+        m_sum = bilinear(w.nodes(), x, gn) if widget_nodes else w.total(x, np.clip(gn, 0.0, 1.0))
+        da_dm = np.where(m_sum < 1.0, s1 * m, 0.0)  # dA/dM: the 1D factor and the modulation
+        m = m * np.minimum(m_sum, 1.0)
+    elif tf0 is not None and tf0.opacity_2d is not None:
+        m = m * bilinear(tf0.opacity_2d, x, gn)
+    A = s1 * m
     if not jac:
         return A
     J = np.zeros((*x.shape, lay.size))
@@ -247,6 +285,14 @@ def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, 
                 J[(*idx, 3 * n + i1)] += dk[idx] * u
                 J[(*idx, n + i0)] -= dk[idx] * slope * (1 - u)
                 J[(*idx, n + i1)] -= dk[idx] * slope * u
+    if lay.nw:  # d(sum_j a_j Gx_j Gg_j) / d(a, mx, mg, sx, sg)_j, times dA/dM
+        gx, zx = Widgets2D.factors(x, w.mx, w.sx)
+        gg, zg = Widgets2D.factors(np.clip(gn, 0.0, 1.0), w.mg, w.sg)
+        base = gx * gg * da_dm[..., None]
+        ab = base * w.a
+        for name, d in zip(WIDGET_GROUPS, (base, ab * zx / w.sx, ab * zg / w.sg, ab * zx * zx / w.sx,
+                                           ab * zg * zg / w.sg)):  # fmt: skip
+            J[..., lay.group(name)] = d
     return A, J
 
 
@@ -347,16 +393,22 @@ class VisibilityEnergy:
         self.weights = tuple(float(v) for v in w)
         self.visibility, self.satisfaction, self.modulation = visibility, satisfaction, modulation
         self.settings, self.rays = settings, rays
-        mix = tf.opacity
+        mix, widgets = tf.opacity, tf.widgets
         if gaussians is not None:
             mix = fit_gaussians(tf.opacity, gaussians)
         elif not isinstance(mix, GaussianMixture):
-            raise ValueError("tf: the opacity must be a Gaussian mixture (eq. 13); pass gaussians=N to fit one")
-        n = mix.a.size
-        self.layout = lay = Layout(n, modulation)
+            if widgets is None:
+                raise ValueError("tf: the opacity must be a Gaussian mixture (eq. 13); pass gaussians=N to fit one")
+            mix = None  # the TF's 1D opacity stays as it is: only the widgets (and k) are optimised
+        n = 0 if mix is None else mix.a.size
+        if n == 0 and modulation == "per-gaussian":
+            raise ValueError("modulation 'per-gaussian' needs a Gaussian mixture (this TF's 1D opacity is fixed)")
+        self.layout = lay = Layout(n, modulation, widgets.n if widgets is not None else 0)
         k0 = tf.gradient_exponent
         k0 = float(k0) if isinstance(k0, int | float) else 0.0
-        theta = np.concatenate([mix.a, mix.mu, mix.sigma, np.full(lay.nk, k0)])
+        w = [] if widgets is None else [widgets.a, widgets.mx, widgets.mg, widgets.sx, widgets.sg]
+        g = [] if mix is None else [mix.a, mix.mu, mix.sigma]
+        theta = np.concatenate([*g, np.full(lay.nk, k0), *w])
         self.lower, self.upper = lay.bounds()
         self.theta0 = np.clip(theta, self.lower, self.upper)
 
@@ -419,14 +471,18 @@ class VisibilityEnergy:
         vmode = ak.VIS_TRANSMITTANCE if self.visibility == "transmittance" else ak.VIS_CONTRIBUTION
         target = self.target is not None
         self.flags = ak.AdjointFlags(vol_dtype=res.array.dtype, modulation=kmode, visibility=vmode, n_max=n_max,
-                                     target=target, rays=RAYS[self.rays], tf_2d=t2 is not None)  # fmt: skip
+                                     target=target, rays=RAYS[self.rays], tf_2d=t2 is not None,
+                                     widgets=lay.nw > 0)  # fmt: skip
         self._kernels = {}
         nb = self.target.size if target else 0
         self._node_col = ak.COL_PARAMS + lay.size + nb
-        n_nodes = 0 if self.settings.tf_eval == "analytic" else self.settings.table_size
+        fixed_1d = lay.n == 0  # the TF's own opacity, from the node table
+        n_nodes = 0 if self.settings.tf_eval == "analytic" and not fixed_1d else self.settings.table_size
         self.n_cols = self._node_col + n_nodes
         self._vh_cols = slice(ak.COL_PARAMS + lay.size, self._node_col)
         self._nodes = wp.zeros(n_nodes, dtype=float, device=dev) if n_nodes else _dummy(dev, float)
+        if fixed_1d:
+            self._nodes.assign(tf.table(n_nodes))
         self._node_err = wp.zeros(2, dtype=float, device=dev)
         self._model = n_nodes > 0  # the opacity model of the last launch: the table (True) or analytic
         self._acc = wp.zeros((rows, self.n_cols), dtype=wp.float64, device=dev)
@@ -436,7 +492,13 @@ class VisibilityEnergy:
         self._importance = wp.array(table.astype(np.float32), dtype=float, device=dev)
         self._ray_state = wp.zeros(n_rays, dtype=wp.vec2, device=dev) if target else _dummy(dev, wp.vec2)
         self._gmag = res.gradient_magnitude if needs_gmag else _dummy(dev, float, 3)
-        self._tf2d = _dummy(dev, float, 2) if t2 is None else wp.array(t2.astype(np.float32), dtype=float, device=dev)
+        self._tf2d = _dummy(dev, float, 2) if t2 is None else wp.array(tf.table_2d().astype(np.float32), device=dev)
+        if lay.nw:  # the widgets' node table is refilled at every theta; dE/dM at its nodes, rows as self._acc
+            n2 = WIDGET_TABLE[0] * WIDGET_TABLE[1]
+            self._node2d = wp.zeros((CUDA_NODE2D_ROWS if dev.is_cuda else rows, n2), dtype=wp.float64, device=dev)
+            self._node2d_sum = wp.zeros(n2, dtype=wp.float64, device=dev)
+        else:
+            self._node2d = _dummy(dev, wp.float64, 2)
         self._array = res.array
         # bricks: value ranges in x, and where the importance is non-zero (fixed)
         rng = res.brick_ranges
@@ -456,7 +518,7 @@ class VisibilityEnergy:
         self._w_bricks = wp.array((cnt[i_hi + 1] - cnt[i_lo] > 0).astype(np.uint8), dtype=wp.uint8, device=dev)
         # the normalisation: the energy terms of a transparent TF (one launch, no early termination can happen)
         zero = self.theta0.copy()
-        zero[lay.group("a")] = 0.0
+        zero[lay.group("a")] = zero[lay.group("wa")] = 0.0
         raw = self._launch(zero, want_grad=False)
         self._norm_d = raw[ak.COL_NORM] if raw[ak.COL_NORM] > 0 else 1.0
         self._norm_rays = raw[ak.COL_RAYS] if raw[ak.COL_RAYS] > 0 else 1.0
@@ -471,6 +533,8 @@ class VisibilityEnergy:
         lay = self.layout
         nb = self.satisfaction_bins
         gb = SATISFACTION_GRADIENT_BINS if (lay.nk or self.tf0.uses_gradient) else 0
+        if lay.nw:
+            gb = SATISFACTION_WIDGET_GRADIENT_BINS
         self._s_offset = 0.0
         if self.satisfaction == "data":
             gmag = self.res.gradient_magnitude_host if gb else None  # gb > 0 whenever A0 depends on g
@@ -504,6 +568,8 @@ class VisibilityEnergy:
         """Fill the node table at theta. Returns whether this evaluation uses it where that is settled, or None
         where the table's error, checked on the device (launched here, read by `_table_accurate`), decides."""
         mode = self.settings.tf_eval
+        if self.layout.n == 0:
+            return True  # the TF's fixed opacity, tabulated once
         if mode == "analytic":
             return False
         n_nodes, dev, n = self._nodes.shape[0], self.device, self.layout.n
@@ -531,10 +597,18 @@ class VisibilityEnergy:
     def _brick_mask(self, theta: np.ndarray, table: bool, gauss: wp.array) -> wp.array:
         """The bricks the adjoint marches: those with important values or within some Gaussian's reach (its
         amplitude may grow from 0), made on the device when the centres or widths change."""
-        n = self.layout.n
-        key = (theta[n : 3 * n].tobytes(), table)
-        if key != self._mask_key:
+        lay = self.layout
+        n = lay.n
+        if lay.nw:  # A = S M is 0 outside the widgets' reach in x (the node table spreads it by one cell)
+            sx = [lay.group("wa"), lay.group("wx"), lay.group("wsx")]
+            key = (np.concatenate([theta[sx[1]], theta[sx[2]]]).tobytes(), "widgets")
+            pad = 1.0 / (WIDGET_TABLE[0] - 1)
+            reach = np.stack([theta[sx[0]], theta[sx[1]], 1.0 / theta[sx[2]]], axis=1)
+            gauss = wp.array(reach.astype(np.float32), dtype=wp.vec3, device=self.device)
+        else:
+            key = (theta[n : 3 * n].tobytes(), table)
             pad = 1.0 / (self.settings.table_size - 1) if table else 0.0  # a table spreads S by one cell
+        if key != self._mask_key:
             wp.launch(ak.support_mask_kernel, dim=self._mask.shape,
                       inputs=[self._brick_x, self._w_bricks, gauss, GAUSS_CUTOFF_SIGMAS * (1.0 + SUPPORT_PAD), pad],
                       outputs=[self._mask], device=self.device)  # fmt: skip
@@ -570,31 +644,44 @@ class VisibilityEnergy:
         else:
             settled = self._fill_table(theta, gauss)
         importance = self._importance if table is None else table
+        if lay.nw:
+            widgets = lay.widgets(theta)
+            self._tf2d.assign(widgets.nodes().astype(np.float32))
 
         def march(use_table: bool, host_work: Callable[[], None] | None) -> np.ndarray:
             kernel = self._kernel(use_table)
             mask = self._brick_mask(theta, use_table, gauss)
             self._acc.zero_()
+            if lay.nw:
+                self._node2d.zero_()
             inputs_tail = [self._array, self._gmag, mask, gauss, self._nodes, self._tf2d, importance, *knots,
                            self._ray_state]  # fmt: skip
 
             def run(wk: int):
                 pw, count = self._worker[wk]
                 pw.k_global = k_global
-                wp.launch(kernel, dim=count, inputs=[self._views, pw, q, *inputs_tail], outputs=[self._acc],
-                          device=dev)  # fmt: skip
+                wp.launch(kernel, dim=count, inputs=[self._views, pw, q, *inputs_tail],
+                          outputs=[self._acc, self._node2d], device=dev)  # fmt: skip
 
             _run_workers(run, self.workers)
             self._sum.zero_()
             add_rows(self._acc, self._sum)
-            if use_table and q.passes != ak.PASS_1:  # dE/dS at the nodes -> dE/d(a, mu, sigma)
+            if use_table and n and q.passes != ak.PASS_1:  # dE/dS at the nodes -> dE/d(a, mu, sigma)
                 chunks = -(-self._nodes.shape[0] // NODE_CHUNK)
                 wp.launch(ak.node_grad_kernel, dim=(n, chunks),
                           inputs=[gauss, self._nodes, self._node_col, NODE_CHUNK], outputs=[self._sum],
                           device=dev)  # fmt: skip
+            if lay.nw and q.passes != ak.PASS_1:
+                self._node2d_sum.zero_()
+                add_rows(self._node2d, self._node2d_sum)
             if host_work is not None:
                 host_work()
-            return self._sum.numpy()  # sync point
+            raw = self._sum.numpy().copy()  # sync point
+            if lay.nw and q.passes != ak.PASS_1:  # dE/dM at the nodes -> dE/d(widgets)
+                d_nodes = self._node2d_sum.numpy().reshape(WIDGET_TABLE)
+                for name, d in zip(WIDGET_GROUPS, widget_chain_rule(widgets, d_nodes)):
+                    raw[ak.COL_PARAMS + np.arange(lay.size)[lay.group(name)]] += d
+            return raw
 
         self._model = self._model if settled is None else settled
         raw = march(self._model, meanwhile)
@@ -642,7 +729,7 @@ class VisibilityEnergy:
 
     def _quadrature_model(self, theta: np.ndarray, jac: bool = False):
         """`model` (and with ``jac`` its Jacobian) at E_S's quadrature points, the user TF's 2D table included."""
-        return model(theta, self.layout, self._sx, self._sg, jac=jac, opacity_2d=self.tf0.opacity_2d)
+        return model(theta, self.layout, self._sx, self._sg, jac=jac, tf0=self.tf0)
 
     def satisfaction_term(self, theta: np.ndarray, grad: bool = True):
         """E_S and its gradient (host, float64)."""
@@ -702,20 +789,22 @@ class VisibilityEnergy:
         lay = self.layout
         n = lay.n
         th = np.clip(np.asarray(theta, np.float64), self.lower, self.upper)
-        mix = GaussianMixture(th[:n], th[n : 2 * n], th[2 * n : 3 * n])
+        mix = GaussianMixture(th[:n], th[n : 2 * n], th[2 * n : 3 * n]) if n else self.tf0.opacity
         k = None
         if lay.nk == 1:
             k = float(th[3 * n])
         elif lay.nk:
             kx, ky, _ = _knots(th, lay)
             k = PiecewiseLinear(kx, ky, name="gradient_exponent", hi=K_MAX)
-        return replace(self.tf0, opacity=mix, gradient_exponent=k, name=name or f"{self.tf0.name}-optimized",
-                       _digest=[])  # fmt: skip
+        t2 = lay.widgets(th) if lay.nw else self.tf0.opacity_2d
+        return replace(self.tf0, opacity=mix, gradient_exponent=k, opacity_2d=t2,
+                       name=name or f"{self.tf0.name}-optimized", _digest=[])  # fmt: skip
 
     def describe(self) -> dict:
         d = {"weights": list(self.weights), "visibility": self.visibility, "satisfaction": self.satisfaction,
              "satisfaction_bins": self.satisfaction_bins,
-             "modulation": self.modulation, "gaussians": self.layout.n, "parameters": self.layout.size,
+             "modulation": self.modulation, "gaussians": self.layout.n, "widgets_2d": self.layout.nw,
+             "parameters": self.layout.size,
              "free": int(self.free.sum()), "views": len(self.views), "rays": [self.width, self.height],
              "ray_kind": self.rays, "step": self.settings.step, "tf_eval": self.settings.tf_eval,
              "table_size": self.settings.table_size, "early_termination": self.settings.early_termination,
@@ -723,6 +812,17 @@ class VisibilityEnergy:
         if self.target is not None:
             d["target"] = {"bins": int(self.target.size), "eps": TARGET_EPS, "q": self.target.tolist()}
         return d
+
+
+def widget_chain_rule(w: Widgets2D, d_nodes: np.ndarray) -> tuple[np.ndarray, ...]:
+    """dE/d(a, mx, mg, sx, sg) of the widgets from dE/d(node sums) on the `WIDGET_TABLE` grid (float64): the node
+    sums are separable, ``sum_j a_j Gx_j(x_i) Gg_j(g_k)``, so each is two small matrix products."""
+    gx, zx = Widgets2D.factors(np.linspace(0.0, 1.0, d_nodes.shape[0]), w.mx, w.sx)
+    gg, zg = Widgets2D.factors(np.linspace(0.0, 1.0, d_nodes.shape[1]), w.mg, w.sg)
+    p0, p1, p2 = (d_nodes @ (gg * f) for f in (1.0, zg / w.sg, zg * zg / w.sg))  # (nx, nw) each
+    d_a = (gx * p0).sum(axis=0)
+    return (d_a, w.a * (gx * zx / w.sx * p0).sum(axis=0), w.a * (gx * p1).sum(axis=0),
+            w.a * (gx * zx * zx / w.sx * p0).sum(axis=0), w.a * (gx * p2).sum(axis=0))  # fmt: skip
 
 
 def voxel_bins(vol: Volume, tf0: TransferFunction, gmag: np.ndarray | None, nb: int, gb: int, gmax: float):
@@ -805,7 +905,7 @@ def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
             f = (o[r] + tm[:, None] * d[r] - origin) / spacing
             x = np.clip((_trilinear(data, f) - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
             gn = np.clip(_trilinear(gmag, f) / energy.gmax, 0.0, 1.0) if gmag is not None else None
-            a = np.clip(model(theta, lay, x, gn, table=table, opacity_2d=t2), 0.0, _F32_ALPHA_MAX)
+            a = np.clip(model(theta, lay, x, gn, table=table, tf0=energy.tf0, widget_nodes=True), 0.0, _F32_ALPHA_MAX)
             jw = 1.0
             if energy.rays != "camera":
                 rho = 1.0 - tm / view.half_width  # r / R

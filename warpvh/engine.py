@@ -562,7 +562,7 @@ def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchS
         if flags.modulation == mk.MOD_TABLE
         else dummy(dev, f32)
     )
-    tf2d = wp.array(tf.opacity_2d.astype(np.float32), dtype=f32, device=dev) if flags.tf_2d else dummy(dev, f32, 2)
+    tf2d = wp.array(tf.table_2d().astype(np.float32), dtype=f32, device=dev) if flags.tf_2d else dummy(dev, f32, 2)
     colors = wp.array(tf.color_table(), dtype=wp.vec3, device=dev) if flags.render else dummy(dev, wp.vec3)
     return [table, gauss, pw_x, pw_y, k_table, tf2d, colors]
 

@@ -4,10 +4,11 @@ A `TransferFunction` maps a sample to opacity per unit distance and colour:
 
     A(x, g) = clip(opacity(x), 0, 1) * M(x, g) * (g / g_max) ** k(x)
 
-with ``opacity`` a `PiecewiseLinear` or `GaussianMixture`, ``M`` an optional 2D table over (x, g / g_max)
-(bilinear, clipped to [0, 1]) and ``k`` the gradient-modulation exponent, global or piecewise linear in x
-(section 4.5 of the paper). ``x`` is the data value mapped to [0, 1] by the value range (the TF's own
-``value_range`` in data units if it has one, else the volume's).
+with ``opacity`` a `PiecewiseLinear` or `GaussianMixture`, ``M`` an optional 2D term over (x, g / g_max) and ``k``
+the gradient-modulation exponent, global or piecewise linear in x (section 4.5 of the paper). ``M`` is a table
+(bilinear, values in [0, 1]) or `Widgets2D`, 2D Gaussian widgets whose sum is clipped to 1; the kernels look
+widgets up in a table of ``WIDGET_TABLE`` nodes (see `TransferFunction.table_2d`). ``x`` is the data value
+mapped to [0, 1] by the value range (the TF's own ``value_range`` in data units if it has one, else the volume's).
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ SIGMA_MIN = 1e-6
 #: Default resolution of tabulated TFs (8192: the optimiser's narrow late Gaussians, sigma ~0.006, stay within the
 #: table tolerance); its error is reported by the benchmarks.
 TABLE_SIZE = 8192
+#: Nodes (x, g / g_max) of the table that the kernels look 2D widgets up in; a widget narrower than two cells
+#: (sigma_x < 2 / 511, sigma_g < 2 / 255) is unresolved (see `widget_table_error`).
+WIDGET_TABLE = (512, 256)
 
 
 def _points(xs, ys, name: str, lo: float = 0.0, hi: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -120,6 +124,74 @@ class GaussianMixture:
 
 
 @dataclass(frozen=True)
+class Widgets2D:
+    """2D Gaussian widgets over (x, gn), gn = g / g_max: ``M = min(sum_j a_j G(x; mx_j, sx_j) G(gn; mg_j, sg_j), 1)``,
+    each factor exactly zero beyond ``GAUSS_CUTOFF_SIGMAS`` sigmas (a separable cut)."""
+
+    a: np.ndarray
+    mx: np.ndarray
+    mg: np.ndarray
+    sx: np.ndarray
+    sg: np.ndarray
+
+    def __init__(self, a, mx, mg, sx, sg):
+        vals = [np.asarray(v, dtype=np.float64).ravel() for v in (a, mx, mg, sx, sg)]
+        if len({v.size for v in vals}) != 1 or vals[0].size == 0:
+            raise ValueError(f"widgets: a, mx, mg, sx, sg must be non-empty and of equal length, got "
+                             f"{[v.size for v in vals]}")  # fmt: skip
+        if not all(np.isfinite(v).all() for v in vals):
+            raise ValueError("widgets: parameters must be finite")
+        a, mx, mg, sx, sg = vals
+        if a.min() < 0.0 or a.max() > 1.0:
+            raise ValueError(f"widgets: amplitudes must lie in [0, 1], got [{a.min()}, {a.max()}]")
+        if min(sx.min(), sg.min()) < SIGMA_MIN:
+            raise ValueError(f"widgets: widths must be >= {SIGMA_MIN}, got {min(sx.min(), sg.min())}")
+        for name, v in zip(("a", "mx", "mg", "sx", "sg"), vals):
+            object.__setattr__(self, name, v)
+
+    @property
+    def n(self) -> int:
+        return self.a.size
+
+    @staticmethod
+    def factors(x: np.ndarray, mu: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-widget ``G`` and ``z = (x - mu) / sigma`` along one axis, shape ``x.shape + (n,)``."""
+        z = (np.asarray(x, dtype=np.float64)[..., None] - mu) / sigma
+        return np.where(np.abs(z) <= GAUSS_CUTOFF_SIGMAS, np.exp(-0.5 * z * z), 0.0), z
+
+    def total(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """The sum before the clip (x and g of one shape)."""
+        gx, _ = self.factors(x, self.mx, self.sx)
+        gg, _ = self.factors(g, self.mg, self.sg)
+        return (self.a * gx * gg).sum(axis=-1)
+
+    def __call__(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        return np.minimum(self.total(x, g), 1.0)
+
+    def nodes(self, shape: tuple[int, int] = WIDGET_TABLE) -> np.ndarray:
+        """The sum at the nodes x = i / (nx - 1), gn = j / (ng - 1), before the clip: the kernels interpolate and
+        then clip (as the 1D opacity table), so where widgets overlap above 1 the kink is exact."""
+        gx, _ = self.factors(np.linspace(0.0, 1.0, shape[0]), self.mx, self.sx)
+        gg, _ = self.factors(np.linspace(0.0, 1.0, shape[1]), self.mg, self.sg)
+        return (gx * self.a) @ gg.T
+
+    def to_dict(self) -> list:
+        return [[float(v) for v in row] for row in zip(self.a, self.mx, self.mg, self.sx, self.sg)]
+
+
+def widget_table_error(w: Widgets2D, shape: tuple[int, int] = WIDGET_TABLE) -> float:
+    """Largest |bilinear lookup of `Widgets2D.nodes` - M| at the centre of every cell, where a smooth M's
+    interpolation error peaks (inf where a widget of non-zero amplitude is narrower than two cells along an axis)."""
+    hx, hg = 1.0 / (shape[0] - 1), 1.0 / (shape[1] - 1)
+    if np.any((w.a > 0) & ((w.sx < 2 * hx) | (w.sg < 2 * hg))):
+        return np.inf
+    x = (np.arange(shape[0] - 1) + 0.5) * hx
+    g = (np.arange(shape[1] - 1) + 0.5) * hg
+    xx, gg = np.meshgrid(x, g, indexing="ij")
+    return float(np.abs(np.minimum(bilinear(w.nodes(shape), xx, gg), 1.0) - w(xx, gg)).max())
+
+
+@dataclass(frozen=True)
 class ColorMap:
     """Piecewise-linear RGB colour over x; ``rgb`` has shape (n, 3) in [0, 1]."""
 
@@ -154,7 +226,8 @@ class TransferFunction:
         color: `ColorMap` (default white).
         gradient_exponent: None (no modulation), a float ``k`` >= 0, or a `PiecewiseLinear` ``K(x)``
             (created with ``hi`` large enough for the exponents).
-        opacity_2d: optional table of shape (nx, ng) in [0, 1] over x and g / g_max, multiplying the opacity.
+        opacity_2d: optional table of shape (nx, ng) in [0, 1] over x and g / g_max, or `Widgets2D`, multiplying the
+            opacity.
         unit_distance: world distance the opacity refers to; None means the volume's smallest spacing.
         value_range: data values ``(lo, hi)`` that x = 0 and 1 stand for; None means the volume's.
         name: label.
@@ -163,7 +236,7 @@ class TransferFunction:
     opacity: PiecewiseLinear | GaussianMixture
     color: ColorMap = WHITE
     gradient_exponent: float | PiecewiseLinear | None = None
-    opacity_2d: np.ndarray | None = None
+    opacity_2d: np.ndarray | Widgets2D | None = None
     unit_distance: float | None = None
     value_range: tuple[float, float] | None = None
     name: str = "tf"
@@ -178,7 +251,7 @@ class TransferFunction:
         if k is not None and not isinstance(k, PiecewiseLinear):
             if not isinstance(k, int | float) or not np.isfinite(k) or k < 0:
                 raise ValueError(f"gradient_exponent must be a finite number >= 0 or a PiecewiseLinear, got {k!r}")
-        if self.opacity_2d is not None:
+        if self.opacity_2d is not None and not isinstance(self.opacity_2d, Widgets2D):
             t = np.asarray(self.opacity_2d, dtype=np.float64)
             if t.ndim != 2 or min(t.shape) < 2 or not np.isfinite(t).all() or t.min() < 0 or t.max() > 1:
                 raise ValueError("opacity_2d must be a finite 2D table of shape (>=2, >=2) with values in [0, 1]")
@@ -204,7 +277,9 @@ class TransferFunction:
         if g_norm is None:
             raise ValueError("g_norm is required: this TF depends on the gradient magnitude")
         g = np.clip(np.asarray(g_norm, dtype=np.float64), 0.0, 1.0)
-        if self.opacity_2d is not None:
+        if isinstance(self.opacity_2d, Widgets2D):
+            a = a * self.opacity_2d(x, g)
+        elif self.opacity_2d is not None:
             a = a * bilinear(self.opacity_2d, x, g)
         k = self.gradient_exponent
         if k is not None:
@@ -220,6 +295,16 @@ class TransferFunction:
         x = np.linspace(0.0, 1.0, n)
         o = self.opacity
         return (o.terms(x).sum(axis=-1) if isinstance(o, GaussianMixture) else o(x)).astype(np.float32)
+
+    @property
+    def widgets(self) -> Widgets2D | None:
+        return self.opacity_2d if isinstance(self.opacity_2d, Widgets2D) else None
+
+    def table_2d(self) -> np.ndarray | None:
+        """The 2D term as the kernels' table (looked up bilinearly, then clipped to 1): the table itself, or the
+        widgets' `Widgets2D.nodes`."""
+        t = self.opacity_2d
+        return t.nodes() if isinstance(t, Widgets2D) else t
 
     def color_table(self, n: int = 1024) -> np.ndarray:
         return self.color(np.linspace(0.0, 1.0, n)).astype(np.float32)
@@ -238,7 +323,9 @@ class TransferFunction:
             out["gradient_modulation"] = {"points": k.to_dict()["points"]}
         elif k is not None:
             out["gradient_modulation"] = {"k": float(k)}
-        if self.opacity_2d is not None:
+        if isinstance(self.opacity_2d, Widgets2D):
+            out["widgets_2d"] = self.opacity_2d.to_dict()
+        elif self.opacity_2d is not None:
             out["opacity_2d"] = self.opacity_2d.tolist()
         if self.unit_distance is not None:
             out["unit_distance"] = self.unit_distance

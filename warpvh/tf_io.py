@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from warpvh.tf import WHITE, ColorMap, GaussianMixture, PiecewiseLinear, TransferFunction
+from warpvh.tf import WHITE, ColorMap, GaussianMixture, PiecewiseLinear, TransferFunction, Widgets2D
 
 __all__ = [
     "GRADIENT_EXPONENT_MAX",
@@ -179,8 +179,9 @@ def tf_from_dict(
     Keys: ``"opacity"`` (required) ``{"type": "piecewise", "points": [[x, a], ...]}`` or ``{"type": "gaussians",
     "gaussians": [[a, mu, sigma], ...]}``; ``"color"`` ``{"points": [[x, r, g, b], ...]}`` (default white);
     ``"gradient_modulation"`` ``{"k": k}`` or ``{"points": [[x, k], ...]}``; ``"opacity_2d"`` (nested list of
-    shape (nx, ng)); ``"unit_distance"``; ``"value_range"`` ``[lo, hi]``; ``"name"``. ``"format"`` and
-    ``"version"`` are checked when present.
+    shape (nx, ng)) or ``"widgets_2d"`` ``[[a, mx, mg, sx, sg], ...]`` (2D Gaussian widgets over x and g / g_max,
+    `warpvh.tf.Widgets2D`; mx and sx in data units with ``"units": "data"``); ``"unit_distance"``;
+    ``"value_range"`` ``[lo, hi]``; ``"name"``. ``"format"`` and ``"version"`` are checked when present.
 
     With ``"units": "data"`` every x (and Gaussian mu and sigma) is a data value; it is mapped to [0, 1] by the
     value range: ``value_range`` if given, else the dict's, else inferred from the smallest and largest x of all
@@ -262,6 +263,15 @@ def tf_from_dict(
             raise _err(src, f"opacity_2d must be a nested list of numbers of shape (>=2, >=2), got {list(t.shape)}")
         opacity_2d = _finite(t.astype(np.float64), "opacity_2d", src)
         _within(opacity_2d, 0.0, 1.0, "values", "opacity_2d", src)
+    widgets = None
+    if d.get("widgets_2d") is not None:
+        if opacity_2d is not None:
+            raise _err(src, "opacity_2d and widgets_2d cannot both be given (one 2D term)")
+        widgets = _table(d["widgets_2d"], 5, "widgets_2d", src, "[a, mx, mg, sx, sg]")
+        _within(widgets[:, 0], 0.0, 1.0, "amplitudes", "widgets_2d", src)
+        _within(widgets[:, 2], 0.0, 1.0, "gradient centres mg", "widgets_2d", src)
+        if widgets[:, 3:].min() <= 0:
+            raise _err(src, f"widgets_2d: widths sx, sg must be > 0, got {widgets[:, 3:].min():g}")
 
     unit_distance = None
     if d.get("unit_distance") is not None:
@@ -285,6 +295,8 @@ def tf_from_dict(
                 xs.append(opacity[:, 0])
             else:
                 xs += [opacity[:, 1] - _INFER_SIGMAS * opacity[:, 2], opacity[:, 1] + _INFER_SIGMAS * opacity[:, 2]]
+            if widgets is not None:
+                xs += [widgets[:, 1] - _INFER_SIGMAS * widgets[:, 3], widgets[:, 1] + _INFER_SIGMAS * widgets[:, 3]]
             allx = np.concatenate(xs)
             vr = _range([float(allx.min()), float(allx.max())], "value_range inferred from the points", src)
         lo, width = vr[0], vr[1] - vr[0]
@@ -297,6 +309,9 @@ def tf_from_dict(
             color[:, 0] = (color[:, 0] - lo) / width
         if k_points is not None:
             k_points[:, 0] = (k_points[:, 0] - lo) / width
+        if widgets is not None:
+            widgets[:, 1] = (widgets[:, 1] - lo) / width
+            widgets[:, 3] /= width
 
     try:
         if kind == "piecewise":
@@ -308,6 +323,8 @@ def tf_from_dict(
             k = PiecewiseLinear(k_points[:, 0], k_points[:, 1], name="gradient_modulation", hi=GRADIENT_EXPONENT_MAX)
         else:
             k = k_const
+        if widgets is not None:
+            opacity_2d = Widgets2D(*widgets.T)
     except ValueError as e:
         raise _err(src, str(e)) from None
     return _build(
@@ -478,7 +495,8 @@ def paraview_preset(tf: TransferFunction) -> dict:
         what
         for what, present in (
             ("gradient modulation", tf.gradient_exponent is not None),
-            ("opacity_2d", tf.opacity_2d is not None),
+            ("opacity_2d", tf.opacity_2d is not None and tf.widgets is None),
+            ("widgets_2d", tf.widgets is not None),
             ("unit_distance", tf.unit_distance is not None),
         )
         if present
