@@ -9,7 +9,9 @@ preset, importance on bone (1900-2600 CT), one view. Measures, in one process:
   one forward 1D VH march of the same rays (`warpvh.engine.Marcher.launch`);
 - one full optimisation (CG to tolerance) wall time;
 - the effect: normalised VH mass in the bone interval and E_S before and after, over a weight sweep from
-  satisfaction to visibility (paper fig. 12).
+  satisfaction to visibility (paper fig. 12);
+- 2D widgets as the parameters: the preset as widgets over (value, |gradient|), bone share before and after, and
+  its gradient cost against a fixed-2D-table peer.
 
 Needs numpy and warp only (scipy optional). Writes ``benchmarks/results/optimize-<device>[-quick].json``.
 
@@ -36,6 +38,7 @@ import warpvh
 from warpvh.energy import VisibilityEnergy
 from warpvh.engine import Marcher, MarchSettings
 from warpvh.optimize import minimize
+from warpvh.tf import PiecewiseLinear, TransferFunction, Widgets2D
 from warpvh.tf_io import get_tf
 
 BONE = (1900.0, 2600.0)
@@ -74,6 +77,49 @@ def bone_share(vol, tf, camera, rays, settings, device) -> float:
                                     device=device)  # fmt: skip
     centres = 0.5 * (h.value_edges[1:] + h.value_edges[:-1])
     return float(h.normalized()[(centres >= BONE[0]) & (centres <= BONE[1])].sum())
+
+
+def widgets_tf() -> TransferFunction:
+    """The ct-skin-muscle-bone preset as 2D widgets over a flat 1D opacity: one widget per Gaussian at its value
+    (widths at least 0.01), centred at g / g_max = 0.3, sigma_g 0.4."""
+    pre = get_tf("ct-skin-muscle-bone").opacity
+    n = pre.a.size
+    w = Widgets2D(pre.a, pre.mu, [0.3] * n, np.maximum(pre.sigma, 0.01), [0.4] * n)
+    return replace(get_tf("ct-skin-muscle-bone"), opacity=PiecewiseLinear([0, 1], [1, 1]), opacity_2d=w)
+
+
+def widgets_effect(vol, camera, view, args, settings, device) -> dict:
+    """2D widgets as the parameters (optional in issue 5): bone share and E_S before and after CG from the widget
+    TF, and the cost of its energy+gradient against the same TF with the widgets frozen into a fixed 2D table
+    (the same march and |gradient| fetch, no widget adjoint) in the same run."""
+    tf = widgets_tf()
+    share0 = bone_share(vol, tf, camera, args.rays, settings, device)
+    out = {"initial": {"bone_share": share0}, "widgets": tf.widgets.to_dict()}
+
+    def problem(t, weights=(1.0, 1.0, 1.0), **kw):
+        return VisibilityEnergy(vol, t, [view], args.rays, args.rays, weights=weights, importance=[BONE],
+                                visibility=args.visibility, settings=settings, device=device, **kw)  # fmt: skip
+
+    e = problem(tf)
+    fixed = problem(replace(tf, opacity_2d=tf.table_2d().clip(0.0, 1.0)), gaussians=1)
+    for key, energy in (("energy_gradient", e), ("energy_gradient_fixed_table", fixed)):
+        out[key] = {k: v for k, v in timed(lambda en=energy: en(en.theta0), device, args.reps).items() if k != "last"}
+    print(
+        f"  widgets: energy+gradient {out['energy_gradient']['ms']:.2f} ms, fixed-table peer "
+        f"{out['energy_gradient_fixed_table']['ms']:.2f} ms ({e.layout.size} vs {fixed.layout.size} parameters)"
+    )
+    for w in ((1.0, 1.0, 1.0), (100.0, 1.0, 1.0)):
+        t = time.perf_counter()
+        r = minimize(problem(tf, w), method="cg", max_iter=args.max_iter, tol=1e-5)
+        wp.synchronize_device(device)
+        p = r.iterations[-1]
+        share = bone_share(vol, r.tf, camera, args.rays, settings, device)
+        out[f"b1={w[0]:g}"] = {"bone_share": share, "E_S": p.satisfaction, "iterations": len(r.iterations) - 1,
+                               "seconds": time.perf_counter() - t, "reason": r.reason,
+                               "widgets": r.tf.widgets.to_dict()}  # fmt: skip
+        print(f"  widgets, weights {w}: bone share {share0:.4f} -> {share:.4f}, E_S {p.satisfaction:.4g}, "
+              f"{len(r.iterations) - 1} iterations, {time.perf_counter() - t:.2f} s")  # fmt: skip
+    return out
 
 
 def main(argv=None) -> dict:
@@ -182,6 +228,7 @@ def main(argv=None) -> dict:
         print(f"  weights {w}: bone share {share0:.4f} -> {share:.4f} (x{share / max(share0, 1e-300):.1f}), "
               f"E_S {p.satisfaction:.4g}, E_V {p.visibility:.4g}")  # fmt: skip
     out["sweep"] = sweep
+    out["widgets_2d"] = widgets_effect(vol, camera, view, args, settings, device)
     path = args.out or RESULTS / f"optimize-{device.replace(':', '')}{'-quick' if args.quick else ''}.json"
     write_json(path, out)
     print(f"wrote {path}")

@@ -178,10 +178,14 @@ def cb_direction(ctx, param, value):
     multiple=True,
     callback=cb_boxes,
     metavar="NAME=LO,HI",
-    help="Context box for E_C (repeatable): a, mu, sigma, k or one parameter (a2, sigma0, ...).",
+    help="Context box for E_C (repeatable): a, mu, sigma, k, the 2D widgets' wa, wx, wg, wsx, wsg or one "
+    "parameter (a2, sigma0, wx1, ...).",
 )
 @click.option(
-    "--freeze", multiple=True, metavar="NAME", help="Keep parameters fixed (repeatable): a, mu, sigma, k, a2..."
+    "--freeze",
+    multiple=True,
+    metavar="NAME",
+    help="Keep parameters fixed (repeatable): a, mu, sigma, k, wa, wx, wg, wsx, wsg, a2, wsx0...",
 )
 @click.option("--gaussians", type=click.IntRange(1, 256), help="Fit this many Gaussians to a non-Gaussian TF first.")
 @click.option(

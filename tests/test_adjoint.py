@@ -14,8 +14,8 @@ from warpvh.kernels import march as mk
 
 import warpvh
 from warpvh.energy import VisibilityEnergy, reference_energy
-from warpvh.tf import GaussianMixture, PiecewiseLinear, TransferFunction, Widgets2D
 from warpvh.engine import MarchSettings, _opacity_kind
+from warpvh.tf import GaussianMixture, PiecewiseLinear, TransferFunction, Widgets2D
 
 N, RAYS = 16, 8
 EXACT = MarchSettings(early_termination=0.0)
@@ -254,4 +254,3 @@ def test_widgets_gradient(device, fixed_1d, tf_eval):
     out = e.to_tf(th)
     np.testing.assert_array_equal(out.widgets.mx, WIDGETS.mx)
     assert out.opacity is opacity if fixed_1d else isinstance(out.opacity, GaussianMixture)
-

@@ -138,6 +138,9 @@ class _Scaled:
             sig0 = np.maximum(self.theta0[lay.group("sigma")], MIN_SCALE)
             scale[lay.group("mu")] = sig0
             scale[lay.group("sigma")] = sig0
+            for centre, width in (("wx", "wsx"), ("wg", "wsg")):  # widgets likewise along each axis
+                w0 = np.maximum(self.theta0[lay.group(width)], MIN_SCALE)
+                scale[lay.group(centre)] = scale[lay.group(width)] = w0
         self.free = energy.free
         self.scale = scale[self.free]
         self.lo = energy.lower[self.free] / self.scale

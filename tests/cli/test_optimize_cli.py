@@ -299,3 +299,29 @@ def test_2d_tf_keeps_its_table(run, head, data_dir, tmp_path):
     assert json.loads(out.read_text())["opacity_2d"] == table.tolist()
     assert "warpvh: ParaView presets cannot hold opacity_2d; not written" in r.stderr.splitlines()
     assert json.loads(r.stdout)["energy_final"] <= json.loads(r.stdout)["energy_initial"]
+
+
+def test_widgets_are_optimised(run, head, data_dir, tmp_path):
+    """A TF of 2D widgets over a fixed 1D ramp: the widgets are the parameters (named in --freeze / --box), the
+    output keeps the ramp and writes the new widgets; widget names are checked like the others."""
+    ramp = {"type": "piecewise", "points": [[0, 0.4], [1, 0.9]]}
+    widgets = [[0.6, 0.45, 0.2, 0.1, 0.15], [0.5, 0.7, 0.4, 0.08, 0.2]]
+    src = tmp_path / "w.json"
+    src.write_text(json.dumps({"format": "warpvh-tf", "opacity": ramp, "widgets_2d": widgets}))
+    out = tmp_path / "o.json"
+    r = run("optimize", head, "-t", src, "-o", out, "--rays", RAYS, "--max-iter", 3, "--importance", "0.3,0.7",
+            "--visibility", "contribution", "--freeze", "wsg", "--box", "wa=0,0.8", "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    d = json.loads(out.read_text())
+    assert d["opacity"] == ramp
+    got = [row for row in d["widgets_2d"]]
+    assert [row[4] for row in got] == [w[4] for w in widgets]  # frozen
+    assert got != widgets
+    s = json.loads(r.stdout)
+    assert s["energy_final"] < s["energy_initial"] and s["problem"]["widgets_2d"] == 2
+    assert "warpvh: ParaView presets cannot hold widgets_2d; not written" in r.stderr.splitlines()
+    r = run("optimize", head, "-t", src, "-o", tmp_path / "p.json", "--rays", RAYS, "--freeze", "wq1")
+    assert r.exit_code == 2 and "--freeze: freeze: unknown parameter 'wq1'" in r.output
+    r = run("optimize", head, "-t", src, "-o", tmp_path / "p.json", "--rays", RAYS, "--gradient-modulation",
+            "per-gaussian")  # fmt: skip
+    assert r.exit_code == 2 and "needs a Gaussian mixture" in r.output
