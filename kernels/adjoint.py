@@ -31,9 +31,14 @@ between, as the march kernel's opacity table) in both passes; pass 2 then evalua
 onto the two nodes of each sample (``node_col`` onwards), and `node_grad_kernel` applies the chain rule
 ``dE/dtheta = sum_k dE/dS_k dS_k/dtheta``: the exact gradient of the table model.
 
+With ``AdjointFlags.widgets`` the 2D table holds the optimised widgets' sum at its nodes (looked up bilinearly,
+then clipped to 1, in both passes); pass 2 adds ``dE/dM = dE/da * S (g / g_max)^k`` (0 where the lookup clips) onto
+the four nodes of each sample's cell in ``node2d_acc`` (one row per CPU worker, or ray % rows on CUDA), and
+`warpvh.energy` applies the chain rule to the widget parameters on the host.
+
 Outputs (float64, one row per CPU worker or CUDA replica) are laid out as
-``[E_raw, D_raw, rays, dE/da (n), dE/dmu (n), dE/dsigma (n), dE/dk (0, 1 or n), V (nb, target only), dE/dS
-(nodes, table only)]`` with
+``[E_raw, D_raw, rays, dE/da (n), dE/dmu (n), dE/dsigma (n), dE/dk (0, 1 or n), dE/d(widgets) (5 nw, left 0 here),
+V (nb, target only, from ``AdjointParams.vh_col``), dE/dS (nodes, table only)]`` with
 ``D_raw = sum w r`` over the marched samples (minus the energy of a transparent TF) and ``rays`` the rays that
 met some importance.
 """
@@ -96,6 +101,7 @@ class AdjointParams:
     n_gauss: int
     passes: int  # PASS_1 (energy), PASS_BOTH or PASS_2 (target kernels only: after a PASS_1 launch)
     node_col: int  # table kernels: the output column of dE/dS at the first node
+    vh_col: int  # target kernels: the output column of the first VH bin (after every parameter derivative)
 
 
 @wp.func
@@ -200,11 +206,7 @@ def adjoint_kernel(flags: AdjointFlags):
         row = p.rep_base + tid % p.n_rep
         if wp.static(BINNED):
             nb = importance.shape[0]
-            vh_col = 3 + 3 * ng  # the VH columns follow the parameter derivatives
-            if wp.static(MOD == K_GLOBAL):
-                vh_col += 1
-            if wp.static(MOD == K_PER_GAUSSIAN):
-                vh_col += ng
+            vh_col = q.vh_col
             run_bin = int(-1)  # the VH bin of the current run of samples and its sum
             run_val = float(0.0)
 

@@ -46,10 +46,14 @@ def test_off_centre_gradient(device):
     assert gradient_error(e, e.theta0) < 1e-4
 
 
-def test_fixed_2d_table_gradient(device):
-    from test_adjoint import boundary_table
+@pytest.mark.parametrize("widgets", [False, True])
+def test_2d_term_gradient(device, widgets):
+    """A fixed 2D table, or 2D widgets as parameters, over cylindrical rays."""
+    from test_adjoint import WIDGETS, boundary_table
 
-    e = radial_energy("cylindrical", device, tf=shells_tf(opacity_2d=boundary_table()), weights=(1.0, 1.0, 1.0))
+    tf = shells_tf(opacity_2d=WIDGETS if widgets else boundary_table())
+    e = radial_energy("cylindrical", device, tf=tf, weights=(1.0, 1.0, 1.0))
+    assert e.layout.nw == (2 if widgets else 0)
     assert gradient_error(e, e.theta0) < 1e-4
 
 

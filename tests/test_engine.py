@@ -116,6 +116,9 @@ def test_render_matches_reference(device):
     assert over.rgba.dtype == np.float32
 
 
+WIDGETS = vh.tf.Widgets2D([0.9, 0.8], [0.4, 0.7], [0.2, 0.5], [0.1, 0.1], [0.2, 0.3])
+
+
 def test_gradient_modulation_and_2d_tf_match_reference(device):
     k_points = vh.PiecewiseLinear([0.0, 0.5, 1.0], [0.5, 2.0, 1.0], name="k", hi=100)
     table = np.outer(np.linspace(1, 0.2, 5), np.linspace(0.3, 1, 4))
@@ -123,6 +126,7 @@ def test_gradient_modulation_and_2d_tf_match_reference(device):
         vh.TransferFunction(SHELLS_TF.opacity, gradient_exponent=1.5),
         vh.TransferFunction(SHELLS_TF.opacity, gradient_exponent=k_points),
         vh.TransferFunction(SHELLS_TF.opacity, opacity_2d=table),
+        vh.TransferFunction(SHELLS_TF.opacity, opacity_2d=WIDGETS),
     ):
         h = vh.visibility_histogram(SHELLS, tf, rays=14, bins=32, gradient_bins=8, device=device)
         ref = reference.march(

@@ -198,3 +198,12 @@ def test_fixed_2d_table_gradient(device):
     e = energy_for("nested_shells", shells_tf(opacity_2d=boundary_table()), device, target=RAMP,
                    weights=(1.0, 1.0, 1.0))  # fmt: skip
     assert gradient_error(e, e.theta0) < 1e-4
+
+
+def test_widgets_gradient(device):
+    """The target objective with 2D widgets as parameters: pass 2 alone from the stored ray state splats dE/dM."""
+    from test_adjoint import WIDGETS
+
+    e = energy_for("nested_shells", shells_tf(opacity_2d=WIDGETS), device, target=RAMP, weights=(1.0, 1.0, 1.0))
+    assert e.layout.nw == 2
+    assert gradient_error(e, e.theta0) < 1e-4

@@ -2,7 +2,9 @@
 
 ``E(theta) = b1 * E_S + b2 * E_V + b3 * E_C`` over the parameters of a Gaussian-mixture opacity (eq. 13),
 ``A(x, g) = min(sum_i a_i exp(-(x - mu_i)^2 / (2 sigma_i^2)), 1) * (g / g_max)^k``, each Gaussian cut at 6 sigma,
-times the user TF's 2D table ``M(x, g / g_max)`` where it has one (fixed: its mixture and k are optimised):
+times the user TF's 2D term ``M(x, g / g_max)`` where it has one: a table stays fixed (its mixture and k are
+optimised); 2D widgets (`warpvh.tf.Widgets2D`) are parameters too, looked up in their node table by the kernels,
+and a TF with widgets may keep a fixed non-Gaussian 1D opacity (then only the widgets and k are optimised):
 
 - ``E_S`` (eq. 9), user satisfaction: ``sum_p (A(X(p)) - A0(X(p)))^2`` over the voxels p of the volume, as the
   paper's ``p in Omega``, normalised by the voxel count (``satisfaction="data"``, the default: it is view
@@ -309,8 +311,10 @@ class VisibilityEnergy:
 
     Args:
         volume: the volume.
-        tf: the user's TF ``A0`` (its opacity must be a `GaussianMixture`, or pass ``gaussians`` to fit one); its
-            2D table, if any, is a fixed factor of the optimised opacity.
+        tf: the user's TF ``A0`` (its opacity must be a `GaussianMixture`, or pass ``gaussians`` to fit one, unless
+            it has 2D widgets: then a non-Gaussian opacity stays fixed); its 2D table, if any, is a fixed factor of
+            the optimised opacity, its 2D widgets are optimised (parameter groups wa, wx, wg, wsx, wsg: amplitude,
+            centres in x and g / g_max, widths; widths at least two cells of `WIDGET_TABLE`).
         views: placed `View`s (marched together: an omni-directional set when several).
         width, height: rays per view.
         weights: (b1, b2, b3) of E_S, E_V, E_C (>= 0, not all 0).
@@ -638,6 +642,7 @@ class VisibilityEnergy:
         q.n_gauss = n
         q.passes = (ak.PASS_BOTH if want_grad else ak.PASS_1) if passes is None else passes
         q.node_col = self._node_col
+        q.vh_col = self._vh_cols.start
         k_global = float(theta[3 * n]) if lay.nk == 1 else 0.0
         if q.passes == ak.PASS_2:  # the model and node table of the PASS_1 launch at this theta
             settled = self._model
