@@ -155,7 +155,10 @@ def test_widgets_2d():
     assert 0 < err < 1e-3
     coarse = widget_table_error(w, (256, 128))
     assert 3.0 < coarse / err < 5.0  # O(h^2)
-    assert widget_table_error(Widgets2D([1], [0.5], [0.5], [0.003], [0.1])) == np.inf  # under two cells
+    narrow = Widgets2D([1], [0.5], [0.5], [0.003], [0.1])
+    assert widget_table_error(narrow) == np.inf  # under two cells
+    with pytest.warns(UserWarning, match="not resolved"):
+        TransferFunction(tf.opacity, opacity_2d=narrow).table_2d()
     assert tf.table_2d().shape == (512, 256) and tf.table_2d().max() > 1.0
     with pytest.raises(ValueError, match="widths must be"):
         Widgets2D([1], [0.5], [0.5], [0.1], [0.0])

@@ -604,11 +604,11 @@ class VisibilityEnergy:
         lay = self.layout
         n = lay.n
         if lay.nw:  # A = S M is 0 outside the widgets' reach in x (the node table spreads it by one cell)
-            sx = [lay.group("wa"), lay.group("wx"), lay.group("wsx")]
-            key = (np.concatenate([theta[sx[1]], theta[sx[2]]]).tobytes(), "widgets")
+            wa, wx, wsx = (theta[lay.group(g)] for g in ("wa", "wx", "wsx"))
+            key = (np.concatenate([wx, wsx]).tobytes(), "widgets")
             pad = 1.0 / (WIDGET_TABLE[0] - 1)
-            reach = np.stack([theta[sx[0]], theta[sx[1]], 1.0 / theta[sx[2]]], axis=1)
-            gauss = wp.array(reach.astype(np.float32), dtype=wp.vec3, device=self.device)
+            gauss = wp.array(np.stack([wa, wx, 1.0 / wsx], axis=1).astype(np.float32), dtype=wp.vec3,
+                             device=self.device)  # fmt: skip
         else:
             key = (theta[n : 3 * n].tobytes(), table)
             pad = 1.0 / (self.settings.table_size - 1) if table else 0.0  # a table spreads S by one cell
@@ -685,7 +685,8 @@ class VisibilityEnergy:
             if lay.nw and q.passes != ak.PASS_1:  # dE/dM at the nodes -> dE/d(widgets)
                 d_nodes = self._node2d_sum.numpy().reshape(WIDGET_TABLE)
                 for name, d in zip(WIDGET_GROUPS, widget_chain_rule(widgets, d_nodes)):
-                    raw[ak.COL_PARAMS + np.arange(lay.size)[lay.group(name)]] += d
+                    sl = lay.group(name)
+                    raw[ak.COL_PARAMS + sl.start : ak.COL_PARAMS + sl.stop] += d
             return raw
 
         self._model = self._model if settled is None else settled

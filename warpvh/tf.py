@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -304,7 +305,12 @@ class TransferFunction:
         """The 2D term as the kernels' table (looked up bilinearly, then clipped to 1): the table itself, or the
         widgets' `Widgets2D.nodes`."""
         t = self.opacity_2d
-        return t.nodes() if isinstance(t, Widgets2D) else t
+        if not isinstance(t, Widgets2D):
+            return t
+        if np.any((t.a > 0) & ((t.sx < 2.0 / (WIDGET_TABLE[0] - 1)) | (t.sg < 2.0 / (WIDGET_TABLE[1] - 1)))):
+            warnings.warn(f"2D widgets narrower than two cells of the {WIDGET_TABLE[0]} x {WIDGET_TABLE[1]} table "
+                          "(sigma_x < 2 / 511 or sigma_g < 2 / 255) are not resolved by it", stacklevel=2)  # fmt: skip
+        return t.nodes()
 
     def color_table(self, n: int = 1024) -> np.ndarray:
         return self.color(np.linspace(0.0, 1.0, n)).astype(np.float32)
