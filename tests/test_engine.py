@@ -329,3 +329,18 @@ def test_capped_steps_are_reported(device, monkeypatch):
     monkeypatch.setattr(vh.engine, "MAX_STEPS", 9)
     h = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=8, device=device)
     assert h.settings["steps_capped"] is True and h.settings["max_steps"] == 9 and conserved(h)
+
+
+def test_plots_show_a_2d_tf(device):
+    """The 1D plot draws a 2D TF's largest opacity over the gradient (not its flat 1D factor); the 2D plot draws
+    iso-opacity lines of A(value, |gradient|)."""
+    pytest.importorskip("matplotlib")
+    from warpvh.plot import _tf_curves, plot_vh2d
+
+    tf = vh.TransferFunction(vh.PiecewiseLinear([0, 1], [1, 1]), opacity_2d=WIDGETS)
+    h = vh.visibility_histogram(SHELLS, tf, rays=8, bins=32, gradient_bins=8, device=device)
+    _, opacity, _ = _tf_curves(tf, h)
+    assert 0.9 <= opacity.max() <= 1.0 and opacity.min() < 1e-2  # the flat 1D factor is 1 everywhere
+    ax = plot_vh2d(h, tf).axes[0]
+    assert ax.get_legend().get_texts()[0].get_text().startswith("opacity TF A(value, |gradient|)")
+    assert len(ax.collections) > 0

@@ -49,13 +49,27 @@ def _fraction(a: np.ndarray) -> np.ndarray:
     return a / s if s > 0 else np.zeros_like(a)
 
 
+def _tf_x(h, v: np.ndarray) -> np.ndarray:
+    """TF coordinate x of data values v (the histogram's value range)."""
+    vlo, vhi = h.settings.get("value_range", (h.value_edges[0], h.value_edges[-1]))
+    return (v - vlo) / (vhi - vlo) if vhi > vlo else np.zeros_like(v)
+
+
 def _tf_curves(tf, h, n: int = 1024):
-    """Values (data units), opacity and colour of ``tf`` over the histogram's value range."""
-    lo, hi = h.value_edges[0], h.value_edges[-1]
-    v = np.linspace(lo, hi, n)
-    vlo, vhi = h.settings.get("value_range", (lo, hi))
-    x = (v - vlo) / (vhi - vlo) if vhi > vlo else np.zeros_like(v)
-    return v, np.clip(tf.opacity(x), 0.0, 1.0), np.clip(tf.color(x), 0.0, 1.0)
+    """Values (data units), opacity and colour of ``tf`` over the histogram's value range; for a TF with a 2D term
+    the opacity is its largest value over the gradient magnitude."""
+    v = np.linspace(h.value_edges[0], h.value_edges[-1], n)
+    x = _tf_x(h, v)
+    if tf.opacity_2d is None:
+        opacity = tf.opacity(x)
+    else:
+        xx, gg = np.meshgrid(x, np.linspace(0.0, 1.0, 257), indexing="ij")
+        opacity = tf.opacity_at(xx, gg).max(axis=1)
+    return v, np.clip(opacity, 0.0, 1.0), np.clip(tf.color(x), 0.0, 1.0)
+
+
+def _opacity_label(tf) -> str:
+    return "opacity TF" + (" (max over |gradient|)" if tf.opacity_2d is not None else "")
 
 
 def _subtitle(h) -> str:
@@ -111,7 +125,7 @@ def plot_vh(h, tf=None, *, log: bool = False, title: str | None = None, value_la
     if tf is not None:
         v, opacity, rgb = _tf_curves(tf, h)
         twin = ax.twinx()
-        (line,) = twin.plot(v, opacity, color=TF_COLOR, linewidth=1.6, label="opacity TF")
+        (line,) = twin.plot(v, opacity, color=TF_COLOR, linewidth=1.6, label=_opacity_label(tf))
         handles.append(line)
         twin.set_ylim(0.0, 1.05)
         twin.set_ylabel("opacity (per unit distance)", color=TF_COLOR)
@@ -141,7 +155,8 @@ def plot_vh2d(h, tf=None, *, log: bool = True, title: str | None = None, value_l
 
     Args:
         h: a `VisibilityHistogram` with ``vh2d``, ``data_hist2d`` and ``gradient_edges``.
-        tf: the `TransferFunction`; its opacity is drawn as a curve along the top for orientation.
+        tf: the `TransferFunction`; its opacity is drawn as a curve along the top for orientation, or for a TF
+            that depends on the gradient magnitude as iso-opacity lines over (value, gradient).
         log: logarithmic colour scales (default: 2D histograms span many decades).
         title: figure title (default "2D visibility histogram").
         value_label: x-axis label (data units).
@@ -181,7 +196,19 @@ def plot_vh2d(h, tf=None, *, log: bool = True, title: str | None = None, value_l
     im = ScalarMappable(norm=vnorm, cmap=ListedColormap(heat(np.linspace(0.15, 1.0, 256))))
     cb = fig.colorbar(im, ax=ax, pad=0.02)
     cb.set_label("visibility (fraction of total)")
-    if tf is not None:
+    gmax = h.settings.get("gradient_max")
+    if tf is not None and tf.uses_gradient and gmax:  # iso-opacity lines of A(x, g / g_max) over the histogram
+        v = np.linspace(ve[0], ve[-1], 257)
+        g = np.linspace(ge[0], ge[-1], 129)
+        vv, gg = np.meshgrid(v, g, indexing="xy")
+        a = tf.opacity_at(_tf_x(h, vv), np.clip(gg / gmax, 0.0, 1.0))
+        if a.max() > 0:
+            cs = ax.contour(vv, gg, a, levels=np.array([0.1, 0.3, 0.5, 0.7, 0.9]) * a.max(), colors=TF_COLOR,
+                            linewidths=0.9, alpha=0.9)  # fmt: skip
+            ax.clabel(cs, fontsize="x-small", fmt="%.2g")
+            ax.plot([], [], color=TF_COLOR, label="opacity TF A(value, |gradient|), iso-lines")
+            ax.legend(loc="upper right", fontsize="small", framealpha=0.85)
+    elif tf is not None:
         v, opacity, _ = _tf_curves(tf, h)
         ax.plot(v, ge[0] + opacity * (ge[-1] - ge[0]), color=TF_COLOR, linewidth=1.2, alpha=0.9,
                 label="opacity TF (0 to 1 over the height)")  # fmt: skip
