@@ -147,8 +147,8 @@ def tf_options(f):
     """The transfer function: a preset or a file, with ParaView unit handling."""
     opts = [
         click.option("--tf", "-t", "tf_spec", required=True, metavar="PRESET|FILE",
-                     help="Transfer function: a preset (ramp, gaussians-4, ct-bone, ct-skin-muscle-bone, tooth, "
-                          "engine) or a warpvh-tf / ParaView preset JSON file."),
+                     help="Transfer function: a preset (ramp, gaussians-4, ct-bone, ct-skin-muscle-bone, ct-surfaces, "
+                          "tooth, engine) or a warpvh-tf / ParaView preset JSON file."),
         click.option("--tf-range", callback=cb_range, metavar="LO,HI",
                      help="Data values the TF's x = 0 and 1 stand for (overrides the file's)."),
         click.option("--paraview-units", type=click.Choice(["auto", "normalized", "data"]), default="auto",

@@ -19,6 +19,7 @@ name                     value_range     what
 ``gaussians-4``          None            4 equal Gaussians at x = 1/8, 3/8, 5/8, 7/8, rainbow colour
 ``ct-bone``              (0, 4095)       12-bit CT: bone only (ramp 1600 -> 2400, ivory)
 ``ct-skin-muscle-bone``  (0, 4095)       12-bit CT: skin (tan), muscle (red), bone (ivory)
+``ct-surfaces``          (0, 4095)       12-bit CT, 2D widgets: the skin and bone surfaces (high gradient)
 ``tooth``                (0, 255)        the 8-bit "tooth" CT: dentine and enamel
 ``engine``               (0, 255)        the 8-bit "engine" CT: the two metal classes
 =======================  ==============  ========================================================
@@ -686,9 +687,9 @@ _TAN = (0.86, 0.66, 0.48)
 _RED = (0.78, 0.16, 0.12)
 
 
-def _data_units(opacity: dict, color: list, value_range: tuple[float, float], name: str) -> TransferFunction:
+def _data_units(opacity: dict, color: list, value_range: tuple[float, float], name: str, **extra) -> TransferFunction:
     return tf_from_dict(
-        {"format": _FORMAT, "units": "data", "name": name, "opacity": opacity, "color": {"points": color}},
+        {"format": _FORMAT, "units": "data", "name": name, "opacity": opacity, "color": {"points": color}, **extra},
         value_range=value_range,
         source=f"preset {name!r}",
     )
@@ -741,6 +742,19 @@ def _ct_skin_muscle_bone() -> TransferFunction:
     )
 
 
+def _ct_surfaces() -> TransferFunction:
+    """12-bit CT, a 2D TF: two widgets over (value, g / g_max) on a flat 1D opacity, the skin surface (values
+    between air and soft tissue, 600 +- 200, at high gradient, g / g_max 0.65 +- 0.15, a 0.3, tan) and the bone
+    surface (1700 +- 250 at g / g_max 0.95 +- 0.2, a 0.8, ivory): boundaries, not interiors. value_range (0, 4095)."""
+    return _data_units(
+        {"type": "piecewise", "points": [[0, 1], [4095, 1]]},
+        [[0, *_TAN], [900, *_TAN], [1400, *_IVORY], [4095, *_IVORY]],
+        _CT_RANGE,
+        "ct-surfaces",
+        widgets_2d=[[0.3, 600, 0.65, 200, 0.15], [0.8, 1700, 0.95, 250, 0.2]],
+    )
+
+
 def _tooth() -> TransferFunction:
     """8-bit "tooth" CT: dentine (~162, a 0.12) and enamel (~236, a 0.6); background ~80 clear; (0, 255)."""
     return _data_units(
@@ -770,6 +784,7 @@ PRESETS: dict[str, Callable[[], TransferFunction]] = {
     "gaussians-4": _gaussians_4,
     "ct-bone": _ct_bone,
     "ct-skin-muscle-bone": _ct_skin_muscle_bone,
+    "ct-surfaces": _ct_surfaces,
     "tooth": _tooth,
     "engine": _engine,
 }
