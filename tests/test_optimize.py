@@ -256,3 +256,31 @@ def test_lbfgs(head, device):
     e = problem(head, device, visibility="contribution")
     r = minimize(e, method="lbfgs", max_iter=10)
     assert r.energy < r.energies[0] and np.all(r.theta >= e.lower) and np.all(r.theta <= e.upper)
+
+
+def test_widgets_stiff_cases_stay_finite(head, device):
+    """2D widgets over a flat 1D opacity: all-zero amplitudes grow where visibility pays (contribution), weights
+    1e6 apart, widths at their lower bound (two table cells) and centres at the table's edges (g / g_max 0 and 1)
+    stay finite, inside the bounds, and stop with a reason; the gradient at the edges matches central differences."""
+    from warpvh.energy import WIDGET_SIGMA_MIN
+    from warpvh.tf import PiecewiseLinear, TransferFunction, Widgets2D
+
+    view = warpvh.Camera(azimuth=30).place(head, RAYS, RAYS)
+    flat = PiecewiseLinear([0, 1], [1, 1])
+    zero = TransferFunction(flat, opacity_2d=Widgets2D([0.0, 0.0], [0.26, 0.56], [0.5, 0.3], [0.02, 0.05], [0.3, 0.3]))
+    e = VisibilityEnergy(head, zero, [view], RAYS, RAYS, importance=BONE, visibility="contribution", device=device)
+    r = minimize(e, max_iter=10)
+    wa = r.theta[e.layout.group("wa")]
+    assert wa[1] > 0.1 and wa[0] == 0.0  # the bone widget grows, the skin occluder stays off
+    edges = TransferFunction(flat, opacity_2d=Widgets2D([0.5, 0.7], [0.3, 0.56], [0.0, 1.0], WIDGET_SIGMA_MIN[:1] * 2,
+                                                         [WIDGET_SIGMA_MIN[1], 0.2]))  # fmt: skip
+    for weights in ((1.0, 1e6, 1.0), (1e6, 1.0, 1.0)):
+        e = VisibilityEnergy(head, edges, [view], RAYS, RAYS, importance=BONE, weights=weights, device=device)
+        r = minimize(e, method="cg", max_iter=8)
+        assert np.isfinite(r.energies).all() and np.isfinite(r.theta).all() and r.reason
+        assert np.all(r.theta >= e.lower) and np.all(r.theta <= e.upper)
+    e = VisibilityEnergy(head, edges, [view], RAYS, RAYS, importance=BONE, weights=(1.0, 1.0, 0.0),
+                         settings=EXACT, device=device)  # fmt: skip
+    th = e.theta0.copy()
+    th[e.layout.group("wsx")] = 0.02  # off the bound, so central differences stay inside it
+    assert gradient_error(e, th) < 1e-4
