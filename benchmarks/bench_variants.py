@@ -8,7 +8,8 @@ own target and put it first on PYTHONPATH):
 
 Cases (`bench_engine.py`'s scene: nested shells 256^3, dense TF, 512^2 orthographic rays, step 0.5, no early
 termination, no skipping; the render as there: 1024^2 shaded, azimuth 30, elevation 20, skipping on):
-vh1d2d (256 x 64 bins), vh1d, noscatter (the floor), render, render_noskip. Prints one line a case (the march
+vh1d2d (256 x 64 bins), vh1d, noscatter (the floor), render, render_noskip, and the first three with the volume's
+shape compiled in (``*_dims``, `MarchSettings.shape_constants`). Prints one line a case (the march
 kernel's median GPU ms and, on CUDA, its registers per thread) and writes them to ``--out`` as JSON.
 """
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import warp as wp
@@ -31,7 +33,7 @@ import warpvh
 from warpvh._resources import resolve_device
 from warpvh.engine import Marcher, MarchSettings
 
-CASES = ("vh1d2d", "vh1d", "noscatter", "render", "render_noskip")
+CASES = ("vh1d2d", "vh1d", "noscatter", "render", "render_noskip", "vh1d2d_dims", "vh1d_dims", "noscatter_dims")
 CU_FUNC_ATTRIBUTE_NUM_REGS = 4
 
 
@@ -51,6 +53,7 @@ def marchers(n: int, device) -> dict:
     vol, tf = B.dense_scene(n)
     view = B.ortho_z(vol, 2 * n)
     dense = MarchSettings(step=B.STEP, early_termination=0.0, sampling="array", skip_empty=False)
+    dims = replace(dense, shape_constants=True)
     rview = warpvh.Camera(azimuth=30.0, elevation=20.0).place(vol, 4 * n, 4 * n)
     peaks = [(a, v, s) for v, a, s in suggested_tf("nested_shells")]
     rtf = warpvh.gaussians(peaks, value_range=(0.0, 1.0), color=B.SHELL_COLORS, name="shells")
@@ -59,6 +62,9 @@ def marchers(n: int, device) -> dict:
         "vh1d2d": (tf, view, 2 * n, dense, dict(bins=B.BINS, gradient_bins=B.GBINS)),
         "vh1d": (tf, view, 2 * n, dense, dict(bins=B.BINS)),
         "noscatter": (tf, view, 2 * n, dense, {}),
+        "vh1d2d_dims": (tf, view, 2 * n, dims, dict(bins=B.BINS, gradient_bins=B.GBINS)),
+        "vh1d_dims": (tf, view, 2 * n, dims, dict(bins=B.BINS)),
+        "noscatter_dims": (tf, view, 2 * n, dims, {}),
         "render": (rtf, rview, 4 * n, MarchSettings(step=B.STEP), shaded),
         "render_noskip": (rtf, rview, 4 * n, MarchSettings(step=B.STEP, skip_empty=False), shaded),
     }

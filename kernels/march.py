@@ -18,7 +18,7 @@ from typing import Any
 import warp as wp
 
 from .numerics import GAUSS_CUTOFF, accumulate, log_transparency, segment_opacity, step_log_transparency, value_bin
-from .sampling import cell_axis, lerp_at, nearest, texture_value, trilinear
+from .sampling import cell_axis, lerp_at, nearest, texture_value, trilinear, trilinear_fixed
 
 OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE, OPACITY_STEP_TABLE = 0, 1, 2, 3
 #: Opacity kinds read from ``opacity_table``: the opacity per unit distance, or the (alpha, transparency) of one
@@ -55,6 +55,7 @@ class MarchFlags:
     deterministic: bool = False  # fixed-point int64 bins: bit-identical run to run on any device
     fast_math: bool = False  # CUDA fast-math (approximate exp/log/div); its error is in benchmarks/RESULTS.md
     hist_f64: bool = False  # float64 bins (CPU: one row per core, so bins grow large; float32 would drop adds)
+    dims: tuple[int, int, int] | None = None  # the volume's shape (nz, ny, nx) as constants (array sampling)
 
     @property
     def needs_gmag(self) -> bool:
@@ -328,6 +329,17 @@ def march_kernel(flags: MarchFlags):
     RAYS = flags.rays
     SPHERICAL = int(RAYS == RAYS_SPHERICAL)
     HIST_T = wp.int64 if flags.deterministic else wp.float64 if flags.hist_f64 else float
+    DIMS = flags.dims
+    if DIMS is not None and TEX:
+        raise ValueError("MarchFlags: dims needs array sampling")
+
+    def sampler(dtype):  # trilinear, with the volume's shape compiled in where it is given
+        return trilinear if DIMS is None else trilinear_fixed(dtype, DIMS)
+
+    sample_vol = sampler(wp.vec2 if PAIR else flags.vol_dtype)
+    sample_array = sampler(flags.vol_dtype)
+    sample_gmag = sampler(wp.float32)
+    sample_grad = sampler(wp.vec3)
 
     def march(
         views: wp.array(dtype=ViewParams),
@@ -424,7 +436,7 @@ def march_kernel(flags: MarchFlags):
                 val = vg[0]
                 g = vg[1]
             elif wp.static(PAIR):
-                vg = trilinear(vol, f)
+                vg = sample_vol(vol, f)
                 val = vg[0]
                 g = vg[1]
             elif wp.static(MODE == HIST_NEAREST):
@@ -432,13 +444,13 @@ def march_kernel(flags: MarchFlags):
             elif wp.static(TEX):
                 val = texture_value(vol, f, p.tex_scale)
             else:
-                val = trilinear(vol_array, f)
+                val = sample_array(vol_array, f)
             x = wp.clamp((val - p.value_lo) * p.value_scale, 0.0, 1.0)
             if wp.static(NEED_GMAG_VALUE and not PAIR):
                 if wp.static(MODE == HIST_NEAREST):
                     g = nearest(gmag_array, f)
                 else:
-                    g = trilinear(gmag_array, f)
+                    g = sample_gmag(gmag_array, f)
             gn = wp.clamp(g * p.gmag_scale, 0.0, 1.0)
             i += 1
             if wp.static(STEP_TABLE):  # (alpha, transparency) of a full step, corrected for a partial one
@@ -511,7 +523,7 @@ def march_kernel(flags: MarchFlags):
             if wp.static(RENDER):
                 c = color_lookup(color_table, x)
                 if wp.static(SHADE):
-                    gv3 = trilinear(grad, f)
+                    gv3 = sample_grad(grad, f)
                     gl = wp.length(gv3)
                     lit = float(1.0)
                     spec = float(0.0)

@@ -3,6 +3,7 @@
 Positions are continuous voxel indices ``f = (x, y, z)``: voxel centre ``[k, j, i]`` is at ``f = (i, j, k)``.
 """
 
+from functools import cache
 from typing import Any
 
 import warp as wp
@@ -82,6 +83,62 @@ def lerp_at(table: wp.array(dtype=float), i: int, u: float) -> float: ...
 
 @wp.func_native(_LERP_VEC2)
 def lerp_at(table: wp.array(dtype=wp.vec2), i: int, u: float) -> wp.vec2: ...  # noqa: F811
+
+
+class _Keyed:
+    """``wp.func_native`` under a key of its own (``__qualname__``): one native function per shape, not one
+    overwriting the next. Warp recognises a native stub by a decorator attribute named ``func_native``."""
+
+    @staticmethod
+    def func_native(snippet: str, key: str):
+        def decorate(f):
+            f.__qualname__ = key
+            return wp.func_native(snippet)(f)
+
+        return decorate
+
+
+_DTYPE_NAMES = {wp.float32: "f32", wp.uint8: "u8", wp.uint16: "u16", wp.int16: "i16", wp.vec2: "v2", wp.vec3: "v3"}
+_AT_OF = {wp.vec2: _AT_VEC2, wp.vec3: _AT_VEC3}
+
+
+@cache
+def trilinear_fixed(dtype, shape: tuple[int, int, int]):
+    """`trilinear` for contiguous arrays of one ``shape`` (nz, ny, nx), known at compile time: the cell clamps and
+    the corner offsets become constants (immediate operands; one kernel variant per shape)."""
+    nz, ny, nx = (int(v) for v in shape)
+    if min(nz, ny, nx) < 2:
+        raise ValueError(f"trilinear_fixed: every axis needs >= 2 voxels, got {shape}")
+    shape_line = "const unsigned nx = vol.shape[2], plane = vol.shape[1] * nx;"
+    assert shape_line in _CELL
+    snippet = _CELL.replace("AT_DEF", _AT_OF.get(dtype, _AT_SCALAR))
+    snippet = snippet.replace(shape_line, f"const unsigned nx = {nx}u, plane = {ny * nx}u;")
+    tag = f"{_DTYPE_NAMES[dtype]}_{nz}_{ny}_{nx}"
+    key = f"cell_lerp_{tag}"
+    # Warp reads a native function's return type from its decorated source: one literal stub per return type
+    if dtype is wp.vec2:
+
+        @_Keyed.func_native(snippet, key)
+        def cell(vol: wp.array3d(dtype=dtype), i: int, j: int, k: int, t: wp.vec3) -> wp.vec2: ...
+
+    elif dtype is wp.vec3:
+
+        @_Keyed.func_native(snippet, key)
+        def cell(vol: wp.array3d(dtype=dtype), i: int, j: int, k: int, t: wp.vec3) -> wp.vec3: ...
+
+    else:
+
+        @_Keyed.func_native(snippet, key)
+        def cell(vol: wp.array3d(dtype=dtype), i: int, j: int, k: int, t: wp.vec3) -> float: ...
+
+    def sample(vol: wp.array3d(dtype=dtype), f: wp.vec3):
+        i, u = cell_axis(f[0], nx)
+        j, v = cell_axis(f[1], ny)
+        k, w = cell_axis(f[2], nz)
+        return cell(vol, i, j, k, wp.vec3(u, v, w))
+
+    sample.__qualname__ = f"trilinear_{tag}"
+    return wp.func(sample)
 
 
 @wp.func

@@ -344,3 +344,21 @@ def test_plots_show_a_2d_tf(device):
     ax = plot_vh2d(h, tf).axes[0]
     assert ax.get_legend().get_texts()[0].get_text().startswith("opacity TF A(value, |gradient|)")
     assert len(ax.collections) > 0
+
+
+@pytest.mark.parametrize("dtype", ["float32", "uint16"])
+def test_shape_constants_change_nothing(device, dtype):
+    """The volume's shape compiled into the kernel gives the same histograms and image, bit for bit."""
+    from warpvh.engine import MarchSettings
+
+    vol = vh.Volume(make("nested_shells", 18, dtype=dtype), spacing=(1.0, 1.2, 0.8))
+    cam = vh.Camera(azimuth=30, elevation=20)
+    on = MarchSettings(shape_constants=True)
+    for kw in (dict(gradient_bins=8), dict(gradient_bins=None, mode="fractional")):
+        a = vh.visibility_histogram(vol, SHELLS_TF, cam, rays=12, bins=32, device=device, **kw)
+        b = vh.visibility_histogram(vol, SHELLS_TF, cam, rays=12, bins=32, device=device, settings=on, **kw)
+        assert a.vh.sum() > 0.1 and np.array_equal(a.vh, b.vh)
+        assert (a.vh2d is None) or np.array_equal(a.vh2d, b.vh2d)
+    a = vh.render(vol, SHELLS_TF, cam, size=12, settings=MarchSettings(jitter=7), device=device)
+    b = vh.render(vol, SHELLS_TF, cam, size=12, settings=MarchSettings(jitter=7, shape_constants=True), device=device)
+    assert a.rgba[..., 3].max() > 0.1 and np.array_equal(a.rgba, b.rgba)

@@ -71,6 +71,8 @@ class MarchSettings:
         fast_math: compile with CUDA fast math (approximate transcendentals and division); no effect on CPU.
         deterministic: bit-identical histograms run to run on every device: bins accumulate in int64 fixed
             point (2^-32 resolution), whose sums do not depend on the order of the atomic adds.
+        shape_constants: compile the volume's shape into the march kernel (array sampling): the cell clamps and
+            corner offsets become constants, at the cost of one kernel variant (a compile) per volume shape.
     """
 
     step: float = 0.5
@@ -83,6 +85,7 @@ class MarchSettings:
     deterministic: bool = False
     fast_math: bool = False
     jitter: int = 0
+    shape_constants: bool = False
 
     def __post_init__(self):
         if not (isinstance(self.step, int | float) and np.isfinite(self.step) and self.step > 0):
@@ -291,6 +294,7 @@ class Marcher:
             deterministic=settings.deterministic,
             hist_f64=not dev.is_cuda,
             fast_math=settings.fast_math and dev.is_cuda,
+            dims=tuple(res.array.shape) if settings.shape_constants and not texture else None,
         )
         self.kernel = mk.march_kernel(flags)
         table_step = step if flags.opacity == mk.OPACITY_STEP_TABLE else None
