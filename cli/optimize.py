@@ -250,7 +250,8 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
              **opts):  # fmt: skip
     """Optimise the opacity of the TF -t for VOLUME seen by the camera and write it to -o.
 
-    Minimises b1 E_S + b2 E_V + b3 E_C over a Gaussian mixture (eqs. 9-13) with exact gradients. With --omni,
+    Minimises b1 E_S + b2 E_V + b3 E_C over a Gaussian mixture (eqs. 9-13), and the TF's 2D widgets where it has
+    them, with exact gradients. With --omni,
     E_V sums over --views viewpoints (the camera options --orthographic/--perspective, --fov and --zoom apply to
     each; --rays is per view); with --radial, over radial rays about --center. With --target, E_V is the KL
     divergence of the normalised VH from a target distribution over value bins (Ruiz et al. 2011).
