@@ -124,11 +124,8 @@ def importance_table(volume: Volume, tf: TransferFunction, importance) -> np.nda
             intervals in data units (weight 1 by default).
     """
     x = np.linspace(0.0, 1.0, IMPORTANCE_SIZE)
-    if importance is None and tf.opacity_2d is not None:
-        xx, gg = np.meshgrid(x, np.linspace(0.0, 1.0, 257), indexing="ij")
-        w = tf.opacity_at(xx, gg).max(axis=1)
-    elif importance is None:
-        w = tf.opacity(x)
+    if importance is None:
+        w = tf.opacity_max_over_gradient(x)
     elif isinstance(importance, np.ndarray) and importance.ndim == 1 and importance.dtype.kind == "f":
         if importance.size < 2:
             raise ValueError("importance table needs at least 2 entries")

@@ -60,12 +60,7 @@ def _tf_curves(tf, h, n: int = 1024):
     the opacity is its largest value over the gradient magnitude."""
     v = np.linspace(h.value_edges[0], h.value_edges[-1], n)
     x = _tf_x(h, v)
-    if tf.opacity_2d is None:
-        opacity = tf.opacity(x)
-    else:
-        xx, gg = np.meshgrid(x, np.linspace(0.0, 1.0, 257), indexing="ij")
-        opacity = tf.opacity_at(xx, gg).max(axis=1)
-    return v, np.clip(opacity, 0.0, 1.0), np.clip(tf.color(x), 0.0, 1.0)
+    return v, np.clip(tf.opacity_max_over_gradient(x), 0.0, 1.0), np.clip(tf.color(x), 0.0, 1.0)
 
 
 def _opacity_label(tf) -> str:

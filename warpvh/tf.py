@@ -176,6 +176,10 @@ class Widgets2D:
         gg, _ = self.factors(np.linspace(0.0, 1.0, shape[1]), self.mg, self.sg)
         return (gx * self.a) @ gg.T
 
+    def unresolved(self, shape: tuple[int, int] = WIDGET_TABLE) -> bool:
+        """Whether a widget of non-zero amplitude is narrower than two cells of a node table of ``shape``."""
+        return bool(np.any((self.a > 0) & ((self.sx < 2.0 / (shape[0] - 1)) | (self.sg < 2.0 / (shape[1] - 1)))))
+
     def to_dict(self) -> list:
         return [[float(v) for v in row] for row in zip(self.a, self.mx, self.mg, self.sx, self.sg)]
 
@@ -183,9 +187,9 @@ class Widgets2D:
 def widget_table_error(w: Widgets2D, shape: tuple[int, int] = WIDGET_TABLE) -> float:
     """Largest |bilinear lookup of `Widgets2D.nodes` - M| at the centre of every cell, where a smooth M's
     interpolation error peaks (inf where a widget of non-zero amplitude is narrower than two cells along an axis)."""
-    hx, hg = 1.0 / (shape[0] - 1), 1.0 / (shape[1] - 1)
-    if np.any((w.a > 0) & ((w.sx < 2 * hx) | (w.sg < 2 * hg))):
+    if w.unresolved(shape):
         return np.inf
+    hx, hg = 1.0 / (shape[0] - 1), 1.0 / (shape[1] - 1)
     x = (np.arange(shape[0] - 1) + 0.5) * hx
     g = (np.arange(shape[1] - 1) + 0.5) * hg
     xx, gg = np.meshgrid(x, g, indexing="ij")
@@ -270,6 +274,15 @@ class TransferFunction:
         """Whether evaluating the opacity needs the gradient magnitude."""
         return self.gradient_exponent is not None or self.opacity_2d is not None
 
+    def opacity_max_over_gradient(self, x: np.ndarray, n: int = 257) -> np.ndarray:
+        """The largest opacity over g / g_max at each x (sampled at n points in [0, 1]): the 1D opacity where the
+        TF has no 2D term."""
+        x = np.asarray(x, dtype=np.float64)
+        if self.opacity_2d is None:
+            return self.opacity(x)
+        xx, gg = np.meshgrid(x, np.linspace(0.0, 1.0, n), indexing="ij")
+        return self.opacity_at(xx, gg).max(axis=1)
+
     def opacity_at(self, x: np.ndarray, g_norm: np.ndarray | None = None) -> np.ndarray:
         """Reference (float64) opacity per unit distance at x; ``g_norm`` = g / g_max in [0, 1]."""
         a = self.opacity(x)
@@ -307,7 +320,7 @@ class TransferFunction:
         t = self.opacity_2d
         if not isinstance(t, Widgets2D):
             return t
-        if np.any((t.a > 0) & ((t.sx < 2.0 / (WIDGET_TABLE[0] - 1)) | (t.sg < 2.0 / (WIDGET_TABLE[1] - 1)))):
+        if t.unresolved():
             warnings.warn(f"2D widgets narrower than two cells of the {WIDGET_TABLE[0]} x {WIDGET_TABLE[1]} table "
                           "(sigma_x < 2 / 511 or sigma_g < 2 / 255) are not resolved by it", stacklevel=2)  # fmt: skip
         return t.nodes()
