@@ -54,6 +54,7 @@ from .march import (
     RAYS_SPHERICAL,
     MarchParams,
     ViewParams,
+    bilerp_at,
     brick_of,
     brick_span,
     camera_ray,
@@ -362,9 +363,7 @@ def adjoint_kernel(flags: AdjointFlags):
             if wp.static(WIDGETS):  # M = min(bilinear of the nodes, 1): dA/dM = s * (g / g_max)^k where not clipped
                 ci, cu = table_cell(n_gx, x)
                 cj, cv = table_cell(n_gg, gn)
-                m_sum = wp.lerp(
-                    wp.lerp(tf2d[ci, cj], tf2d[ci + 1, cj], cu), wp.lerp(tf2d[ci, cj + 1], tf2d[ci + 1, cj + 1], cu), cv
-                )
+                m_sum = bilerp_at(tf2d, ci, cu, cj, cv)  # `table2d_lookup` before its clip
                 da_dm = wp.where(m_sum < 1.0, s * m, 0.0)
                 m = m * wp.min(m_sum, 1.0)
             a = s * m

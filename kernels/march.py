@@ -206,13 +206,19 @@ def table_lookup(table: Any, x: float):
 
 
 @wp.func
+def bilerp_at(table: wp.array2d(dtype=float), i: int, fu: float, j: int, fv: float) -> float:
+    """Bilinear blend of the cell [i, i + 1] x [j, j + 1] at fractions (fu, fv) (cells from `table_cell`)."""
+    a = wp.lerp(table[i, j], table[i + 1, j], fu)
+    b = wp.lerp(table[i, j + 1], table[i + 1, j + 1], fu)
+    return wp.lerp(a, b, fv)
+
+
+@wp.func
 def table2d_lookup(table: wp.array2d(dtype=float), x: float, y: float) -> float:
     """Bilinear lookup, clipped to 1 after interpolating (2D widgets' tables hold their sum before the clip)."""
     i, fu = table_cell(table.shape[0], x)
     j, fv = table_cell(table.shape[1], y)
-    a = wp.lerp(table[i, j], table[i + 1, j], fu)
-    b = wp.lerp(table[i, j + 1], table[i + 1, j + 1], fu)
-    return wp.min(wp.lerp(a, b, fv), 1.0)
+    return wp.min(bilerp_at(table, i, fu, j, fv), 1.0)
 
 
 @wp.func
