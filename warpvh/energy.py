@@ -596,20 +596,22 @@ class VisibilityEnergy:
         return self._table_accurate() if settled is None else settled
 
     def _brick_mask(self, theta: np.ndarray, table: bool, gauss: wp.array) -> wp.array:
-        """The bricks the adjoint marches: those with important values or within some Gaussian's reach (its
-        amplitude may grow from 0), made on the device when the centres or widths change."""
+        """The bricks the adjoint marches: those with important values or within some Gaussian's (or, with
+        widgets, some widget's) reach in x (its amplitude may grow from 0), made on the device when the centres or
+        widths change."""
         lay = self.layout
         n = lay.n
         if lay.nw:  # A = S M is 0 outside the widgets' reach in x (the node table spreads it by one cell)
             wa, wx, wsx = (theta[lay.group(g)] for g in ("wa", "wx", "wsx"))
             key = (np.concatenate([wx, wsx]).tobytes(), "widgets")
             pad = 1.0 / (WIDGET_TABLE[0] - 1)
-            gauss = wp.array(np.stack([wa, wx, 1.0 / wsx], axis=1).astype(np.float32), dtype=wp.vec3,
-                             device=self.device)  # fmt: skip
         else:
             key = (theta[n : 3 * n].tobytes(), table)
             pad = 1.0 / (self.settings.table_size - 1) if table else 0.0  # a table spreads S by one cell
         if key != self._mask_key:
+            if lay.nw:  # the widgets' x axis as (a, mu, 1 / sigma), the kernel's Gaussian layout
+                gauss = wp.array(np.stack([wa, wx, 1.0 / wsx], axis=1).astype(np.float32), dtype=wp.vec3,
+                                 device=self.device)  # fmt: skip
             wp.launch(ak.support_mask_kernel, dim=self._mask.shape,
                       inputs=[self._brick_x, self._w_bricks, gauss, GAUSS_CUTOFF_SIGMAS * (1.0 + SUPPORT_PAD), pad],
                       outputs=[self._mask], device=self.device)  # fmt: skip
