@@ -494,6 +494,7 @@ class VisibilityEnergy:
         self._ray_state = wp.zeros(n_rays, dtype=wp.vec2, device=dev) if target else _dummy(dev, wp.vec2)
         self._gmag = res.gradient_magnitude if needs_gmag else _dummy(dev, float, 3)
         self._tf2d = _dummy(dev, float, 2) if t2 is None else wp.array(tf.table_2d().astype(np.float32), device=dev)
+        self._widget_key = None  # the widget parameters the node table in self._tf2d holds
         if lay.nw:  # the widgets' node table is refilled at every theta; dE/dM at its nodes, rows as self._acc
             n2 = WIDGET_TABLE[0] * WIDGET_TABLE[1]
             self._node2d = wp.zeros((CUDA_NODE2D_ROWS if dev.is_cuda else rows, n2), dtype=wp.float64, device=dev)
@@ -650,7 +651,10 @@ class VisibilityEnergy:
         importance = self._importance if table is None else table
         if lay.nw:
             widgets = lay.widgets(theta)
-            self._tf2d.assign(widgets.nodes().astype(np.float32))
+            key = theta[lay.group("wa").start : lay.group("wsg").stop].tobytes()
+            if key != self._widget_key:  # the PASS_2 launch of a target gradient reuses pass 1's table
+                self._tf2d.assign(widgets.nodes().astype(np.float32))
+                self._widget_key = key
 
         def march(use_table: bool, host_work: Callable[[], None] | None) -> np.ndarray:
             kernel = self._kernel(use_table)
