@@ -82,10 +82,10 @@ def bone_share(vol, tf, camera, rays, settings, device) -> float:
 def widgets_tf() -> TransferFunction:
     """The ct-skin-muscle-bone preset as 2D widgets over a flat 1D opacity: one widget per Gaussian at its value
     (widths at least 0.01), centred at g / g_max = 0.3, sigma_g 0.4."""
-    pre = get_tf("ct-skin-muscle-bone").opacity
-    n = pre.a.size
+    preset = get_tf("ct-skin-muscle-bone")
+    pre, n = preset.opacity, preset.opacity.a.size
     w = Widgets2D(pre.a, pre.mu, [0.3] * n, np.maximum(pre.sigma, 0.01), [0.4] * n)
-    return replace(get_tf("ct-skin-muscle-bone"), opacity=PiecewiseLinear([0, 1], [1, 1]), opacity_2d=w)
+    return replace(preset, opacity=PiecewiseLinear([0, 1], [1, 1]), opacity_2d=w)
 
 
 def widgets_effect(vol, camera, view, args, settings, device) -> dict:
