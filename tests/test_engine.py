@@ -348,14 +348,16 @@ def test_plots_show_a_2d_tf(device):
 
 @pytest.mark.parametrize("dtype", ["float32", "uint16"])
 def test_shape_constants_change_nothing(device, dtype):
-    """The volume's shape compiled into the kernel gives the same histograms and image, bit for bit."""
+    """The volume's shape compiled into the kernel gives the same histograms and image, bit for bit. Histograms
+    are compared in deterministic mode: CUDA's float atomics add in an order that varies between launches
+    (measured on the H100: one 2D bin in 256 differed by 2e-11 of its value between two launches of one kernel)."""
     from warpvh.engine import MarchSettings
 
     vol = vh.Volume(make("nested_shells", 18, dtype=dtype), spacing=(1.0, 1.2, 0.8))
     cam = vh.Camera(azimuth=30, elevation=20)
-    on = MarchSettings(shape_constants=True)
+    off, on = MarchSettings(deterministic=True), MarchSettings(deterministic=True, shape_constants=True)
     for kw in (dict(gradient_bins=8), dict(gradient_bins=None, mode="fractional")):
-        a = vh.visibility_histogram(vol, SHELLS_TF, cam, rays=12, bins=32, device=device, **kw)
+        a = vh.visibility_histogram(vol, SHELLS_TF, cam, rays=12, bins=32, device=device, settings=off, **kw)
         b = vh.visibility_histogram(vol, SHELLS_TF, cam, rays=12, bins=32, device=device, settings=on, **kw)
         assert a.vh.sum() > 0.1 and np.array_equal(a.vh, b.vh)
         assert (a.vh2d is None) or np.array_equal(a.vh2d, b.vh2d)
