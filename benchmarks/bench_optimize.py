@@ -110,15 +110,18 @@ def widgets_effect(vol, camera, view, args, settings, device) -> dict:
     )
     for w in ((1.0, 1.0, 1.0), (100.0, 1.0, 1.0)):
         t = time.perf_counter()
-        r = minimize(problem(tf, w), method="cg", max_iter=args.max_iter, tol=1e-5)
+        en = problem(tf, w)
+        setup = time.perf_counter() - t
+        r = minimize(en, method="cg", max_iter=args.max_iter, tol=1e-5)
         wp.synchronize_device(device)
+        seconds = time.perf_counter() - t - setup
         p = r.iterations[-1]
         share = bone_share(vol, r.tf, camera, args.rays, settings, device)
         out[f"b1={w[0]:g}"] = {"bone_share": share, "E_S": p.satisfaction, "iterations": len(r.iterations) - 1,
-                               "seconds": time.perf_counter() - t, "reason": r.reason,
+                               "setup_s": setup, "seconds": seconds, "reason": r.reason,
                                "widgets": r.tf.widgets.to_dict()}  # fmt: skip
         print(f"  widgets, weights {w}: bone share {share0:.4f} -> {share:.4f}, E_S {p.satisfaction:.4g}, "
-              f"{len(r.iterations) - 1} iterations, {time.perf_counter() - t:.2f} s")  # fmt: skip
+              f"{len(r.iterations) - 1} iterations, set-up {setup:.2f} s, CG {seconds:.2f} s")  # fmt: skip
     return out
 
 

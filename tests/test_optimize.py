@@ -177,6 +177,54 @@ def test_satisfaction_bins_converge_to_the_voxel_mean():
     assert errors[2] < 1e-9 and errors[1] < 0.03 and errors[1] < errors[0]
 
 
+@pytest.mark.parametrize("dtype", ["uint16", "int16", "float32"])
+@pytest.mark.parametrize("two_d", [False, True])
+def test_voxel_bins_match_a_per_voxel_evaluation(monkeypatch, dtype, two_d):
+    """E_S's bins over blocks of voxels (and, for an integer volume with a 1D TF, A0 looked up per stored value)
+    give the counts and means of a plain per-voxel evaluation."""
+    import warpvh.energy as en
+    from warpvh.tf import TransferFunction, Widgets2D
+
+    data = make("head_phantom", 18, dtype="uint16").astype(dtype)
+    if dtype == "int16":
+        data = data - 1000  # negative stored values: the lookup's offset
+    vol = warpvh.Volume(data).with_value_range((float(data.min()) + 50, float(data.max()) - 50))  # values clip
+    gmag = np.random.default_rng(3).random(data.shape) * 2.0
+    tf = head_tf()
+    if two_d:
+        tf = TransferFunction(
+            tf.opacity, opacity_2d=Widgets2D([0.9, 0.5], [0.3, 0.6], [0.2, 0.7], [0.05, 0.1], [0.1, 0.2])
+        )
+    monkeypatch.setattr(en, "VOXEL_BLOCK", 1000)  # 6 blocks, the last one partial
+    nb, gb, gmax = 64, 8, 1.6
+    h, xm, gm, am, a0_sq = en.voxel_bins(vol, tf, gmag, nb, gb, gmax)
+    x = vol.normalized().ravel()
+    gn = np.clip(gmag.ravel() / gmax, 0.0, 1.0)
+    a0 = tf.opacity_at(x, gn) if two_d else tf.opacity(x)
+    b = np.minimum((x * nb).astype(int), nb - 1) * gb + np.minimum((gn * gb).astype(int), gb - 1)
+    count = np.bincount(b, minlength=nb * gb)
+    assert np.array_equal(h.ravel(), count) and count.sum() == data.size
+    full = count > 0
+    for got, w in ((xm, x), (gm, gn), (am, a0)):
+        want = np.bincount(b, weights=w, minlength=nb * gb)[full] / count[full]
+        assert np.allclose(got.ravel()[full], want, rtol=1e-12, atol=1e-15) and np.isnan(got.ravel()[~full]).all()
+    assert a0_sq == pytest.approx(np.mean(a0 * a0), rel=1e-12) and a0.max() > 0.3
+
+
+def test_widgets_total_matches_the_dense_sum():
+    """`Widgets2D.total` (per widget, only inside its x cut) equals the dense sum of the separable factors."""
+    from warpvh.tf import Widgets2D
+
+    w = Widgets2D([0.9, 0.0, 0.6], [0.2, 0.5, 0.9], [0.3, 0.5, 0.8], [0.02, 0.1, 0.3], [0.05, 0.1, 0.4])
+    rng = np.random.default_rng(5)
+    x, g = rng.random(5000), rng.random(5000)
+    gx, _ = Widgets2D.factors(x, w.mx, w.sx)
+    gg, _ = Widgets2D.factors(g, w.mg, w.sg)
+    dense = (w.a * gx * gg).sum(axis=-1)
+    assert np.allclose(w.total(x, g), dense, rtol=1e-14, atol=1e-300) and dense.max() > 0.5
+    assert w.total(x[:, None], g[None, :10]).shape == (5000, 10)  # broadcasting, as before
+
+
 def test_non_gaussian_tf_needs_a_fit(head):
     tf = warpvh.piecewise([(0.0, 0.0), (1.0, 1.0)])
     view = warpvh.Camera().place(head, RAYS, RAYS)

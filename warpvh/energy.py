@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -834,23 +835,55 @@ def widget_chain_rule(w: Widgets2D, d_nodes: np.ndarray) -> tuple[np.ndarray, ..
             w.a * (gx * zx * zx / w.sx * p0).sum(axis=0), w.a * (gx * p2).sum(axis=0))  # fmt: skip
 
 
+#: Voxels per block of `voxel_bins`: its temporaries are O(block x TF terms), not O(volume x terms).
+VOXEL_BLOCK = 1 << 18
+#: Largest span of an integer volume's stored values for which `voxel_bins` tabulates A0 per stored value.
+VALUE_LUT_MAX = 1 << 20
+
+
 def voxel_bins(vol: Volume, tf0: TransferFunction, gmag: np.ndarray | None, nb: int, gb: int, gmax: float):
     """Per value bin (x value x gradient bin with ``gb`` and ``gmag``; `warpvh.histogram.voxel_bin_index`): the
     voxel count, the mean x (and g / g_max, clipped to 1) of its voxels and the mean of ``A0`` over them (nan where
-    empty), and the mean of ``A0^2`` over all voxels."""
-    x = vol.normalized().ravel()
-    gn = None if gmag is None else np.clip(gmag.ravel() / gmax, 0.0, 1.0)
-    a0 = tf0.opacity_at(x, gn if tf0.uses_gradient else None)
-    b = voxel_bin_index(x, gmag, nb, gb, gmax)
+    empty), and the mean of ``A0^2`` over all voxels.
+
+    Blocks of `VOXEL_BLOCK` voxels on the host's cores. Where ``A0`` depends on x alone and the volume stores
+    integers, ``A0`` is evaluated once per stored value (the same float64 numbers as per voxel)."""
+    data = vol.data.ravel()
+    gflat = None if gmag is None else gmag.ravel()
+    lo, scale = vol.value_range[0], vol.value_scale
     n = nb * max(gb, 1)
-    h = np.bincount(b, minlength=n).astype(np.float64)
-    shape = (nb, gb) if gb else (nb,)
+    lut, v0 = None, 0
+    if data.dtype.kind in "iu" and not tf0.uses_gradient:
+        v0, v1 = int(data.min()), int(data.max())
+        if v1 - v0 < VALUE_LUT_MAX:
+            lut = tf0.opacity_at(np.clip((np.arange(v0, v1 + 1, dtype=np.float64) - lo) * scale, 0.0, 1.0))
 
-    def mean(w):
+    def block(start: int):
+        d = data[start : start + VOXEL_BLOCK]
+        x = np.clip((d.astype(np.float64) - lo) * scale, 0.0, 1.0)
+        gm = None if gflat is None else gflat[start : start + VOXEL_BLOCK]
+        gn = None if gm is None else np.clip(gm / gmax, 0.0, 1.0)
+        if lut is not None:
+            a0 = lut[d.astype(np.int64) - v0]
+        else:
+            a0 = tf0.opacity_at(x, gn if tf0.uses_gradient else None)
+        b = voxel_bin_index(x, gm, nb, gb, gmax)
+        weights = (x, a0) if gn is None else (x, a0, gn)
+        sums = [np.bincount(b, minlength=n)] + [np.bincount(b, weights=w, minlength=n) for w in weights]
+        return np.stack(sums), float(np.dot(a0, a0))
+
+    starts = range(0, data.size, VOXEL_BLOCK)
+    with ThreadPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, 8, len(starts)))) as pool:
+        parts = list(pool.map(block, starts))
+    sums = np.sum([p[0] for p in parts], axis=0)
+    h, shape = sums[0], ((nb, gb) if gb else (nb,))
+
+    def mean(s):
         with np.errstate(invalid="ignore", divide="ignore"):
-            return (np.bincount(b, weights=w, minlength=n) / h).reshape(shape)
+            return (s / h).reshape(shape)
 
-    return h.reshape(shape), mean(x), mean(gn) if gb else None, mean(a0), float(np.mean(a0 * a0))
+    a0_sq = sum(p[1] for p in parts) / data.size
+    return h.reshape(shape), mean(sums[1]), mean(sums[3]) if gb else None, mean(sums[2]), a0_sq
 
 
 def _check_choice(value, choices, name):

@@ -161,10 +161,18 @@ class Widgets2D:
         return np.where(np.abs(z) <= GAUSS_CUTOFF_SIGMAS, np.exp(-0.5 * z * z), 0.0), z
 
     def total(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
-        """The sum before the clip (x and g of one shape)."""
-        gx, _ = self.factors(x, self.mx, self.sx)
-        gg, _ = self.factors(g, self.mg, self.sg)
-        return (self.a * gx * gg).sum(axis=-1)
+        """The sum before the clip (x and g broadcast), each widget evaluated only where its x factor is non-zero
+        (per-voxel use: a widget narrow in x costs one pass over x, not an exp per voxel)."""
+        x, g = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(g, dtype=np.float64))
+        out = np.zeros(x.shape)
+        for a, mx, mg, sx, sg in zip(self.a, self.mx, self.mg, self.sx, self.sg):
+            inside = np.abs((x - mx) / sx) <= GAUSS_CUTOFF_SIGMAS  # the cut of `factors`, computed alike
+            if a == 0.0 or not inside.any():
+                continue
+            gx, _ = self.factors(x[inside], mx, sx)
+            gg, _ = self.factors(g[inside], mg, sg)
+            out[inside] += a * gx[..., 0] * gg[..., 0]
+        return out
 
     def __call__(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         return np.minimum(self.total(x, g), 1.0)
