@@ -208,14 +208,17 @@ def main(argv=None) -> dict:
     out["convergence_raw"] = convergence(raw)
     out["sd_over_cg_iterations_raw"] = sd_over_cg(out["convergence_raw"])
 
-    # --- one full optimisation to tolerance
+    # --- one full optimisation to tolerance, and the set-up of its problem (kernels cached)
+    t = time.perf_counter()
+    problem()
+    setup = time.perf_counter() - t
     t = time.perf_counter()
     r = minimize(e, method="cg", max_iter=args.max_iter, tol=1e-5)
     wp.synchronize_device(device)
     out["full_optimisation"] = {"seconds": time.perf_counter() - t, "iterations": len(r.iterations) - 1,
-                                "evaluations": r.evaluations, "reason": r.reason}  # fmt: skip
+                                "evaluations": r.evaluations, "reason": r.reason, "setup_s": setup}  # fmt: skip
     print(f"  full CG optimisation (tol 1e-5): {out['full_optimisation']['seconds'] * 1e3:.1f} ms, "
-          f"{len(r.iterations) - 1} iterations")  # fmt: skip
+          f"{len(r.iterations) - 1} iterations; problem set-up {setup * 1e3:.0f} ms")  # fmt: skip
 
     # --- effect: weight sweep (fig. 12)
     share0 = bone_share(vol, tf, camera, args.rays, settings, device)
