@@ -183,6 +183,7 @@ def test_voxel_bins_match_a_per_voxel_evaluation(monkeypatch, dtype, two_d):
     """E_S's bins over blocks of voxels (and, for an integer volume with a 1D TF, A0 looked up per stored value)
     give the counts and means of a plain per-voxel evaluation."""
     import warpvh.energy as en
+    import warpvh.histogram as hist
     from warpvh.tf import TransferFunction, Widgets2D
 
     data = make("head_phantom", 18, dtype="uint16").astype(dtype)
@@ -195,7 +196,7 @@ def test_voxel_bins_match_a_per_voxel_evaluation(monkeypatch, dtype, two_d):
         tf = TransferFunction(
             tf.opacity, opacity_2d=Widgets2D([0.9, 0.5], [0.3, 0.6], [0.2, 0.7], [0.05, 0.1], [0.1, 0.2])
         )
-    monkeypatch.setattr(en, "VOXEL_BLOCK", 1000)  # 6 blocks, the last one partial
+    monkeypatch.setattr(hist, "VOXEL_BLOCK", 1000)  # 6 blocks, the last one partial
     nb, gb, gmax = 64, 8, 1.6
     h, xm, gm, am, a0_sq = en.voxel_bins(vol, tf, gmag, nb, gb, gmax)
     x = vol.normalized().ravel()
@@ -209,6 +210,19 @@ def test_voxel_bins_match_a_per_voxel_evaluation(monkeypatch, dtype, two_d):
         want = np.bincount(b, weights=w, minlength=nb * gb)[full] / count[full]
         assert np.allclose(got.ravel()[full], want, rtol=1e-12, atol=1e-15) and np.isnan(got.ravel()[~full]).all()
     assert a0_sq == pytest.approx(np.mean(a0 * a0), rel=1e-12) and a0.max() > 0.3
+
+
+def test_data_histograms_in_blocks(monkeypatch):
+    """The data histograms over blocks of voxels count every voxel once, in the bins of `voxel_bin_index`."""
+    import warpvh.histogram as hist
+
+    vol = warpvh.Volume(make("head_phantom", 18, dtype="int16") - 500).with_value_range((-400.0, 2000.0))
+    gmag = np.random.default_rng(4).random(vol.data.shape) * 3.0
+    monkeypatch.setattr(hist, "VOXEL_BLOCK", 999)
+    h1, h2 = hist.data_histograms(vol, gmag, 32, 8, 2.0)
+    b = hist.voxel_bin_index(vol.normalized().ravel(), gmag, 32, 8, 2.0)
+    assert np.array_equal(h2.ravel(), np.bincount(b, minlength=256)) and h1.sum() == vol.data.size
+    assert np.array_equal(h1, h2.sum(axis=1)) and hist.data_histograms(vol, None, 32, None, 2.0)[1] is None
 
 
 def test_widgets_total_matches_the_dense_sum():

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -57,7 +56,7 @@ from warpvh.engine import (
     view_table,
     worker_params,
 )
-from warpvh.histogram import voxel_bin_index
+from warpvh.histogram import map_voxel_blocks, voxel_bin_index
 from warpvh.kernels import adjoint as ak
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
@@ -835,8 +834,6 @@ def widget_chain_rule(w: Widgets2D, d_nodes: np.ndarray) -> tuple[np.ndarray, ..
             w.a * (gx * zx * zx / w.sx * p0).sum(axis=0), w.a * (gx * p2).sum(axis=0))  # fmt: skip
 
 
-#: Voxels per block of `voxel_bins`: its temporaries are O(block x TF terms), not O(volume x terms).
-VOXEL_BLOCK = 1 << 18
 #: Largest span of an integer volume's stored values for which `voxel_bins` tabulates A0 per stored value.
 VALUE_LUT_MAX = 1 << 20
 
@@ -846,25 +843,24 @@ def voxel_bins(vol: Volume, tf0: TransferFunction, gmag: np.ndarray | None, nb: 
     voxel count, the mean x (and g / g_max, clipped to 1) of its voxels and the mean of ``A0`` over them (nan where
     empty), and the mean of ``A0^2`` over all voxels.
 
-    Blocks of `VOXEL_BLOCK` voxels on the host's cores. Where ``A0`` depends on x alone and the volume stores
-    integers, ``A0`` is evaluated once per stored value (the same float64 numbers as per voxel)."""
+    In blocks of voxels on the host's cores (`map_voxel_blocks`). Where ``A0`` depends on x alone and the volume
+    stores integers, ``A0`` is evaluated once per stored value (the same float64 numbers as per voxel)."""
     data = vol.data.ravel()
     gflat = None if gmag is None else gmag.ravel()
-    lo, scale = vol.value_range[0], vol.value_scale
     n = nb * max(gb, 1)
     lut, v0 = None, 0
     if data.dtype.kind in "iu" and not tf0.uses_gradient:
         v0, v1 = int(data.min()), int(data.max())
         if v1 - v0 < VALUE_LUT_MAX:
-            lut = tf0.opacity_at(np.clip((np.arange(v0, v1 + 1, dtype=np.float64) - lo) * scale, 0.0, 1.0))
+            stored = np.arange(v0, v1 + 1, dtype=np.float64)
+            lut = tf0.opacity_at(np.clip((stored - vol.value_range[0]) * vol.value_scale, 0.0, 1.0))
 
-    def block(start: int):
-        d = data[start : start + VOXEL_BLOCK]
-        x = np.clip((d.astype(np.float64) - lo) * scale, 0.0, 1.0)
-        gm = None if gflat is None else gflat[start : start + VOXEL_BLOCK]
+    def block(s: slice):
+        x = vol.normalized(s)
+        gm = None if gflat is None else gflat[s]
         gn = None if gm is None else np.clip(gm / gmax, 0.0, 1.0)
         if lut is not None:
-            a0 = lut[d.astype(np.int64) - v0]
+            a0 = lut[data[s].astype(np.int64) - v0]
         else:
             a0 = tf0.opacity_at(x, gn if tf0.uses_gradient else None)
         b = voxel_bin_index(x, gm, nb, gb, gmax)
@@ -872,9 +868,7 @@ def voxel_bins(vol: Volume, tf0: TransferFunction, gmag: np.ndarray | None, nb: 
         sums = [np.bincount(b, minlength=n)] + [np.bincount(b, weights=w, minlength=n) for w in weights]
         return np.stack(sums), float(np.dot(a0, a0))
 
-    starts = range(0, data.size, VOXEL_BLOCK)
-    with ThreadPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, 8, len(starts)))) as pool:
-        parts = list(pool.map(block, starts))
+    parts = map_voxel_blocks(block, data.size)
     sums = np.sum([p[0] for p in parts], axis=0)
     h, shape = sums[0], ((nb, gb) if gb else (nb,))
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from warpvh._resources import resolve_device, volume_resources
@@ -127,13 +130,32 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
     )  # fmt: skip
 
 
+#: Voxels per block of the host's passes over a volume (`map_voxel_blocks`): temporaries O(block), not O(volume).
+VOXEL_BLOCK = 1 << 18
+
+
+def map_voxel_blocks(fn, n: int) -> list:
+    """``[fn(s) for s in blocks]`` over slices of ``n`` (raveled) voxels, `VOXEL_BLOCK` each, on up to 8 host
+    threads (numpy releases the GIL)."""
+    blocks = [slice(s, s + VOXEL_BLOCK) for s in range(0, n, VOXEL_BLOCK)]
+    with ThreadPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, 8, len(blocks)))) as pool:
+        return list(pool.map(fn, blocks))
+
+
 def data_histograms(vol: Volume, gmag: np.ndarray | None, bins: int, gradient_bins: int | None, gmax: float):
     """Voxel counts over the value bins (and value x gradient bins), float64."""
     two_d = gmag is not None and bool(gradient_bins)
-    b = voxel_bin_index(vol.normalized().ravel(), gmag if two_d else None, bins, gradient_bins, gmax)
+    g = gmag.ravel() if two_d else None
+    n = bins * (gradient_bins if two_d else 1)
+
+    def block(s: slice) -> np.ndarray:
+        return np.bincount(voxel_bin_index(vol.normalized(s), None if g is None else g[s], bins, gradient_bins, gmax),
+                           minlength=n)  # fmt: skip
+
+    h = np.sum(map_voxel_blocks(block, vol.data.size), axis=0).astype(np.float64)
     if not two_d:
-        return np.bincount(b, minlength=bins).astype(np.float64), None
-    h2 = np.bincount(b, minlength=bins * gradient_bins).astype(np.float64).reshape(bins, gradient_bins)
+        return h, None
+    h2 = h.reshape(bins, gradient_bins)
     return h2.sum(axis=1), h2
 
 

@@ -126,10 +126,12 @@ class Volume:
         lo, hi = self.value_range
         return 1.0 / (hi - lo) if hi > lo else 0.0
 
-    def normalized(self) -> np.ndarray:
-        """The values mapped to ``[0, 1]`` by ``value_range``, clamped, as float64 (host-side; for references)."""
+    def normalized(self, flat: slice | None = None) -> np.ndarray:
+        """The values mapped to ``[0, 1]`` by ``value_range``, clamped, as float64 (host-side); with ``flat``, that
+        slice of the raveled values."""
         lo, _ = self.value_range
-        return np.clip((self.data.astype(np.float64) - lo) * self.value_scale, 0.0, 1.0)
+        data = self.data if flat is None else self.data.ravel()[flat]
+        return np.clip((data.astype(np.float64) - lo) * self.value_scale, 0.0, 1.0)
 
     @property
     def digest(self) -> str:
