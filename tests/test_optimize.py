@@ -239,6 +239,19 @@ def test_widgets_total_matches_the_dense_sum():
     assert w.total(x[:, None], g[None, :10]).shape == (5000, 10)  # broadcasting, as before
 
 
+def test_mixture_total_matches_the_dense_sum():
+    """`GaussianMixture.total` (per term, only inside its cut) equals the sum of `terms`, the cut included."""
+    from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
+
+    from warpvh.tf import GaussianMixture
+
+    g = GaussianMixture([0.9, 0.0, 0.7, 1.0], [0.2, 0.5, 0.25, 0.9], [0.01, 0.1, 0.2, 0.05])
+    x = np.concatenate([np.random.default_rng(6).random(5000), [0.2 + GAUSS_CUTOFF_SIGMAS * 0.01 * (1 + 1e-12)]])
+    dense = g.terms(x).sum(axis=-1)
+    assert np.allclose(g.total(x), dense, rtol=1e-14, atol=1e-300) and dense.max() > 1.0
+    assert np.array_equal(g(x), np.clip(g.total(x), 0.0, 1.0)) and g.total(x[:, None]).shape == (5001, 1)
+
+
 def test_non_gaussian_tf_needs_a_fit(head):
     tf = warpvh.piecewise([(0.0, 0.0), (1.0, 1.0)])
     view = warpvh.Camera().place(head, RAYS, RAYS)

@@ -106,8 +106,21 @@ class GaussianMixture:
         z = (np.asarray(x, dtype=np.float64)[..., None] - self.mu) / self.sigma
         return np.where(np.abs(z) <= GAUSS_CUTOFF_SIGMAS, self.a * np.exp(-0.5 * z * z), 0.0)
 
+    def total(self, x: np.ndarray) -> np.ndarray:
+        """The sum before the clip, each term evaluated only inside its cut (per-voxel use: a narrow Gaussian
+        costs one pass over x, not an exp per value)."""
+        x = np.asarray(x, dtype=np.float64)
+        out = np.zeros(x.shape)
+        for a, mu, sigma in zip(self.a, self.mu, self.sigma):
+            z = (x - mu) / sigma
+            inside = np.abs(z) <= GAUSS_CUTOFF_SIGMAS
+            if a > 0.0 and inside.any():
+                zi = z[inside]
+                out[inside] += a * np.exp(-0.5 * zi * zi)
+        return out
+
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        return np.clip(self.terms(x).sum(axis=-1), 0.0, 1.0)
+        return np.clip(self.total(x), 0.0, 1.0)
 
     def interval_max(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Upper bound of the mixture over each interval [lo, hi] (sum of per-term maxima)."""
@@ -316,7 +329,7 @@ class TransferFunction:
         instead of an O(cell) error."""
         x = np.linspace(0.0, 1.0, n)
         o = self.opacity
-        return (o.terms(x).sum(axis=-1) if isinstance(o, GaussianMixture) else o(x)).astype(np.float32)
+        return (o.total(x) if isinstance(o, GaussianMixture) else o(x)).astype(np.float32)
 
     @property
     def widgets(self) -> Widgets2D | None:
