@@ -278,12 +278,12 @@ def make_camera(opts: dict):
 
 
 def make_settings(step: float, jitter: bool = False, opts: dict | None = None):
-    """Settings for --step (and --sampling, --tf-eval, --table-form where ``opts`` has them); renders pass
-    ``jitter`` (a seeded per-ray start offset against banding)."""
+    """Settings for --step (and --sampling, --tf-eval, --table-form, --shape-constants where ``opts`` has them);
+    renders pass ``jitter`` (a seeded per-ray start offset against banding)."""
     from warpvh.engine import MarchSettings
     from warpvh.rendering import RENDER_JITTER
 
-    given = {k: v for k, v in (opts or {}).items() if k in ("sampling", "tf_eval", "table_form")}
+    given = {k: v for k, v in (opts or {}).items() if k in ("sampling", "tf_eval", "table_form", "shape_constants")}
     with library_errors(param_hint="'--step'"):
         return MarchSettings(step=step, jitter=RENDER_JITTER if jitter else 0, **given)
 

@@ -195,7 +195,7 @@ tf_eval_opt = click.option(
 
 
 def march_options(f):
-    """--step, --sampling, --tf-eval and --table-form: how rays sample the volume and the TF
+    """--step, --sampling, --tf-eval, --table-form and --shape-constants: how rays sample the volume and the TF
     (`warpvh.MarchSettings`)."""
     opts = [
         step_opt,
@@ -207,6 +207,9 @@ def march_options(f):
                      help="What a TF table holds: opacity, or step (a full step's opacity and transparency: no "
                           "log or exp per sample; TFs without gradient modulation only); auto: step where it is "
                           "as accurate."),
+        click.option("--shape-constants/--no-shape-constants", default=False, show_default=True,
+                     help="Compile the volume's shape into the march kernel: 3-10% less kernel time (H100), one "
+                          "more compile (~0.35 s on CUDA, cached on disk) per volume shape."),
     ]  # fmt: skip
     for opt in reversed(opts):
         f = opt(f)

@@ -53,6 +53,19 @@ def test_sampling_and_tf_eval_options_reach_the_settings(run, data_dir, tmp_path
     assert r.exit_code == 2 and "--tf-eval" in r.output and not (tmp_path / "bad.npz").exists()
 
 
+def test_shape_constants_reach_the_settings(run, data_dir, tmp_path):
+    """--shape-constants compiles the volume's shape in: the same histograms (CPU: bit for bit), said in meta."""
+    hs = {}
+    for flag in ("--shape-constants", "--no-shape-constants"):
+        out = tmp_path / f"{flag}.npz"
+        r = run(*_args(data_dir, "-o", out, flag))
+        assert r.exit_code == 0, r.output
+        hs[flag] = read_histogram(out)
+    on, off = hs["--shape-constants"], hs["--no-shape-constants"]
+    assert on["meta"]["shape_constants"] is True and off["meta"]["shape_constants"] is False
+    assert on["vh"].sum() > 0 and np.array_equal(on["vh"], off["vh"]) and np.array_equal(on["vh2d"], off["vh2d"])
+
+
 def test_table_form_reaches_the_settings(run, data_dir, tmp_path):
     for form in ("opacity", "step"):
         out = tmp_path / f"{form}.npz"
