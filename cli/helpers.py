@@ -277,13 +277,17 @@ def make_camera(opts: dict):
                              zoom=opts["zoom"], roll=opts["roll"])  # fmt: skip
 
 
+#: The `MarchSettings` fields that CLI options set by name (besides --step and a render's jitter).
+MARCH_KEYS = ("sampling", "tf_eval", "table_form", "shape_constants", "deterministic")
+
+
 def make_settings(step: float, jitter: bool = False, opts: dict | None = None):
-    """Settings for --step (and --sampling, --tf-eval, --table-form, --shape-constants where ``opts`` has them);
-    renders pass ``jitter`` (a seeded per-ray start offset against banding)."""
+    """Settings for --step (and --sampling, --tf-eval, --table-form, --shape-constants, --deterministic where
+    ``opts`` has them); renders pass ``jitter`` (a seeded per-ray start offset against banding)."""
     from warpvh.engine import MarchSettings
     from warpvh.rendering import RENDER_JITTER
 
-    given = {k: v for k, v in (opts or {}).items() if k in ("sampling", "tf_eval", "table_form", "shape_constants")}
+    given = {k: v for k, v in (opts or {}).items() if k in MARCH_KEYS}
     with library_errors(param_hint="'--step'"):
         return MarchSettings(step=step, jitter=RENDER_JITTER if jitter else 0, **given)
 

@@ -42,6 +42,9 @@ FIGURE_EXTENSIONS = (".png", ".pdf", ".svg")  # warpvh.plot.FIGURE_EXTENSIONS
     help="post: classify interpolated samples; fractional: split over the 8 voxels; nearest: nearest voxel.",
 )
 @march_options
+@click.option("--deterministic/--no-deterministic", default=False, show_default=True,
+              help="Bit-identical bins run to run on every device (int64 fixed point, ~1% slower on CUDA, whose "
+                   "float atomics otherwise add in a launch-dependent order).")  # fmt: skip
 @click.option(
     "--plot",
     "plot_path",

@@ -53,17 +53,19 @@ def test_sampling_and_tf_eval_options_reach_the_settings(run, data_dir, tmp_path
     assert r.exit_code == 2 and "--tf-eval" in r.output and not (tmp_path / "bad.npz").exists()
 
 
-def test_shape_constants_reach_the_settings(run, data_dir, tmp_path):
-    """--shape-constants compiles the volume's shape in: the same histograms (CPU: bit for bit), said in meta."""
+@pytest.mark.parametrize("name", ["shape-constants", "deterministic"])
+def test_flags_reach_the_settings(run, data_dir, tmp_path, name):
+    """--shape-constants and --deterministic reach the settings (said in meta); on the CPU the histograms are the
+    same bit for bit (deterministic bins: within their 2^-32 fixed point)."""
     hs = {}
-    for flag in ("--shape-constants", "--no-shape-constants"):
-        out = tmp_path / f"{flag}.npz"
-        r = run(*_args(data_dir, "-o", out, flag))
+    for flag in (f"--{name}", f"--no-{name}"):
+        r = run(*_args(data_dir, "-o", tmp_path / f"{flag}.npz", flag))
         assert r.exit_code == 0, r.output
-        hs[flag] = read_histogram(out)
-    on, off = hs["--shape-constants"], hs["--no-shape-constants"]
-    assert on["meta"]["shape_constants"] is True and off["meta"]["shape_constants"] is False
-    assert on["vh"].sum() > 0 and np.array_equal(on["vh"], off["vh"]) and np.array_equal(on["vh2d"], off["vh2d"])
+        hs[flag] = read_histogram(tmp_path / f"{flag}.npz")
+    on, off, key = hs[f"--{name}"], hs[f"--no-{name}"], name.replace("-", "_")
+    assert on["meta"][key] is True and off["meta"][key] is False and on["vh"].sum() > 0
+    tol = 1e-7 if name == "deterministic" else 0.0  # fixed point: 2^-32 per add, a few hundred adds a bin
+    assert np.abs(on["vh"] - off["vh"]).max() <= tol and np.abs(on["vh2d"] - off["vh2d"]).max() <= tol
 
 
 def test_table_form_reaches_the_settings(run, data_dir, tmp_path):
