@@ -136,7 +136,8 @@ VOXEL_BLOCK = 1 << 18
 
 def map_voxel_blocks(fn, n: int) -> list:
     """``[fn(s) for s in blocks]`` over slices of ``n`` (raveled) voxels, `VOXEL_BLOCK` each, on up to 8 host
-    threads (numpy releases the GIL)."""
+    threads. numpy's arithmetic releases the GIL, but its bincount and fancy indexing do not, so 2 threads gave
+    only 1.2x (2-core CPU). The blocks' main gain is memory: temporaries of one block."""
     blocks = [slice(s, s + VOXEL_BLOCK) for s in range(0, n, VOXEL_BLOCK)]
     with ThreadPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, 8, len(blocks)))) as pool:
         return list(pool.map(fn, blocks))
