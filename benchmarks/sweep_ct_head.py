@@ -9,7 +9,9 @@ b = (b1, 1, 1) with b1 log-spaced from 1e4 (satisfaction) to 1 (visibility) it r
 the normalised VH (VH mass in 1900-2600 / total) before and after, E_S and E_V after, iterations, wall time and
 the stop reason. It renders the preset and every
 optimised TF (256 x 256, black background) and assembles one figure per visibility mode. ``--jobs 2`` runs
-the optimisations in two processes (on CPU, Warp runs a kernel on one core).
+the optimisations in two processes (on CPU, Warp runs a kernel on one core). ``--continuation`` runs each
+mode's b1 values in the given order, each optimisation starting from the previous one's result (a path through
+the weights instead of independent runs from the preset).
 
 Writes ``sweep-cthead-<device>.json`` and ``sweep-cthead-<mode>.png`` into ``--out-dir``.
 
@@ -120,14 +122,15 @@ def problem(ctx, weights, mode, rays, gaussians, device) -> VisibilityEnergy:
                             gaussians=gaussians, device=device, **kw)  # fmt: skip
 
 
-def run_one(job) -> dict:
-    """One CG optimisation for (mode, weights); returns its row (with the render under "image")."""
+def run_one(job, theta0: np.ndarray | None = None) -> dict:
+    """One CG optimisation for (mode, weights), from ``theta0`` (default: the fitted preset); returns its row (with
+    the render under "image" and the optimum under "theta")."""
     mode, w, before_share, device, rays, gaussians, max_iter, tol = job
     ctx = _context(device, rays, gaussians)
     vol, view = ctx["vol"], ctx["view"]
     e = problem(ctx, w, mode, rays, gaussians, device)
     t = time.perf_counter()
-    r = minimize(e, method="cg", max_iter=max_iter, tol=tol)
+    r = minimize(e, method="cg", max_iter=max_iter, tol=tol, theta0=theta0)
     seconds = time.perf_counter() - t
     p0, p = r.iterations[0], r.iterations[-1]
     share = bone_share(vol, r.tf, view, rays, device)
@@ -137,7 +140,8 @@ def run_one(job) -> dict:
            "E_V_after": p.visibility, "E_C_after": p.context, "energy_before": p0.energy,
            "energy_after": p.energy, "iterations": len(r.iterations) - 1, "evaluations": r.evaluations,
            "seconds": seconds, "reason": r.reason, "converged": r.converged,
-           "max_amplitude": float(np.max(r.theta[e.layout.group("a")])), "tf": r.tf.to_dict()}  # fmt: skip
+           "max_amplitude": float(np.max(r.theta[e.layout.group("a")])), "tf": r.tf.to_dict(),
+           "theta": r.theta.tolist(), "warm_start": theta0 is not None}  # fmt: skip
     print(f"  {mode:13s} b={wlabel(w):13s} bone {before_share:.4f} -> {share:.4f} "
           f"(x{row['gain']:.2f}), E_S {p.satisfaction:.4g}, E_V {p.visibility:.4g}, "
           f"{row['iterations']} it, {seconds:.1f} s; {r.reason}", flush=True)  # fmt: skip
@@ -157,6 +161,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--modes", default=",".join(SWEEPS), help="comma-separated: contribution, transmittance, target")
     ap.add_argument("--b1", default=None, help="comma-separated b1 values (b = (b1, 1, 1)) instead of the defaults")
     ap.add_argument("--tag", default="", help="suffix of the output names (keeps the default sweep's files)")
+    ap.add_argument(
+        "--continuation",
+        action="store_true",
+        help="each b1 starts from the previous b1's optimum (in the order given; one process)",
+    )
     args = ap.parse_args(argv)
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     sweeps = {m: SWEEPS.get(m, [(b1, 1.0, 1.0) for b1 in (1e3, 1e2, 10.0)]) for m in modes}
@@ -190,7 +199,14 @@ def main(argv=None) -> dict:
     }  # fmt: skip
     jobs = [(mode, w, before["bone_share"], device, args.rays, args.gaussians, args.max_iter, args.tol)
             for mode, weights in sweeps.items() for w in weights]  # fmt: skip
-    if args.jobs > 1:
+    if args.continuation:
+        results = []
+        for mode in sweeps:
+            theta = None
+            for job in (j for j in jobs if j[0] == mode):
+                results.append(run_one(job, theta))
+                theta = np.asarray(results[-1]["theta"])
+    elif args.jobs > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
