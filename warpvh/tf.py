@@ -74,6 +74,14 @@ class PiecewiseLinear:
         return {"type": "piecewise", "points": [[float(x), float(y)] for x, y in zip(self.xs, self.ys)]}
 
 
+def _cut_gaussian(x: np.ndarray, mu: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where x is within ``GAUSS_CUTOFF_SIGMAS`` sigmas of mu (a mask over x), and ``exp(-z^2 / 2)`` there."""
+    z = (x - mu) / sigma
+    inside = np.abs(z) <= GAUSS_CUTOFF_SIGMAS
+    zi = z[inside]
+    return inside, np.exp(-0.5 * zi * zi)
+
+
 @dataclass(frozen=True)
 class GaussianMixture:
     """Sum of Gaussians ``a_i exp(-(x - mu_i)^2 / (2 sigma_i^2))`` (eq. 13), clipped to [0, 1].
@@ -112,11 +120,9 @@ class GaussianMixture:
         x = np.asarray(x, dtype=np.float64)
         out = np.zeros(x.shape)
         for a, mu, sigma in zip(self.a, self.mu, self.sigma):
-            z = (x - mu) / sigma
-            inside = np.abs(z) <= GAUSS_CUTOFF_SIGMAS
-            if a > 0.0 and inside.any():
-                zi = z[inside]
-                out[inside] += a * np.exp(-0.5 * zi * zi)
+            if a > 0.0:
+                inside, g = _cut_gaussian(x, mu, sigma)
+                out[inside] += a * g
         return out
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
@@ -179,12 +185,9 @@ class Widgets2D:
         x, g = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(g, dtype=np.float64))
         out = np.zeros(x.shape)
         for a, mx, mg, sx, sg in zip(self.a, self.mx, self.mg, self.sx, self.sg):
-            inside = np.abs((x - mx) / sx) <= GAUSS_CUTOFF_SIGMAS  # the cut of `factors`, computed alike
-            if a == 0.0 or not inside.any():
-                continue
-            gx, _ = self.factors(x[inside], mx, sx)
-            gg, _ = self.factors(g[inside], mg, sg)
-            out[inside] += a * gx[..., 0] * gg[..., 0]
+            if a > 0.0:
+                inside, gx = _cut_gaussian(x, mx, sx)
+                out[inside] += a * gx * self.factors(g[inside], mg, sg)[0][..., 0]
         return out
 
     def __call__(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
