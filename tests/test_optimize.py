@@ -177,39 +177,71 @@ def test_satisfaction_bins_converge_to_the_voxel_mean():
     assert errors[2] < 1e-9 and errors[1] < 0.03 and errors[1] < errors[0]
 
 
+def a0_forms():
+    """TFs with every term `voxel_bins` compiles: 1D opacity (Gaussians, piecewise), 2D term (widgets, table),
+    gradient modulation (global k, K(x))."""
+    from warpvh.tf import PiecewiseLinear, TransferFunction, Widgets2D
+
+    gauss = head_tf().opacity
+    ramp = PiecewiseLinear([0.0, 0.2, 0.2, 0.5, 1.0], [0.0, 0.1, 0.6, 0.3, 0.9])  # with a step at 0.2
+    widgets = Widgets2D([0.9, 0.5, 0.0], [0.3, 0.6, 0.5], [0.2, 0.7, 0.5], [0.05, 0.1, 0.1], [0.1, 0.2, 0.1])
+    table = np.random.default_rng(5).random((7, 5))
+    k_of_x = PiecewiseLinear([0.0, 0.4, 1.0], [0.0, 2.5, 1.0], name="k", hi=64.0)
+    return {
+        "gaussians": TransferFunction(gauss),
+        "piecewise": TransferFunction(ramp),
+        "widgets": TransferFunction(gauss, opacity_2d=widgets),
+        "table+k": TransferFunction(ramp, opacity_2d=table, gradient_exponent=1.5),
+        "K(x)": TransferFunction(gauss, gradient_exponent=k_of_x),
+    }
+
+
 @pytest.mark.parametrize("dtype", ["uint16", "int16", "float32"])
-@pytest.mark.parametrize("two_d", [False, True])
-def test_voxel_bins_match_a_per_voxel_evaluation(monkeypatch, dtype, two_d):
-    """E_S's bins over blocks of voxels (and, for an integer volume with a 1D TF, A0 looked up per stored value)
-    give the counts and means of a plain per-voxel evaluation."""
+@pytest.mark.parametrize("form", list(a0_forms()))
+def test_voxel_bins_match_a_per_voxel_evaluation(device, dtype, form):
+    """E_S's bins (a float64 kernel; for an integer volume the 1D terms looked up per stored value) give the
+    counts and means of a plain per-voxel NumPy evaluation of `TransferFunction.opacity_at`."""
+    import warp as wp
+
     import warpvh.energy as en
-    import warpvh.histogram as hist
-    from warpvh.tf import TransferFunction, Widgets2D
 
     data = make("head_phantom", 18, dtype="uint16").astype(dtype)
     if dtype == "int16":
         data = data - 1000  # negative stored values: the lookup's offset
+    if dtype == "float32":
+        data = data * np.float32(1.0 + 1e-3) + np.float32(0.25)  # off the integers
     vol = warpvh.Volume(data).with_value_range((float(data.min()) + 50, float(data.max()) - 50))  # values clip
-    gmag = np.random.default_rng(3).random(data.shape) * 2.0
-    tf = head_tf()
-    if two_d:
-        tf = TransferFunction(
-            tf.opacity, opacity_2d=Widgets2D([0.9, 0.5], [0.3, 0.6], [0.2, 0.7], [0.05, 0.1], [0.1, 0.2])
-        )
-    monkeypatch.setattr(hist, "VOXEL_BLOCK", 1000)  # 6 blocks, the last one partial
-    nb, gb, gmax = 64, 8, 1.6
-    h, xm, gm, am, a0_sq = en.voxel_bins(vol, tf, gmag, nb, gb, gmax)
+    gmag = (np.random.default_rng(3).random(data.shape) * 2.0).astype(np.float32)
+    tf = a0_forms()[form]
+    nb, gb, gmax = 64, (8 if tf.uses_gradient or form == "gaussians" else 0), 1.6
+    values, g_dev = (wp.array(a, device=device) for a in (data, gmag))
+    h, xm, gm, am, a0_sq = en.voxel_bins(vol, tf, values, g_dev if gb else None, nb, gb, gmax)
     x = vol.normalized().ravel()
-    gn = np.clip(gmag.ravel() / gmax, 0.0, 1.0)
-    a0 = tf.opacity_at(x, gn) if two_d else tf.opacity(x)
-    b = np.minimum((x * nb).astype(int), nb - 1) * gb + np.minimum((gn * gb).astype(int), gb - 1)
-    count = np.bincount(b, minlength=nb * gb)
+    gn = np.clip(gmag.ravel().astype(np.float64) / gmax, 0.0, 1.0)
+    a0 = tf.opacity_at(x, gn) if tf.uses_gradient else tf.opacity(x)
+    b = np.minimum((x * nb).astype(int), nb - 1)
+    if gb:
+        b = b * gb + np.minimum((gn * gb).astype(int), gb - 1)
+    count = np.bincount(b, minlength=nb * max(gb, 1))
     assert np.array_equal(h.ravel(), count) and count.sum() == data.size
     full = count > 0
     for got, w in ((xm, x), (gm, gn), (am, a0)):
-        want = np.bincount(b, weights=w, minlength=nb * gb)[full] / count[full]
+        if got is None:
+            assert not gb and w is gn
+            continue
+        want = np.bincount(b, weights=w, minlength=count.size)[full] / count[full]
         assert np.allclose(got.ravel()[full], want, rtol=1e-12, atol=1e-15) and np.isnan(got.ravel()[~full]).all()
-    assert a0_sq == pytest.approx(np.mean(a0 * a0), rel=1e-12) and a0.max() > 0.3
+    assert a0_sq == pytest.approx(np.mean(a0 * a0), rel=1e-12) and a0.max() > 0.3 and np.ptp(a0) > 0.1
+
+
+def test_voxel_bins_need_gradient_bins_for_a_gradient_tf():
+    import warp as wp
+
+    import warpvh.energy as en
+
+    data = make("head_phantom", 8, dtype="uint16")
+    with pytest.raises(ValueError, match="gradient magnitude"):
+        en.voxel_bins(warpvh.Volume(data), a0_forms()["widgets"], wp.array(data, device="cpu"), None, 16, 0, 1.0)
 
 
 def test_data_histograms_in_blocks(monkeypatch):
