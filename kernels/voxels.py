@@ -1,6 +1,8 @@
-"""Passes over every voxel in float64: the value (x gradient) bins of E_S's quadrature against the user's TF.
+"""Passes over every voxel in float64: the data histograms, and the value (x gradient) bins of E_S's quadrature
+against the user's TF.
 
-`voxel_bins_kernel(flags)` (cached per `VoxelFlags`) compiles only the terms of ``A0`` a TF has, evaluated as
+`voxel_bins_kernel(flags)` (cached per `VoxelFlags`) counts the voxels per bin, or with ``a0`` also sums x, g and
+the TF's opacity ``A0``. It compiles only the terms of ``A0`` a TF has, evaluated as
 `warpvh.tf.TransferFunction.opacity_at` does: the 1D opacity (looked up per stored value of an integer volume,
 else a piecewise-linear curve or a Gaussian mixture clipped to [0, 1]), times the 2D term (a bilinear table or
 widgets clipped to 1), times the gradient modulation ``g^k`` (``k`` global or ``K(x)``).
@@ -16,14 +18,15 @@ from .numerics import GAUSS_CUTOFF_SIGMAS
 A1_LUT, A1_PIECEWISE, A1_GAUSSIANS = 0, 1, 2
 TWO_D_NONE, TWO_D_TABLE, TWO_D_WIDGETS = 0, 1, 2
 K_NONE, K_GLOBAL, K_PIECEWISE = 0, 1, 2
-#: Columns per bin: voxel count, sums of x, A0, g / g_max and A0^2.
-BIN_COLUMNS = wp.constant(5)
+#: Columns per bin with ``a0``: voxel count, sums of x, A0, g / g_max and A0^2 (else the count alone).
+A0_COLUMNS = 5
 CUT64 = wp.constant(wp.float64(GAUSS_CUTOFF_SIGMAS))
 
 
 @dataclass(frozen=True)
 class VoxelFlags:
     vol_dtype: type = wp.float32
+    a0: bool = False  # the A0 columns; without them the TF terms below are ignored
     opacity: int = A1_LUT  # A1_LUT: the 1D opacity (and K(x)) per stored value, from ``lut``
     two_d: int = TWO_D_NONE
     modulation: int = K_NONE
@@ -31,7 +34,11 @@ class VoxelFlags:
 
     @property
     def needs_gmag(self) -> bool:
-        return self.gradient_bins or self.two_d != TWO_D_NONE or self.modulation != K_NONE
+        return self.gradient_bins or (self.a0 and (self.two_d != TWO_D_NONE or self.modulation != K_NONE))
+
+    @property
+    def columns(self) -> int:
+        return A0_COLUMNS if self.a0 else 1
 
 
 @wp.func
@@ -79,6 +86,8 @@ def bilinear64(table: wp.array2d(dtype=wp.float64), x: wp.float64, y: wp.float64
 @cache
 def voxel_bins_kernel(flags: VoxelFlags):
     """The voxel-bin kernel specialised for ``flags``."""
+    A0 = flags.a0
+    COLS = flags.columns
     A1 = flags.opacity
     TWO_D = flags.two_d
     MOD = flags.modulation
@@ -91,6 +100,9 @@ def voxel_bins_kernel(flags: VoxelFlags):
         offset: int,
         value_lo: wp.float64,
         value_scale: wp.float64,
+        gmax: wp.float64,
+        nb: int,
+        gb: int,
         lut_base: int,
         lut: wp.array2d(dtype=wp.float64),
         knots: wp.array2d(dtype=wp.float64),
@@ -99,13 +111,10 @@ def voxel_bins_kernel(flags: VoxelFlags):
         table: wp.array2d(dtype=wp.float64),
         gaussians: wp.array2d(dtype=wp.float64),
         widgets: wp.array2d(dtype=wp.float64),
-        gmax: wp.float64,
-        nb: int,
-        gb: int,
         out_bins: wp.array2d(dtype=wp.float64),
     ):
-        """One thread: voxel ``offset + tid`` of the raveled volume adds (1, x, A0, g / g_max, A0^2) to the five
-        columns of its bin in row ``tid % rows`` of out_bins.
+        """One thread: voxel ``offset + tid`` of the raveled volume adds 1 (with ``a0``: (1, x, A0, g / g_max,
+        A0^2)) to the columns of its bin in row ``tid % rows`` of out_bins.
 
         ``lut[v - lut_base]`` = (A1, K) at stored value v; ``knots`` / ``k_knots``: (xs, ys) rows of the 1D
         opacity / K(x); ``gaussians``: (a, mu, sigma) rows of a mixture; ``widgets``: (a, mx, mg, sx, sg) rows."""
@@ -114,48 +123,49 @@ def voxel_bins_kernel(flags: VoxelFlags):
         zero = wp.float64(0.0)
         one = wp.float64(1.0)
         x = wp.clamp((wp.float64(values[v]) - value_lo) * value_scale, zero, one)
-        kx = k_global
-        if wp.static(A1 == A1_LUT):
-            row = int(values[v]) - lut_base
-            a = lut[row, 0]
-            if wp.static(MOD == K_PIECEWISE):
-                kx = lut[row, 1]
-        else:
-            if wp.static(A1 == A1_PIECEWISE):
-                a = interp64(x, knots[0], knots[1])
-            else:
-                a = zero
-                for i in range(gaussians.shape[0]):
-                    if gaussians[i, 0] > zero:
-                        a += gaussians[i, 0] * cut_gaussian64(x, gaussians[i, 1], gaussians[i, 2])
-                a = wp.clamp(a, zero, one)
-            if wp.static(MOD == K_PIECEWISE):
-                kx = interp64(x, k_knots[0], k_knots[1])
         gn = zero
         if wp.static(GMAG):
             gn = wp.clamp(wp.float64(gmag[v]) / gmax, zero, one)
-        if wp.static(TWO_D == TWO_D_TABLE):
-            a = a * bilinear64(table, x, gn)
-        if wp.static(TWO_D == TWO_D_WIDGETS):
-            m = zero
-            for i in range(widgets.shape[0]):
-                if widgets[i, 0] > zero:
-                    gx = cut_gaussian64(x, widgets[i, 1], widgets[i, 3])
-                    if gx > zero:
-                        m += widgets[i, 0] * gx * cut_gaussian64(gn, widgets[i, 2], widgets[i, 4])
-            a = a * wp.min(m, one)
-        if wp.static(MOD != K_NONE):
-            if kx != zero:
-                a = a * wp.pow(gn, kx)
         b = wp.min(int(x * wp.float64(nb)), nb - 1)
         if wp.static(GB):
             b = b * gb + wp.min(int(gn * wp.float64(gb)), gb - 1)
         r = tid % out_bins.shape[0]
-        c = b * BIN_COLUMNS
+        c = b * wp.static(COLS)
         wp.atomic_add(out_bins, r, c, one)
-        wp.atomic_add(out_bins, r, c + 1, x)
-        wp.atomic_add(out_bins, r, c + 2, a)
-        wp.atomic_add(out_bins, r, c + 3, gn)
-        wp.atomic_add(out_bins, r, c + 4, a * a)
+        if wp.static(A0):
+            kx = k_global
+            if wp.static(A1 == A1_LUT):
+                row = int(values[v]) - lut_base
+                a = lut[row, 0]
+                if wp.static(MOD == K_PIECEWISE):
+                    kx = lut[row, 1]
+            else:
+                if wp.static(A1 == A1_PIECEWISE):
+                    a = interp64(x, knots[0], knots[1])
+                else:
+                    a = zero
+                    for i in range(gaussians.shape[0]):
+                        if gaussians[i, 0] > zero:
+                            a += gaussians[i, 0] * cut_gaussian64(x, gaussians[i, 1], gaussians[i, 2])
+                    a = wp.clamp(a, zero, one)
+                if wp.static(MOD == K_PIECEWISE):
+                    kx = interp64(x, k_knots[0], k_knots[1])
+            if wp.static(TWO_D == TWO_D_TABLE):
+                a = a * bilinear64(table, x, gn)
+            if wp.static(TWO_D == TWO_D_WIDGETS):
+                m = zero
+                for i in range(widgets.shape[0]):
+                    if widgets[i, 0] > zero:
+                        gx = cut_gaussian64(x, widgets[i, 1], widgets[i, 3])
+                        if gx > zero:
+                            m += widgets[i, 0] * gx * cut_gaussian64(gn, widgets[i, 2], widgets[i, 4])
+                a = a * wp.min(m, one)
+            if wp.static(MOD != K_NONE):
+                if kx != zero:
+                    a = a * wp.pow(gn, kx)
+            wp.atomic_add(out_bins, r, c + 1, x)
+            wp.atomic_add(out_bins, r, c + 2, a)
+            wp.atomic_add(out_bins, r, c + 3, gn)
+            wp.atomic_add(out_bins, r, c + 4, a * a)
 
     return wp.kernel(enable_backward=False, module="unique")(voxel_bins)

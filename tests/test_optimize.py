@@ -244,17 +244,25 @@ def test_voxel_bins_need_gradient_bins_for_a_gradient_tf():
         en.voxel_bins(warpvh.Volume(data), a0_forms()["widgets"], wp.array(data, device="cpu"), None, 16, 0, 1.0)
 
 
-def test_data_histograms_in_blocks(monkeypatch):
-    """The data histograms over blocks of voxels count every voxel once, in the bins of `voxel_bin_index`."""
+@pytest.mark.parametrize("two_d", [False, True])
+def test_data_histograms_count_every_voxel(device, two_d):
+    """The data histograms count every voxel once, in its float64 (value, g / g_max) bin, values and gradients
+    beyond the bin ranges in the end bins."""
+    import warp as wp
+
     import warpvh.histogram as hist
 
     vol = warpvh.Volume(make("head_phantom", 18, dtype="int16") - 500).with_value_range((-400.0, 2000.0))
-    gmag = np.random.default_rng(4).random(vol.data.shape) * 3.0
-    monkeypatch.setattr(hist, "VOXEL_BLOCK", 999)
-    h1, h2 = hist.data_histograms(vol, gmag, 32, 8, 2.0)
-    b = hist.voxel_bin_index(vol.normalized().ravel(), gmag, 32, 8, 2.0)
-    assert np.array_equal(h2.ravel(), np.bincount(b, minlength=256)) and h1.sum() == vol.data.size
-    assert np.array_equal(h1, h2.sum(axis=1)) and hist.data_histograms(vol, None, 32, None, 2.0)[1] is None
+    gmag = (np.random.default_rng(4).random(vol.data.shape) * 3.0).astype(np.float32)
+    g = wp.array(gmag, device=device) if two_d else None
+    h1, h2 = hist.data_histograms(vol, wp.array(vol.data, device=device), g, 32, 8, 2.0)
+    b = np.minimum((vol.normalized().ravel() * 32).astype(int), 31)
+    if two_d:
+        gb = np.minimum((np.clip(gmag.ravel().astype(np.float64) / 2.0, 0, 1) * 8).astype(int), 7)
+        assert np.array_equal(h2.ravel(), np.bincount(b * 8 + gb, minlength=256)) and np.array_equal(h1, h2.sum(1))
+    else:
+        assert h2 is None
+    assert np.array_equal(h1, np.bincount(b, minlength=32)) and h1.sum() == vol.data.size
 
 
 def test_widgets_total_matches_the_dense_sum():

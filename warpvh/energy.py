@@ -56,6 +56,7 @@ from warpvh.engine import (
     view_table,
     worker_params,
 )
+from warpvh.histogram import voxel_pass
 from warpvh.kernels import adjoint as ak
 from warpvh.kernels import march as mk
 from warpvh.kernels import voxels as vk
@@ -836,30 +837,23 @@ def widget_chain_rule(w: Widgets2D, d_nodes: np.ndarray) -> tuple[np.ndarray, ..
 
 #: Largest span of an integer volume's stored values for which `voxel_bins` looks A0's 1D part up per stored value.
 VALUE_LUT_MAX = 1 << 20
-#: Device memory for `voxel_bins`' replicated bins on CUDA (up to 32 rows: a warp's voxels never share an address).
-VOXEL_BIN_BYTES = 64 << 20
 
 
 def voxel_bins(vol: Volume, tf0: TransferFunction, values: wp.array, gmag: wp.array | None, nb: int, gb: int,
                gmax: float):  # fmt: skip
     """Per value bin (x value x gradient bin with ``gb``): the voxel count, the mean x (and g / g_max, clipped to
     1) of its voxels and the mean of ``A0`` over them (nan where empty), and the mean of ``A0^2`` over all voxels.
-    In float64, on the device of ``values`` (`warpvh.kernels.voxels.voxel_bins_kernel`).
-
-    Args:
-        vol: the volume (its value range classifies).
-        values: its stored values on the device, (nz, ny, nx) of its dtype (`volume_resources(...).array`).
-        gmag: the gradient magnitude, (nz, ny, nx) float32 on the same device; needed where ``gb`` > 0 or A0
-            depends on the gradient (then ``gb`` must be > 0).
-    """
+    In float64 on the device (`warpvh.histogram.voxel_pass`; arguments as there). ``gmag`` and ``gb`` > 0 are
+    needed where A0 depends on the gradient."""
     dev = values.device
     k, o, t2 = tf0.gradient_exponent, tf0.opacity, tf0.opacity_2d
     mod = vk.K_NONE if k is None else vk.K_PIECEWISE if isinstance(k, PiecewiseLinear) else vk.K_GLOBAL
     two_d = vk.TWO_D_NONE if t2 is None else vk.TWO_D_WIDGETS if isinstance(t2, Widgets2D) else vk.TWO_D_TABLE
-    flags = vk.VoxelFlags(vol_dtype=values.dtype, two_d=two_d, modulation=mod, gradient_bins=gb > 0,
+    flags = vk.VoxelFlags(vol_dtype=values.dtype, a0=True, two_d=two_d, modulation=mod, gradient_bins=gb > 0,
                           opacity=vk.A1_PIECEWISE if isinstance(o, PiecewiseLinear) else vk.A1_GAUSSIANS)  # fmt: skip
     if flags.needs_gmag and (gmag is None or not gb):
         raise ValueError("voxel_bins: A0 depends on the gradient magnitude: gb > 0 and gmag are needed")
+
     f64 = wp.float64
 
     def arr(a):  # float64 rows on the device, or a dummy where the variant reads none
@@ -873,44 +867,23 @@ def voxel_bins(vol: Volume, tf0: TransferFunction, values: wp.array, gmag: wp.ar
             x = np.clip((np.arange(v0, v1 + 1, dtype=np.float64) - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
             lut = np.stack([o(x), k(x) if mod == vk.K_PIECEWISE else np.zeros_like(x)], axis=1)
             flags = replace(flags, opacity=vk.A1_LUT)
-    pw = flags.opacity == vk.A1_PIECEWISE
-    inputs = [
-        vol.value_range[0], vol.value_scale, v0, arr(lut),
-        arr(np.stack([o.xs, o.ys]) if pw else None),
+    tf_inputs = [
+        v0, arr(lut),
+        arr(np.stack([o.xs, o.ys]) if flags.opacity == vk.A1_PIECEWISE else None),
         arr(np.stack([k.xs, k.ys]) if mod == vk.K_PIECEWISE and lut is None else None),
         float(k) if mod == vk.K_GLOBAL else 0.0,
         arr(t2 if two_d == vk.TWO_D_TABLE else None),
         arr(np.stack([o.a, o.mu, o.sigma], axis=1) if flags.opacity == vk.A1_GAUSSIANS else None),
         arr(np.stack([t2.a, t2.mx, t2.mg, t2.sx, t2.sg], axis=1) if two_d == vk.TWO_D_WIDGETS else None),
-        float(gmax), nb, max(gb, 1),
     ]  # fmt: skip
-    n, n_vox = nb * max(gb, 1), data.size
-    cols = n * vk.BIN_COLUMNS
-    workers = max(1, min(os.cpu_count() or 1, 2, n_vox)) if not dev.is_cuda else 1
-    rows = max(1, min(32, VOXEL_BIN_BYTES // (cols * 8))) if dev.is_cuda else workers
-    acc = wp.zeros((rows, cols), dtype=f64, device=dev)
-    flat = values.flatten()
-    g = gmag.flatten() if flags.needs_gmag else _dummy(dev, wp.float32)
-    kernel = vk.voxel_bins_kernel(flags)
-
-    def run(w: int):  # CPU: one launch per core, each into its own row
-        lo, hi = n_vox * w // workers, n_vox * (w + 1) // workers
-        out = acc if dev.is_cuda else acc[w : w + 1]
-        wp.launch(kernel, dim=hi - lo, inputs=[flat, g, lo, *inputs], outputs=[out], device=dev)
-
-    if workers > 1:
-        wp.load_module(kernel.module, device=dev)
-    _run_workers(run, workers)
-    total = wp.zeros(cols, dtype=f64, device=dev)
-    add_rows(acc, total)
-    sums = total.numpy().reshape(n, vk.BIN_COLUMNS)  # sync point
+    sums = voxel_pass(flags, vol, values, gmag, nb, gb, gmax, tf_inputs)
     h, shape = sums[:, 0], ((nb, gb) if gb else (nb,))
 
     def mean(c):
         with np.errstate(invalid="ignore", divide="ignore"):
             return (sums[:, c] / h).reshape(shape)
 
-    return h.reshape(shape), mean(1), mean(3) if gb else None, mean(2), float(sums[:, 4].sum()) / n_vox
+    return h.reshape(shape), mean(1), mean(3) if gb else None, mean(2), float(sums[:, 4].sum()) / data.size
 
 
 def _check_choice(value, choices, name):

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import warp as wp
 
-from warpvh._resources import resolve_device, volume_resources
+from warpvh._resources import add_rows, dummy, resolve_device, volume_resources
 from warpvh.camera import Camera, View
 from warpvh.engine import (
     FIXED_SCALE,
@@ -21,7 +21,9 @@ from warpvh.engine import (
     _check_size,
     classified,
     march,
+    run_threads,
 )
+from warpvh.kernels import voxels as vk
 from warpvh.tf import TransferFunction
 from warpvh.volume import Volume
 
@@ -110,7 +112,9 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
     res = volume_resources(volume, resolve_device(device))
     cached = res._get(  # a pass over every voxel on the host: once per value range and binning
         ("data_histograms", vol.value_range, bins, gradient_bins, gmax),
-        lambda: data_histograms(vol, res.gradient_magnitude_host if gradient_bins else None, bins, gradient_bins, gmax),
+        lambda: data_histograms(
+            vol, res.array, res.gradient_magnitude if gradient_bins else None, bins, gradient_bins, gmax
+        ),
     )
     data_hist, data_hist2d = (None if h is None else h.copy() for h in cached)
     hit, exit_t, dropped = int(out.tally[0]), out.tally[1] / float(FIXED_SCALE), out.tally[2] / float(FIXED_SCALE)
@@ -130,42 +134,62 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
     )  # fmt: skip
 
 
-#: Voxels per block of the host's passes over a volume (`map_voxel_blocks`): temporaries O(block), not O(volume).
-VOXEL_BLOCK = 1 << 18
+#: Device memory for the replicated bins of `voxel_pass` on CUDA (up to 32 rows: a warp's voxels never share one).
+VOXEL_BIN_BYTES = 64 << 20
 
 
-def map_voxel_blocks(fn, n: int) -> list:
-    """``[fn(s) for s in blocks]`` over slices of ``n`` (raveled) voxels, `VOXEL_BLOCK` each, on up to 8 host
-    threads. numpy's arithmetic releases the GIL, but its bincount and fancy indexing do not, so 2 threads gave
-    only 1.2x (2-core CPU). The blocks' main gain is memory: temporaries of one block."""
-    blocks = [slice(s, s + VOXEL_BLOCK) for s in range(0, n, VOXEL_BLOCK)]
-    with ThreadPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, 8, len(blocks)))) as pool:
-        return list(pool.map(fn, blocks))
+def voxel_pass(flags: vk.VoxelFlags, vol: Volume, values: wp.array, gmag: wp.array | None, bins: int,
+               gradient_bins: int, gmax: float, tf_inputs: list | None = None) -> np.ndarray:  # fmt: skip
+    """Every voxel through `warpvh.kernels.voxels.voxel_bins_kernel`: the ``(bins * max(gradient_bins, 1),
+    flags.columns)`` float64 sums per bin (sync point). On the CPU one launch per core, each into its own row.
+
+    Args:
+        vol: the volume (its value range classifies).
+        values: its stored values on the device, (nz, ny, nx) of its dtype (`volume_resources(...).array`).
+        gmag: the gradient magnitude, (nz, ny, nx) float32 on the same device, where ``flags.needs_gmag``.
+        tf_inputs: the kernel's TF arguments (``lut_base`` to ``widgets``) where ``flags.a0``.
+    """
+    dev = values.device
+    n_vox, cols = vol.data.size, bins * max(gradient_bins, 1) * flags.columns
+    workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_vox))
+    rows = max(1, min(32, VOXEL_BIN_BYTES // (cols * 8))) if dev.is_cuda else workers
+    acc = wp.zeros((rows, cols), dtype=wp.float64, device=dev)
+    if tf_inputs is None:
+        tf_inputs = [
+            0,
+            *(dummy(dev, wp.float64, 2) for _ in range(3)),
+            0.0,
+            *(dummy(dev, wp.float64, 2) for _ in range(3)),
+        ]
+    inputs = [vol.value_range[0], vol.value_scale, float(gmax), bins, max(gradient_bins, 1), *tf_inputs]
+    flat = values.flatten()
+    g = gmag.flatten() if flags.needs_gmag else dummy(dev, wp.float32)
+    kernel = vk.voxel_bins_kernel(flags)
+
+    def run(w: int):
+        lo, hi = n_vox * w // workers, n_vox * (w + 1) // workers
+        out = acc if dev.is_cuda else acc[w : w + 1]
+        wp.launch(kernel, dim=hi - lo, inputs=[flat, g, lo, *inputs], outputs=[out], device=dev)
+
+    if workers > 1:
+        wp.load_module(kernel.module, device=dev)  # once, before the threads
+    run_threads(run, workers)
+    total = wp.zeros(cols, dtype=wp.float64, device=dev)
+    add_rows(acc, total)
+    return total.numpy().reshape(-1, flags.columns)
 
 
-def data_histograms(vol: Volume, gmag: np.ndarray | None, bins: int, gradient_bins: int | None, gmax: float):
-    """Voxel counts over the value bins (and value x gradient bins), float64."""
-    two_d = gmag is not None and bool(gradient_bins)
-    g = gmag.ravel() if two_d else None
-    n = bins * (gradient_bins if two_d else 1)
-
-    def block(s: slice) -> np.ndarray:
-        return np.bincount(voxel_bin_index(vol.normalized(s), None if g is None else g[s], bins, gradient_bins, gmax),
-                           minlength=n)  # fmt: skip
-
-    h = np.sum(map_voxel_blocks(block, vol.data.size), axis=0).astype(np.float64)
-    if not two_d:
+def data_histograms(vol: Volume, values: wp.array, gmag: wp.array | None, bins: int, gradient_bins: int | None,
+                    gmax: float):  # fmt: skip
+    """Voxel counts over the value bins (and value x gradient bins with ``gmag``), float64; arguments as
+    `voxel_pass`."""
+    gb = (gradient_bins or 0) if gmag is not None else 0
+    flags = vk.VoxelFlags(vol_dtype=values.dtype, gradient_bins=gb > 0)
+    h = voxel_pass(flags, vol, values, gmag, bins, gb, gmax)[:, 0]
+    if not gb:
         return h, None
-    h2 = h.reshape(bins, gradient_bins)
+    h2 = h.reshape(bins, gb)
     return h2.sum(axis=1), h2
-
-
-def voxel_bin_index(x: np.ndarray, gmag: np.ndarray | None, bins: int, gradient_bins: int | None, gmax: float):
-    """Flat bin of every voxel: ``value_bin * gradient_bins + gradient_bin``, or the value bin without ``gmag``."""
-    b = np.minimum((x * bins).astype(np.int64), bins - 1)
-    if gmag is None:
-        return b
-    return b * gradient_bins + np.clip((gmag.ravel() / gmax * gradient_bins).astype(np.int64), 0, gradient_bins - 1)
 
 
 def _describe(camera, view: View) -> dict:
