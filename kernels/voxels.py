@@ -13,14 +13,11 @@ from functools import cache
 
 import warp as wp
 
-from .numerics import GAUSS_CUTOFF_SIGMAS
-
 A1_LUT, A1_PIECEWISE, A1_GAUSSIANS = 0, 1, 2
 TWO_D_NONE, TWO_D_TABLE, TWO_D_WIDGETS = 0, 1, 2
 K_NONE, K_GLOBAL, K_PIECEWISE = 0, 1, 2
 #: Columns per bin with ``a0``: voxel count, sums of x, A0, g / g_max and A0^2 (else the count alone).
 A0_COLUMNS = 5
-CUT64 = wp.constant(wp.float64(GAUSS_CUTOFF_SIGMAS))
 
 
 @dataclass(frozen=True)
@@ -31,6 +28,8 @@ class VoxelFlags:
     two_d: int = TWO_D_NONE
     modulation: int = K_NONE
     gradient_bins: bool = False
+    n_gaussians: int = 0  # rows of ``gaussians`` / ``widgets`` (padded with a = 0 rows), compiled in: the loops
+    n_widgets: int = 0  # over them unroll
 
     @property
     def needs_gmag(self) -> bool:
@@ -61,10 +60,12 @@ def interp64(x: wp.float64, xs: wp.array(dtype=wp.float64), ys: wp.array(dtype=w
 
 
 @wp.func
-def cut_gaussian64(x: wp.float64, mu: wp.float64, sigma: wp.float64) -> wp.float64:
-    """``exp(-z^2 / 2)`` with z = (x - mu) / sigma, exactly 0 beyond `GAUSS_CUTOFF_SIGMAS` sigmas."""
-    z = (x - mu) / sigma
-    if wp.abs(z) <= CUT64:
+def cut_gaussian64(x: wp.float64, mu: wp.float64, inv_sigma: wp.float64, reach: wp.float64) -> wp.float64:
+    """``exp(-z^2 / 2)`` with z = (x - mu) / sigma, exactly 0 beyond ``reach`` (`GAUSS_CUTOFF_SIGMAS` sigmas)
+    (the division is a product: 16 Gaussians a voxel are 16 float64 divisions otherwise)."""
+    d = x - mu
+    if wp.abs(d) <= reach:
+        z = d * inv_sigma
         return wp.exp(wp.float64(-0.5) * z * z)
     return wp.float64(0.0)
 
@@ -93,6 +94,8 @@ def voxel_bins_kernel(flags: VoxelFlags):
     MOD = flags.modulation
     GB = flags.gradient_bins
     GMAG = flags.needs_gmag
+    NG = flags.n_gaussians
+    NW = flags.n_widgets
 
     def voxel_bins(
         values: wp.array(dtype=flags.vol_dtype),
@@ -117,7 +120,8 @@ def voxel_bins_kernel(flags: VoxelFlags):
         A0^2)) to the columns of its bin in row ``tid % rows`` of out_bins.
 
         ``lut[v - lut_base]`` = (A1, K) at stored value v; ``knots`` / ``k_knots``: (xs, ys) rows of the 1D
-        opacity / K(x); ``gaussians``: (a, mu, sigma) rows of a mixture; ``widgets``: (a, mx, mg, sx, sg) rows."""
+        opacity / K(x); ``gaussians``: (a, mu, 1 / sigma, reach) rows of a mixture; ``widgets``: (a, mx, mg,
+        1 / sx, 1 / sg, reach_x, reach_g) rows (reach: `GAUSS_CUTOFF_SIGMAS` sigmas)."""
         tid = wp.tid()
         v = offset + tid
         zero = wp.float64(0.0)
@@ -144,9 +148,9 @@ def voxel_bins_kernel(flags: VoxelFlags):
                     a = interp64(x, knots[0], knots[1])
                 else:
                     a = zero
-                    for i in range(gaussians.shape[0]):
+                    for i in range(wp.static(NG)):
                         if gaussians[i, 0] > zero:
-                            a += gaussians[i, 0] * cut_gaussian64(x, gaussians[i, 1], gaussians[i, 2])
+                            a += gaussians[i, 0] * cut_gaussian64(x, gaussians[i, 1], gaussians[i, 2], gaussians[i, 3])
                     a = wp.clamp(a, zero, one)
                 if wp.static(MOD == K_PIECEWISE):
                     kx = interp64(x, k_knots[0], k_knots[1])
@@ -154,11 +158,11 @@ def voxel_bins_kernel(flags: VoxelFlags):
                 a = a * bilinear64(table, x, gn)
             if wp.static(TWO_D == TWO_D_WIDGETS):
                 m = zero
-                for i in range(widgets.shape[0]):
+                for i in range(wp.static(NW)):
                     if widgets[i, 0] > zero:
-                        gx = cut_gaussian64(x, widgets[i, 1], widgets[i, 3])
+                        gx = cut_gaussian64(x, widgets[i, 1], widgets[i, 3], widgets[i, 5])
                         if gx > zero:
-                            m += widgets[i, 0] * gx * cut_gaussian64(gn, widgets[i, 2], widgets[i, 4])
+                            m += widgets[i, 0] * gx * cut_gaussian64(gn, widgets[i, 2], widgets[i, 4], widgets[i, 6])
                 a = a * wp.min(m, one)
             if wp.static(MOD != K_NONE):
                 if kx != zero:

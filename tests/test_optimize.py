@@ -180,6 +180,7 @@ def test_satisfaction_bins_converge_to_the_voxel_mean():
 def a0_forms():
     """TFs with every term `voxel_bins` compiles: 1D opacity (Gaussians, piecewise), 2D term (widgets, table),
     gradient modulation (global k, K(x))."""
+    from warpvh.energy import fit_gaussians
     from warpvh.tf import PiecewiseLinear, TransferFunction, Widgets2D
 
     gauss = head_tf().opacity
@@ -193,6 +194,7 @@ def a0_forms():
         "widgets": TransferFunction(gauss, opacity_2d=widgets),
         "table+k": TransferFunction(ramp, opacity_2d=table, gradient_exponent=1.5),
         "K(x)": TransferFunction(gauss, gradient_exponent=k_of_x),
+        "20 gaussians": TransferFunction(fit_gaussians(gauss, 20)),  # padded to 32: beyond the unrolled loops
     }
 
 

@@ -867,14 +867,26 @@ def voxel_bins(vol: Volume, tf0: TransferFunction, values: wp.array, gmag: wp.ar
             x = np.clip((np.arange(v0, v1 + 1, dtype=np.float64) - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
             lut = np.stack([o(x), k(x) if mod == vk.K_PIECEWISE else np.zeros_like(x)], axis=1)
             flags = replace(flags, opacity=vk.A1_LUT)
+    cut = GAUSS_CUTOFF_SIGMAS
+
+    def padded(rows):  # to a power of two (>= 4) of a = 0 rows: few kernel variants, each loop unrolled
+        return np.concatenate([rows, np.zeros((max(4, 1 << (len(rows) - 1).bit_length()) - len(rows), rows.shape[1]))])
+
+    gauss = widgets = None
+    if flags.opacity == vk.A1_GAUSSIANS:
+        gauss = padded(np.stack([o.a, o.mu, 1.0 / o.sigma, cut * o.sigma], axis=1))
+    if two_d == vk.TWO_D_WIDGETS:
+        widgets = padded(np.stack([t2.a, t2.mx, t2.mg, 1.0 / t2.sx, 1.0 / t2.sg, cut * t2.sx, cut * t2.sg], axis=1))
+    flags = replace(
+        flags, n_gaussians=len(gauss) if gauss is not None else 0, n_widgets=len(widgets) if widgets is not None else 0
+    )
     tf_inputs = [
         v0, arr(lut),
         arr(np.stack([o.xs, o.ys]) if flags.opacity == vk.A1_PIECEWISE else None),
         arr(np.stack([k.xs, k.ys]) if mod == vk.K_PIECEWISE and lut is None else None),
         float(k) if mod == vk.K_GLOBAL else 0.0,
         arr(t2 if two_d == vk.TWO_D_TABLE else None),
-        arr(np.stack([o.a, o.mu, o.sigma], axis=1) if flags.opacity == vk.A1_GAUSSIANS else None),
-        arr(np.stack([t2.a, t2.mx, t2.mg, t2.sx, t2.sg], axis=1) if two_d == vk.TWO_D_WIDGETS else None),
+        arr(gauss), arr(widgets),
     ]  # fmt: skip
     sums = voxel_pass(flags, vol, values, gmag, nb, gb, gmax, tf_inputs)
     h, shape = sums[:, 0], ((nb, gb) if gb else (nb,))
