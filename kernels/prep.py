@@ -36,6 +36,15 @@ def gradient_kernel(
 
 
 @wp.kernel(enable_backward=False)
+def value_gradient_kernel(
+    vol: wp.array3d(dtype=Any), gmag: wp.array3d(dtype=float), out_pair: wp.array3d(dtype=wp.vec2)
+):
+    """One thread: (value in data units, gradient magnitude) of voxel [k, j, i]."""
+    k, j, i = wp.tid()
+    out_pair[k, j, i] = wp.vec2(float(vol[k, j, i]), gmag[k, j, i])
+
+
+@wp.kernel(enable_backward=False)
 def brick_range_kernel(vol: wp.array3d(dtype=Any), brick: int, out_range: wp.array4d(dtype=float)):
     """One thread: min and max over the voxels that trilinear samples in brick [bk, bj, bi] can touch."""
     bk, bj, bi = wp.tid()

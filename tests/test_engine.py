@@ -364,3 +364,21 @@ def test_shape_constants_change_nothing(device, dtype):
     a = vh.render(vol, SHELLS_TF, cam, size=12, settings=MarchSettings(jitter=7), device=device)
     b = vh.render(vol, SHELLS_TF, cam, size=12, settings=MarchSettings(jitter=7, shape_constants=True), device=device)
     assert a.rgba[..., 3].max() > 0.1 and np.array_equal(a.rgba, b.rgba)
+
+
+@pytest.mark.parametrize("shape", [(2, 2, 2), (3, 4, 5), (20, 18, 16)])
+def test_gradient_resources_on_the_device(device, shape):
+    """The robust gradient maximum is np.percentile's linear interpolation between the same order statistics on
+    every device (float64 of those float32 numbers), and the (value, |gradient|) pairs are built on the device."""
+    from warpvh._resources import GRADIENT_PERCENTILE, resolve_device, volume_resources
+
+    data = (np.random.default_rng(sum(shape)).random(shape) * 900).astype(np.uint16)
+    if shape == (2, 2, 2):
+        data[:] = 7  # constant: no gradient anywhere, the maximum falls back to 1
+    res = volume_resources(vh.Volume(data), resolve_device(device))
+    g = res.gradient_magnitude.numpy()
+    want = float(np.percentile(g, GRADIENT_PERCENTILE))
+    assert res.gradient_max == (pytest.approx(want, rel=1e-6) if want > 0 else 1.0)
+    assert res.gradient_max == volume_resources(vh.Volume(data), resolve_device("cpu")).gradient_max
+    pair = res.value_gradient.numpy()
+    assert np.array_equal(pair[..., 0], data.astype(np.float32)) and np.array_equal(pair[..., 1], g)

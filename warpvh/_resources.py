@@ -7,7 +7,7 @@ from functools import cache
 import numpy as np
 import warp as wp
 
-from warpvh.kernels.prep import brick_range_kernel, gradient_kernel, sum_replicas_kernel
+from warpvh.kernels.prep import brick_range_kernel, gradient_kernel, sum_replicas_kernel, value_gradient_kernel
 from warpvh.kernels.tally import add_rows_i64_kernel
 
 #: Percentile of the voxel gradient magnitudes used as the default top of the gradient bins.
@@ -94,7 +94,14 @@ class VolumeResources:
     @property
     def value_gradient(self) -> wp.array:
         """(value in data units, gradient magnitude) as a vec2 array3d: one load per corner gives both."""
-        return self._get("value_gmag", lambda: wp.array(self._pair_host(), dtype=wp.vec2, device=self.device))
+
+        def make():
+            out = wp.empty(self.volume.shape, dtype=wp.vec2, device=self.device)
+            wp.launch(value_gradient_kernel, dim=out.shape, inputs=[self.array, self.gradient_magnitude],
+                      outputs=[out], device=self.device)  # fmt: skip
+            return out
+
+        return self._get("value_gmag", make)
 
     @property
     def value_gradient_texture(self) -> wp.Texture3D:
@@ -107,11 +114,24 @@ class VolumeResources:
 
     @property
     def gradient_max(self) -> float:
-        """Default top of the gradient-magnitude bins: a robust maximum (percentile), > 0."""
+        """Default top of the gradient-magnitude bins: a robust maximum, > 0: the `GRADIENT_PERCENTILE` percentile
+        of the voxels' gradient magnitudes (linear between order statistics, as ``np.percentile``), else their
+        maximum, else 1. The order statistics are the same numbers on every device (sorted on the GPU)."""
 
         def make():
-            g = float(np.percentile(self.gradient_magnitude_host, GRADIENT_PERCENTILE))
-            return g if g > 0 else max(float(self.gradient_magnitude_host.max()), 1.0)
+            n = self.volume.data.size
+            rank = GRADIENT_PERCENTILE / 100.0 * (n - 1)
+            k = min(int(rank), n - 1)
+            ks = [k, min(k + 1, n - 1), n - 1]
+            if self.device.is_cuda:  # a radix sort on the device: no host copy of the magnitudes
+                keys = wp.empty(2 * n, dtype=float, device=self.device)
+                wp.copy(keys, self.gradient_magnitude.flatten(), count=n)
+                wp.utils.radix_sort_pairs(keys, wp.empty(2 * n, dtype=wp.int32, device=self.device), n)
+                lo, hi, top = (float(v) for v in keys.numpy()[ks])  # sync point, once per volume
+            else:
+                lo, hi, top = (float(v) for v in np.partition(self.gradient_magnitude_host.ravel(), ks)[ks])
+            g = lo + (hi - lo) * (rank - k)
+            return g if g > 0 else max(top, 1.0)
 
         return self._get("gmax", make)
 
