@@ -382,3 +382,23 @@ def test_gradient_resources_on_the_device(device, shape):
     assert res.gradient_max == volume_resources(vh.Volume(data), resolve_device("cpu")).gradient_max
     pair = res.value_gradient.numpy()
     assert np.array_equal(pair[..., 0], data.astype(np.float32)) and np.array_equal(pair[..., 1], g)
+
+
+def test_read_back_copies_every_array_once(device):
+    """`read_back`: one host copy per array (None kept), same-shaped arrays in one call kept apart, and a later
+    call's staging never changes an earlier result on CUDA."""
+    import warp as wp
+
+    from warpvh._resources import read_back
+
+    a = wp.array(np.arange(6, dtype=np.float32), device=device)
+    b = wp.array(np.arange(6, dtype=np.float32) * 2, device=device)
+    c = wp.array(np.ones((2, 3), dtype=np.int64), device=device)
+    ha, none, hb, hc = read_back(a, None, b, c)
+    assert none is None and hc.dtype == np.int64 and hc.shape == (2, 3) and hc.sum() == 6
+    assert np.array_equal(ha, np.arange(6)) and np.array_equal(hb, np.arange(6) * 2)
+    a.fill_(7.0)
+    (again,) = read_back(a)
+    assert np.all(again == 7.0)
+    if wp.get_device(device).is_cuda:
+        assert np.array_equal(ha, np.arange(6))

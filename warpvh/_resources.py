@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from functools import cache
 
 import numpy as np
@@ -163,6 +165,43 @@ def volume_resources(volume, device) -> VolumeResources:
     if key not in volume._device_cache:
         volume._device_cache[key] = VolumeResources(volume, device)
     return volume._device_cache[key]
+
+
+def cached(store: OrderedDict, key, make, size: int):
+    """``store[key]``, made by ``make()`` on a miss; beyond ``size`` entries the oldest goes."""
+    if key not in store:
+        store[key] = make()
+        if len(store) > size:
+            store.popitem(last=False)
+    return store[key]
+
+
+_STAGING = threading.local()
+
+
+def read_back(*arrays: wp.array | None) -> list[np.ndarray | None]:
+    """Host copies of arrays of one device, with one synchronisation (sync point); None stays None.
+
+    On CUDA every copy is queued at once into pinned staging buffers (reused per thread, by argument position,
+    dtype and shape), and one wait covers them all: a ``.numpy()`` per array waits once each, through pageable
+    memory. On the CPU: the arrays' own memory (``.numpy()`` views)."""
+    live = [a for a in arrays if a is not None]
+    if not live or not live[0].device.is_cuda:
+        return [None if a is None else a.numpy() for a in arrays]
+    dev = live[0].device
+    if not hasattr(_STAGING, "buffers"):
+        _STAGING.buffers = OrderedDict()
+    staged = []
+    for i, a in enumerate(arrays):
+        if a is None:
+            staged.append(None)
+            continue
+        key = (i, a.dtype, a.shape, str(dev))
+        buf = cached(_STAGING.buffers, key, lambda a=a: wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=True), 16)
+        wp.copy(buf, a)
+        staged.append(buf)
+    wp.synchronize_stream(wp.get_stream(dev))
+    return [None if b is None else b.numpy().copy() for b in staged]
 
 
 _DUMMIES: dict = {}

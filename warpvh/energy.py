@@ -43,7 +43,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import warp as wp
 
-from warpvh._resources import BRICK, add_rows, resolve_device, volume_resources
+from warpvh._resources import BRICK, add_rows, read_back, resolve_device, volume_resources
 from warpvh.camera import View
 from warpvh.engine import (
     MAX_STEPS,
@@ -685,9 +685,11 @@ class VisibilityEnergy:
                 add_rows(self._node2d, self._node2d_sum)
             if host_work is not None:
                 host_work()
-            raw = self._sum.numpy().copy()  # sync point
-            if lay.nw and q.passes != ak.PASS_1:  # dE/dM at the nodes -> dE/d(widgets)
-                d_nodes = self._node2d_sum.numpy().reshape(WIDGET_TABLE)
+            widget_grad = lay.nw and q.passes != ak.PASS_1
+            raw, d_nodes = read_back(self._sum, self._node2d_sum if widget_grad else None)  # sync point
+            raw = raw.copy()  # (the CPU's is a view of the device array)
+            if widget_grad:  # dE/dM at the nodes -> dE/d(widgets)
+                d_nodes = d_nodes.reshape(WIDGET_TABLE)
                 for name, d in zip(WIDGET_GROUPS, widget_chain_rule(widgets, d_nodes)):
                     sl = lay.group(name)
                     raw[ak.COL_PARAMS + sl.start : ak.COL_PARAMS + sl.stop] += d

@@ -14,7 +14,7 @@ import numpy as np
 import warp as wp
 
 from warpvh import __version__
-from warpvh._resources import BRICK, TEXTURE_SCALE, add_rows, dummy, resolve_device, volume_resources
+from warpvh._resources import BRICK, TEXTURE_SCALE, add_rows, cached, dummy, read_back, resolve_device, volume_resources
 from warpvh.camera import Camera, View
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import ALPHA_MAX, FIXED_SCALE
@@ -194,15 +194,6 @@ def classified(volume: Volume, tf: TransferFunction) -> Volume:
     return volume.with_value_range(tf.value_range) if tf.value_range is not None else volume
 
 
-def _cached(store: OrderedDict, key, make, size: int):
-    """``store[key]``, made by ``make()`` on a miss; beyond ``size`` entries the oldest goes."""
-    if key not in store:
-        store[key] = make()
-        if len(store) > size:
-            store.popitem(last=False)
-    return store[key]
-
-
 _VIEW_TABLES: OrderedDict = OrderedDict()
 
 
@@ -211,7 +202,7 @@ def view_table(views, dev) -> wp.array:
     vp = np.zeros(len(views), dtype=_view_dtype())
     for name in ("eye", "forward", "right", "up", "half_width", "half_height", "orthographic"):
         vp[name] = [getattr(v, name) for v in views]  # a column at a time: thousands of views in ~1 ms
-    return _cached(_VIEW_TABLES, (vp.tobytes(), str(dev)), lambda: wp.array(vp, dtype=mk.ViewParams, device=dev), 32)
+    return cached(_VIEW_TABLES, (vp.tobytes(), str(dev)), lambda: wp.array(vp, dtype=mk.ViewParams, device=dev), 32)
 
 
 @cache
@@ -392,13 +383,31 @@ class Marcher:
 
     def histograms(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The 1D and 2D histograms summed over replicas in float64 (sync point)."""
+        sums = self._replica_sums()
+        return self._split_sums(read_back(sums)[0] if sums is not None else None)
+
+    def _replica_sums(self) -> wp.array | None:
+        """One device array of the 1D then the 2D replica sums (int64 fixed point in deterministic mode)."""
+        reps = [h for h in (self.out_hist, self.out_hist2d) if h is not None]
+        if not reps:
+            return None
+        dtype = wp.int64 if reps[0].dtype == wp.int64 else wp.float64
+        out = wp.zeros(sum(r.shape[1] for r in reps), dtype=dtype, device=self.device)
+        start = 0
+        for r in reps:
+            add_rows(r, out[start : start + r.shape[1]])
+            start += r.shape[1]
+        return out
+
+    def _split_sums(self, sums: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
         p = self.params
-        h1 = _sum_replicas(self.out_hist, self.device) if self.out_hist is not None else None
-        h2 = (
-            _sum_replicas(self.out_hist2d, self.device).reshape(p.nbins, p.gbins)
-            if self.out_hist2d is not None
-            else None
-        )
+        if sums is None:
+            return None, None
+        if sums.dtype == np.int64:
+            sums = sums * (1.0 / float(FIXED_SCALE))
+        n1 = p.nbins if self.out_hist is not None else 0
+        h1 = sums[:n1] if self.out_hist is not None else None
+        h2 = sums[n1:].reshape(p.nbins, p.gbins) if self.out_hist2d is not None else None
         return h1, h2
 
     def add_tally(self, rows: wp.array) -> None:
@@ -406,25 +415,35 @@ class Marcher:
         wp.launch(ray_tally_kernel, dim=self.n_rays, inputs=[self.out_t, self.out_state], outputs=[rows],
                   device=self.device)  # fmt: skip
 
-    def tally(self) -> np.ndarray:
-        """The (3,) int64 tally of `MarchResult` (sync point)."""
+    def _tally_total(self) -> wp.array:
+        """The (3,) int64 tally of `MarchResult` on the device."""
         rows = wp.zeros((TALLY_ROWS, 3), dtype=wp.int64, device=self.device)
         total = wp.zeros(3, dtype=wp.int64, device=self.device)
         self.add_tally(rows)
         add_rows(rows, total)
-        return total.numpy()
+        return total
+
+    def tally(self) -> np.ndarray:
+        """The (3,) int64 tally of `MarchResult` (sync point)."""
+        return read_back(self._tally_total())[0]
 
     def result(self, per_ray: bool = True) -> MarchResult:
-        """Read everything back (sync point); without ``per_ray`` only the histograms and the tally (fewer bytes)."""
+        """Read everything back with one synchronisation (sync point); without ``per_ray`` only the histograms
+        and the tally (fewer bytes)."""
         n, h, w = self.shape
+        render = self.out_rgba is not None
+        t, state, tally, sums, rgba, depth = read_back(
+            self.out_t if per_ray else None, self.out_state if per_ray else None,
+            None if per_ray else self._tally_total(), self._replica_sums(),
+            self.out_rgba if render else None, self.out_depth if render else None,
+        )  # fmt: skip
         out = MarchResult(settings=self.settings, width=w, height=h, n_views=n,
-                          transmittance=self.out_t.numpy().reshape(self.shape) if per_ray else None,
-                          state=self.out_state.numpy().reshape(self.shape) if per_ray else None,
-                          tally=None if per_ray else self.tally())  # fmt: skip
-        out.vh, out.vh2d = self.histograms()
-        if self.out_rgba is not None:
-            out.rgba = self.out_rgba.numpy().reshape(*self.shape, 4)
-            out.depth = self.out_depth.numpy().reshape(self.shape)
+                          transmittance=t.reshape(self.shape) if per_ray else None,
+                          state=state.reshape(self.shape) if per_ray else None, tally=tally)  # fmt: skip
+        out.vh, out.vh2d = self._split_sums(sums)
+        if render:
+            out.rgba = rgba.reshape(*self.shape, 4)
+            out.depth = depth.reshape(self.shape)
         return out
 
 
@@ -508,7 +527,7 @@ def table_error(tf: TransferFunction, n: int, step: float | None = None) -> floa
         peak = max(float(exact.max()), min(float(nodes.max()), 1.0))
         return float(np.abs(looked_up - exact).max()) / peak if peak > 0 else 0.0
 
-    return _cached(_TABLE_ERRORS, (tf.digest, n, step), measure, 64)
+    return cached(_TABLE_ERRORS, (tf.digest, n, step), measure, 64)
 
 
 def step_opacity(a: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
@@ -524,13 +543,6 @@ def step_table(opacity_table: np.ndarray, step: float) -> np.ndarray:
     return np.stack(step_opacity(np.asarray(opacity_table, np.float64), step), axis=1).astype(np.float32)
 
 
-def _sum_replicas(reps: wp.array, dev) -> np.ndarray:
-    """Replicas summed in float64 (int64 fixed point exactly, then scaled); sync point."""
-    out = wp.zeros(reps.shape[1], dtype=reps.dtype if reps.dtype == wp.int64 else wp.float64, device=dev)
-    add_rows(reps, out)
-    return out.numpy() * (1.0 / float(FIXED_SCALE)) if reps.dtype == wp.int64 else out.numpy()
-
-
 _TF_ARRAYS: OrderedDict = OrderedDict()
 
 
@@ -539,7 +551,7 @@ def _tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettin
     few TFs: an optimiser or a view sweep reuses them instead of tabulating and uploading again. ``step``: a full
     step in unit distances (the step table's; None for other kinds)."""
     key = (tf.digest, flags.opacity, flags.modulation, flags.tf_2d, flags.render, settings.table_size, step, str(dev))
-    return _cached(_TF_ARRAYS, key, lambda: _make_tf_arrays(tf, flags, settings, step, dev), 16)
+    return cached(_TF_ARRAYS, key, lambda: _make_tf_arrays(tf, flags, settings, step, dev), 16)
 
 
 def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettings, step, dev) -> list:
@@ -583,4 +595,4 @@ def _brick_mask(res, vol: Volume, tf: TransferFunction, dev, table_size: int = 0
         return wp.array(visible.astype(np.uint8), dtype=wp.uint8, device=dev)
 
     masks = res._get("brick_masks", OrderedDict)  # the last few TFs (an optimiser changes it every step)
-    return _cached(masks, (tf.digest, vol.value_range, table_size), make, 8)
+    return cached(masks, (tf.digest, vol.value_range, table_size), make, 8)

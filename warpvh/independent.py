@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from warpvh._resources import add_rows, resolve_device
+from warpvh._resources import add_rows, read_back, resolve_device
 from warpvh.camera import Camera, View, radial_frame
 from warpvh.engine import (
     Marcher,
@@ -158,10 +158,11 @@ def march_views(
                 add_rows(reps, total)
         marcher.add_tally(tally_rows)
     add_rows(tally_rows, tally)
+    vh, vh2d, tally = read_back(total1, total2, tally)  # sync point (once per call)
     return Partial(
-        vh=total1.numpy() if total1 is not None else None,  # sync point (once per call)
-        vh2d=total2.numpy() if total2 is not None else None,
-        tally=tally.numpy(),
+        vh=vh,
+        vh2d=vh2d,
+        tally=tally,
         n_views=len(views),
         fixed=fixed,
         settings=dict(marcher.settings),
