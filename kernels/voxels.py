@@ -22,6 +22,8 @@ A0_COLUMNS = 5
 
 @dataclass(frozen=True)
 class VoxelFlags:
+    """Compile-time switches of the voxel-bin kernel."""
+
     vol_dtype: type = wp.float32
     a0: bool = False  # the A0 columns; without them the TF terms below are ignored
     opacity: int = A1_LUT  # A1_LUT: the 1D opacity (and K(x)) per stored value, from ``lut``

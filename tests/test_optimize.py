@@ -198,7 +198,7 @@ def a0_forms():
     }
 
 
-@pytest.mark.parametrize("dtype", ["uint16", "int16", "float32"])
+@pytest.mark.parametrize("dtype", ["uint8", "uint16", "int16", "float32"])
 @pytest.mark.parametrize("form", list(a0_forms()))
 def test_voxel_bins_match_a_per_voxel_evaluation(device, dtype, form):
     """E_S's bins (a float64 kernel; for an integer volume the 1D terms looked up per stored value) give the
@@ -207,7 +207,8 @@ def test_voxel_bins_match_a_per_voxel_evaluation(device, dtype, form):
 
     import warpvh.energy as en
 
-    data = make("head_phantom", 18, dtype="uint16").astype(dtype)
+    data = make("head_phantom", 18, dtype="uint16")
+    data = (data // 16 if dtype == "uint8" else data).astype(dtype)
     if dtype == "int16":
         data = data - 1000  # negative stored values: the lookup's offset
     if dtype == "float32":
