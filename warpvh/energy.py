@@ -864,7 +864,7 @@ def voxel_bins(vol: Volume, tf0: TransferFunction, values: wp.array, gmag: wp.ar
     data = vol.data
     lut, v0 = None, 0
     if data.dtype.kind in "iu":
-        v0, v1 = int(data.min()), int(data.max())
+        v0, v1 = (int(v) for v in vol.data_range)  # the stored values span (found when the volume was made)
         if v1 - v0 < VALUE_LUT_MAX:  # the same float64 numbers as per voxel, once per stored value
             x = np.clip((np.arange(v0, v1 + 1, dtype=np.float64) - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
             lut = np.stack([o(x), k(x) if mod == vk.K_PIECEWISE else np.zeros_like(x)], axis=1)
