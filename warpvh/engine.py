@@ -383,8 +383,7 @@ class Marcher:
 
     def histograms(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The 1D and 2D histograms summed over replicas in float64 (sync point)."""
-        sums = self._replica_sums()
-        return self._split_sums(read_back(sums)[0] if sums is not None else None)
+        return self._split_sums(read_back(self._replica_sums())[0])
 
     def _replica_sums(self) -> wp.array | None:
         """One device array of the 1D then the 2D replica sums (int64 fixed point in deterministic mode)."""

@@ -110,7 +110,7 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
     edges = np.linspace(lo, hi if hi > lo else lo + 1.0, bins + 1)
     gmax = out.settings["gradient_max"]
     res = volume_resources(volume, resolve_device(device))
-    cached = res._get(  # a pass over every voxel on the host: once per value range and binning
+    cached = res._get(  # a pass over every voxel on the device: once per value range and binning
         ("data_histograms", vol.value_range, bins, gradient_bins, gmax),
         lambda: data_histograms(
             vol, res.array, res.gradient_magnitude if gradient_bins else None, bins, gradient_bins, gmax
@@ -155,12 +155,8 @@ def voxel_pass(flags: vk.VoxelFlags, vol: Volume, values: wp.array, gmag: wp.arr
     rows = max(1, min(32, VOXEL_BIN_BYTES // (cols * 8))) if dev.is_cuda else workers
     acc = wp.zeros((rows, cols), dtype=wp.float64, device=dev)
     if tf_inputs is None:
-        tf_inputs = [
-            0,
-            *(dummy(dev, wp.float64, 2) for _ in range(3)),
-            0.0,
-            *(dummy(dev, wp.float64, 2) for _ in range(3)),
-        ]
+        d = dummy(dev, wp.float64, 2)
+        tf_inputs = [0, d, d, d, 0.0, d, d, d]
     inputs = [vol.value_range[0], vol.value_scale, float(gmax), bins, max(gradient_bins, 1), *tf_inputs]
     flat = values.flatten()
     g = gmag.flatten() if flags.needs_gmag else dummy(dev, wp.float32)
