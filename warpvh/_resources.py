@@ -177,31 +177,35 @@ def cached(store: OrderedDict, key, make, size: int):
 
 
 _STAGING = threading.local()
+#: Arrays up to this size are read back through pinned staging buffers; larger ones (images) directly: the copy
+#: out of a staging buffer into fresh host memory cost more than the pinned transfer saved (H200: a 1024^2
+#: shaded render's readback took ~0.8 ms longer staged).
+STAGING_MAX_BYTES = 2 << 20
 
 
 def read_back(*arrays: wp.array | None) -> list[np.ndarray | None]:
     """Host copies of arrays of one device, with one synchronisation (sync point); None stays None.
 
-    On CUDA every copy is queued at once into pinned staging buffers (reused per thread, by argument position,
-    dtype and shape), and one wait covers them all: a ``.numpy()`` per array waits once each, through pageable
-    memory. On the CPU: the arrays' own memory (``.numpy()`` views)."""
+    On CUDA, with more than one array, the small ones (`STAGING_MAX_BYTES`) are queued at once into pinned staging
+    buffers (reused per thread, by argument position, dtype and shape), then the large ones are copied directly,
+    and one wait covers them all: a ``.numpy()`` per array waits once each. On the CPU: the arrays' own memory
+    (``.numpy()`` views)."""
     live = [a for a in arrays if a is not None]
-    if not live or not live[0].device.is_cuda:
+    if len(live) < 2 or not live[0].device.is_cuda:
         return [None if a is None else a.numpy() for a in arrays]
     dev = live[0].device
     if not hasattr(_STAGING, "buffers"):
         _STAGING.buffers = OrderedDict()
-    staged = []
+    staged = {}
     for i, a in enumerate(arrays):
-        if a is None:
-            staged.append(None)
-            continue
-        key = (i, a.dtype, a.shape, str(dev))
-        buf = cached(_STAGING.buffers, key, lambda a=a: wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=True), 16)
-        wp.copy(buf, a)
-        staged.append(buf)
+        if a is not None and a.capacity <= STAGING_MAX_BYTES:
+            key = (i, a.dtype, a.shape, str(dev))
+            make = lambda a=a: wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=True)  # noqa: E731
+            staged[i] = cached(_STAGING.buffers, key, make, 16)
+            wp.copy(staged[i], a)
+    direct = {i: a.numpy() for i, a in enumerate(arrays) if a is not None and i not in staged}  # each waits
     wp.synchronize_stream(wp.get_stream(dev))
-    return [None if b is None else b.numpy().copy() for b in staged]
+    return [staged[i].numpy().copy() if i in staged else direct.get(i) for i in range(len(arrays))]
 
 
 _DUMMIES: dict = {}
