@@ -36,7 +36,6 @@ the radial VH.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
@@ -51,6 +50,7 @@ from warpvh.engine import (
     TABLE_RTOL,
     MarchSettings,
     classified,
+    cpu_workers,
     run_threads,
     steps_capped,
     view_table,
@@ -453,7 +453,7 @@ class VisibilityEnergy:
         needs_gmag = lay.nk or t2 is not None  # the kernels read g / g_max
         self.gmax = res.gradient_max if needs_gmag else 1.0
         n_rays = len(self.views) * self.width * self.height
-        self.workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_rays))
+        self.workers = cpu_workers(dev, n_rays)
         n_rep = CUDA_REPLICAS if dev.is_cuda else 1
         rows = n_rep if dev.is_cuda else self.workers
         p = self.params = mk.MarchParams()
@@ -866,7 +866,7 @@ def voxel_bins(vol: Volume, tf0: TransferFunction, values: wp.array, gmag: wp.ar
     if data.dtype.kind in "iu":
         v0, v1 = (int(v) for v in vol.data_range)  # the stored values span (found when the volume was made)
         if v1 - v0 < VALUE_LUT_MAX:  # the same float64 numbers as per voxel, once per stored value
-            x = np.clip((np.arange(v0, v1 + 1, dtype=np.float64) - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
+            x = vol.normalized(np.arange(v0, v1 + 1))
             lut = np.stack([o(x), k(x) if mod == vk.K_PIECEWISE else np.zeros_like(x)], axis=1)
             flags = replace(flags, opacity=vk.A1_LUT)
     cut = GAUSS_CUTOFF_SIGMAS

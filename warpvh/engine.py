@@ -210,6 +210,12 @@ def _view_dtype() -> np.dtype:
     return np.dtype(mk.ViewParams.numpy_dtype())  # Warp gives a dict spec, which numpy parses on every use (~60 us)
 
 
+def cpu_workers(dev, n_items: int) -> int:
+    """Launches a pass is split into: one on CUDA; on the CPU one per core, at most 2 and at most ``n_items``
+    (Warp's CPU launch runs on one thread)."""
+    return 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_items))
+
+
 def worker_params(p: mk.MarchParams, n_rays: int, workers: int, is_cuda: bool) -> list:
     """(params, ray count) per launch: contiguous ray blocks, each CPU worker with its own histogram row."""
     if workers == 1:
@@ -293,7 +299,7 @@ class Marcher:
         lo, hi = volume.box
         gmax = (gradient_range[1] if gradient_range is not None else res.gradient_max) if flags.needs_gmag else 1.0
         self.n_rays = n_rays = len(views) * width * height
-        self.workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_rays))
+        self.workers = cpu_workers(dev, n_rays)
         n_rep, n_rep2 = (CUDA_REPLICAS_1D, CUDA_REPLICAS_2D) if dev.is_cuda else (1, 1)
 
         p = self.params = mk.MarchParams()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import warp as wp
 
@@ -20,6 +18,7 @@ from warpvh.engine import (
     _check_inputs,
     _check_size,
     classified,
+    cpu_workers,
     march,
     run_threads,
 )
@@ -151,7 +150,7 @@ def voxel_pass(flags: vk.VoxelFlags, vol: Volume, values: wp.array, gmag: wp.arr
     """
     dev = values.device
     n_vox, cols = vol.data.size, bins * max(gradient_bins, 1) * flags.columns
-    workers = 1 if dev.is_cuda else max(1, min(os.cpu_count() or 1, 2, n_vox))
+    workers = cpu_workers(dev, n_vox)
     rows = max(1, min(32, VOXEL_BIN_BYTES // (cols * 8))) if dev.is_cuda else workers
     acc = wp.zeros((rows, cols), dtype=wp.float64, device=dev)
     if tf_inputs is None:

@@ -126,11 +126,11 @@ class Volume:
         lo, hi = self.value_range
         return 1.0 / (hi - lo) if hi > lo else 0.0
 
-    def normalized(self, flat: slice | None = None) -> np.ndarray:
-        """The values mapped to ``[0, 1]`` by ``value_range``, clamped, as float64 (host-side); with ``flat``, that
-        slice of the raveled values."""
+    def normalized(self, values: np.ndarray | None = None) -> np.ndarray:
+        """The values (default: the volume's own) mapped to ``[0, 1]`` by ``value_range``, clamped, as float64
+        (host-side)."""
         lo, _ = self.value_range
-        data = self.data if flat is None else self.data.ravel()[flat]
+        data = self.data if values is None else np.asarray(values)
         return np.clip((data.astype(np.float64) - lo) * self.value_scale, 0.0, 1.0)
 
     @property
