@@ -90,9 +90,6 @@ class VolumeResources:
     def gradient_magnitude(self) -> wp.array:
         return self._gradients()[1]
 
-    def _pair_host(self) -> np.ndarray:
-        return np.stack([self.volume.data.astype(np.float32), self.gradient_magnitude_host], axis=-1)
-
     @property
     def value_gradient(self) -> wp.array:
         """(value in data units, gradient magnitude) as a vec2 array3d: one load per corner gives both."""
@@ -107,12 +104,15 @@ class VolumeResources:
 
     @property
     def value_gradient_texture(self) -> wp.Texture3D:
-        """The same as a two-channel float texture."""
-        return self._get("value_gmag_texture", lambda: _texture(self._pair_host(), self.device))
+        """The same as a two-channel float texture, copied from `value_gradient` on the device (as float channels:
+        the CPU texture's copy does not take vec2)."""
 
-    @property
-    def gradient_magnitude_host(self) -> np.ndarray:
-        return self._get("gmag_host", lambda: self.gradient_magnitude.numpy())  # sync point, once per volume
+        def make():
+            pairs = self.value_gradient
+            channels = wp.array(ptr=pairs.ptr, shape=(*pairs.shape, 2), dtype=float, device=self.device)
+            return _texture(channels, self.device)
+
+        return self._get("value_gmag_texture", make)
 
     @property
     def gradient_max(self) -> float:
@@ -131,7 +131,8 @@ class VolumeResources:
                 wp.utils.radix_sort_pairs(keys, wp.empty(2 * n, dtype=wp.int32, device=self.device), n)
                 lo, hi, top = (float(v) for v in keys.numpy()[ks])  # sync point, once per volume
             else:
-                lo, hi, top = (float(v) for v in np.partition(self.gradient_magnitude_host.ravel(), ks)[ks])
+                mags = self.gradient_magnitude.numpy().ravel()  # the device's memory: no copy
+                lo, hi, top = (float(v) for v in np.partition(mags, ks)[ks])
             g = lo + (hi - lo) * (rank - k)
             return g if g > 0 else max(top, 1.0)
 
@@ -150,9 +151,9 @@ class VolumeResources:
         return self._get("brick_ranges", make)
 
 
-def _texture(data: np.ndarray, device) -> wp.Texture3D:
+def _texture(data: np.ndarray | wp.array, device) -> wp.Texture3D:
     return wp.Texture3D(
-        np.ascontiguousarray(data),
+        data if isinstance(data, wp.array) else np.ascontiguousarray(data),
         filter_mode=wp.TextureFilterMode.LINEAR,
         address_mode=wp.TextureAddressMode.CLAMP,
         normalized_coords=False,
