@@ -180,6 +180,10 @@ def test_table_and_texture_paths_are_close(device):
     # The CPU texture filters in float32; CUDA's hardware uses 8-bit fractional weights, which on these
     # partial-volume edges under narrow peaks moves the VH by L1 ~0.26 (measured on H200): why "auto" is "array".
     assert l1(texture.vh, analytic.vh) < (1e-4 if device == "cpu" else 0.5)
+    # the (value, |gradient|) texture: the same mass in 2D; its bins match where the filtering is float32
+    assert np.isclose(texture.vh2d.sum(), texture.vh.sum(), rtol=1e-5)
+    if device == "cpu":
+        assert l1(texture.vh2d, analytic.vh2d) < 1e-4
     assert conserved(texture)
 
 
