@@ -131,7 +131,7 @@ class VolumeResources:
                 wp.utils.radix_sort_pairs(keys, wp.empty(2 * n, dtype=wp.int32, device=self.device), n)
                 lo, hi, top = (float(v) for v in keys.numpy()[ks])  # sync point, once per volume
             else:
-                mags = self.gradient_magnitude.numpy().ravel()  # the device's memory: no copy
+                mags = self.gradient_magnitude.numpy().ravel()  # a view of the CPU array
                 lo, hi, top = (float(v) for v in np.partition(mags, ks)[ks])
             g = lo + (hi - lo) * (rank - k)
             return g if g > 0 else max(top, 1.0)
