@@ -387,10 +387,6 @@ class Marcher:
             self.kernel, dim=count, inputs=inputs, outputs=self.outputs, device=self.device, block_dim=CUDA_BLOCK_DIM
         )
 
-    def histograms(self) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """The 1D and 2D histograms summed over replicas in float64 (sync point)."""
-        return self._split_sums(read_back(self._replica_sums())[0])
-
     def _replica_sums(self) -> wp.array | None:
         """One device array of the 1D then the 2D replica sums (int64 fixed point in deterministic mode)."""
         reps = [h for h in (self.out_hist, self.out_hist2d) if h is not None]
@@ -427,10 +423,6 @@ class Marcher:
         self.add_tally(rows)
         add_rows(rows, total)
         return total
-
-    def tally(self) -> np.ndarray:
-        """The (3,) int64 tally of `MarchResult` (sync point)."""
-        return read_back(self._tally_total())[0]
 
     def result(self, per_ray: bool = True) -> MarchResult:
         """Read everything back with one synchronisation (sync point); without ``per_ray`` only the histograms
