@@ -1,0 +1,91 @@
+"""Static sm_90 SASS of the march kernel's sample loop, per `bench_variants.py` case, with no GPU.
+
+The H100 march is limited by instructions per sample (benchmarks/RESULTS.md), so the size of the compiled sample
+loop is a first check of a kernel change before it is timed on the GPU machine. Each case's kernel is compiled
+ahead of time by Warp's NVRTC for sm_90 (the H100's and H200's architecture; the CUDA flags: float32 bins) and
+disassembled; the innermost loop is the range of the sample loop's backward branch. Its static length counts
+every path once (the rare flushes and partial-segment logs included), so compare cases, not samples.
+
+Needs ``cuobjdump`` and ``nvdisasm`` on PATH (``pip install nvidia-cuda-cuobjdump nvidia-cuda-nvdisasm``: their
+``nvidia/cu13/bin``).
+
+    python benchmarks/sass_loop.py                       # every case at 256^3
+    python benchmarks/sass_loop.py --cases vh1d2d,vh1d,noscatter --size 64
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_variants import CASES, marchers
+from warpvh.kernels.march import march_kernel
+
+SASS_LINE = re.compile(r"\s*/\*([0-9a-f]{4,})\*/\s+(.*?)\s*;")
+BRANCH = re.compile(r"\bBRA\b.*?(0x[0-9a-f]+)")
+
+
+def sass(kernel, workdir: Path) -> list[tuple[int, str]]:
+    """(address, instruction) of ``kernel`` compiled for sm_90."""
+    paths = wp.compile_aot_module(kernel.module, arch=90, module_dir=workdir, use_ptx=False)
+    (cubin,) = [p for p in map(Path, paths) if p.suffix == ".cubin"]
+    text = subprocess.run(["cuobjdump", "-sass", str(cubin)], capture_output=True, text=True, check=True).stdout
+    return [(int(m.group(1), 16), m.group(2)) for m in map(SASS_LINE.match, text.splitlines()) if m]
+
+
+def inner_loop(code: list[tuple[int, str]]) -> list[str]:
+    """The instructions of the shortest backward-branch range (the sample loop; the longer one is the ray loop)."""
+    spans = []
+    for addr, ins in code:
+        m = BRANCH.search(ins)
+        if m and int(m.group(1), 16) < addr:
+            spans.append((int(m.group(1), 16), addr))
+    if not spans:
+        return []
+    lo, hi = min(spans, key=lambda s: s[1] - s[0])
+    return [ins for addr, ins in code if lo <= addr <= hi]
+
+
+def opcode(ins: str) -> str:
+    return re.sub(r"^@!?U?P\w+\s+", "", ins).split()[0].split(".")[0]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
+    ap.add_argument("--size", type=int, default=256, help="volume edge (only the *_dims cases' constants use it)")
+    ap.add_argument("--opcodes", action="store_true", help="also print each case's loop opcode counts")
+    args = ap.parse_args(argv)
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    if unknown := sorted(set(cases) - set(CASES)):
+        ap.error(f"unknown cases {unknown}: use {', '.join(CASES)}")
+    if missing := [t for t in ("cuobjdump", "nvdisasm") if shutil.which(t) is None]:
+        ap.error(f"{' and '.join(missing)} not on PATH: pip install nvidia-cuda-cuobjdump nvidia-cuda-nvdisasm")
+    wp.config.quiet = True
+    make = marchers(args.size, wp.get_device("cpu"))
+    print(f"{'case':14s} {'kernel':>6s} {'loop':>5s} {'LDG':>4s} {'RED':>4s} {'MUFU':>4s}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in cases:
+            flags = replace(make[name]().flags, hist_f64=False)  # the CUDA flags of the same scene
+            code = sass(march_kernel(flags), Path(tmp) / name)
+            ops = collections.Counter(map(opcode, inner_loop(code)))
+            n = sum(ops.values())
+            print(f"{name:14s} {len(code):6d} {n:5d} {ops['LDG']:4d} {ops['RED'] + ops['REDG']:4d} {ops['MUFU']:4d}")
+            if args.opcodes:
+                print("    " + ", ".join(f"{k} {v}" for k, v in ops.most_common()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
