@@ -210,6 +210,13 @@ def _view_dtype() -> np.dtype:
     return np.dtype(mk.ViewParams.numpy_dtype())  # Warp gives a dict spec, which numpy parses on every use (~60 us)
 
 
+def vh_from_2d(bins: int, gradient_bins: int, mode: str) -> bool:
+    """Whether the 1D VH is summed from the 2D VH's rows instead of binned by the kernel: both are asked for and
+    each sample falls in one value bin (post or nearest), so the two are the same sums. The kernel then keeps one
+    run and one set of bins a sample (the 1D ones cost ~6% of the 1D+2D sample loop's SASS)."""
+    return bins > 0 and gradient_bins > 0 and mode != "fractional"
+
+
 def cpu_workers(dev, n_items: int) -> int:
     """Launches a pass is split into: one on CUDA; on the CPU one per core, at most 2 and at most ``n_items``
     (Warp's CPU launch runs on one thread)."""
@@ -275,13 +282,14 @@ class Marcher:
         ds = settings.step * float(spacing.min())
         step = ds / unit  # a full step in unit distances
         modulation = _modulation(tf)
+        self.vh_from_2d = vh_from_2d(bins, gradient_bins, mode)
         self.flags = flags = mk.MarchFlags(
             vol_dtype=res.array.dtype,
             texture=texture,
             opacity=_opacity_kind(tf, settings, step),
             modulation=modulation,
             tf_2d=tf.opacity_2d is not None,
-            hist_1d=bins > 0,
+            hist_1d=bins > 0 and not self.vh_from_2d,
             hist_2d=gradient_bins > 0,
             hist_mode=MODES[mode],
             render=render,
@@ -409,7 +417,7 @@ class Marcher:
         n1 = p.nbins if self.out_hist is not None else 0
         h1 = sums[:n1] if self.out_hist is not None else None
         h2 = sums[n1:].reshape(p.nbins, p.gbins) if self.out_hist2d is not None else None
-        return h1, h2
+        return (h2.sum(axis=1) if self.vh_from_2d else h1), h2
 
     def add_tally(self, rows: wp.array) -> None:
         """Add every ray's outcome to ``rows`` ((TALLY_ROWS, 3) int64, see `ray_tally_kernel`) on the device."""

@@ -41,6 +41,7 @@ from warpvh.engine import (
     VisibilityHistogram,
     _check_inputs,
     _check_size,
+    vh_from_2d,
     view_table,
 )
 from warpvh.histogram import assemble, check_bins
@@ -139,7 +140,8 @@ def march_views(
     per_launch = max(1, min(len(views), rays_per_launch // max(width * height, 1)))
     fixed = settings.deterministic
     acc = wp.int64 if fixed else wp.float64
-    total1 = wp.zeros(max(bins, 1), dtype=acc, device=dev) if bins else None
+    from_2d = vh_from_2d(bins, gradient_bins, mode)
+    total1 = wp.zeros(max(bins, 1), dtype=acc, device=dev) if bins and not from_2d else None
     total2 = wp.zeros(max(bins, 1) * max(gradient_bins, 1), dtype=acc, device=dev) if gradient_bins else None
     tally_rows = wp.zeros((TALLY_ROWS, 3), dtype=wp.int64, device=dev)
     tally = wp.zeros(3, dtype=wp.int64, device=dev)
@@ -159,6 +161,8 @@ def march_views(
         marcher.add_tally(tally_rows)
     add_rows(tally_rows, tally)
     vh, vh2d, tally = read_back(total1, total2, tally)  # sync point (once per call)
+    if from_2d:
+        vh = vh2d.reshape(bins, gradient_bins).sum(axis=1)  # exact in int64 (deterministic) too
     return Partial(
         vh=vh,
         vh2d=vh2d,
