@@ -26,6 +26,20 @@ def test_transparent_tf_gives_empty_histogram(device):
     assert h.rays_hit > 0 and h.exit_transmittance == h.rays_hit and h.dropped_visibility == 0.0
 
 
+@pytest.mark.parametrize("mode", ["post", "nearest", "fractional"])
+def test_1d_vh_is_the_same_with_and_without_2d_bins(device, mode):
+    """With 2D bins in post and nearest mode the 1D VH is the 2D VH's row sums (`engine.vh_from_2d`), binned by the
+    kernel otherwise: the two agree, also in deterministic mode (exactly, in its fixed point)."""
+    kw = dict(rays=16, mode=mode, device=device)
+    both = vh.visibility_histogram(SHELLS, SHELLS_TF, **kw)
+    alone = vh.visibility_histogram(SHELLS, SHELLS_TF, gradient_bins=None, **kw)
+    assert both.vh.sum() > 0 and both.vh2d is not None and alone.vh2d is None
+    np.testing.assert_allclose(both.vh, alone.vh, rtol=1e-5, atol=1e-6 * both.vh.max())
+    np.testing.assert_allclose(both.vh2d.sum(axis=1), both.vh, rtol=1e-5, atol=1e-6 * both.vh.max())
+    fixed = [vh.visibility_histogram(SHELLS, SHELLS_TF, deterministic=True, gradient_bins=g, **kw) for g in (64, None)]
+    np.testing.assert_allclose(fixed[0].vh, fixed[1].vh, rtol=1e-6, atol=1e-9)
+
+
 def test_constant_volume_fills_one_bin(device):
     vol = vh.Volume(np.full((6, 7, 8), 42, np.uint8))
     h = vh.visibility_histogram(vol, vh.piecewise([(0.0, 0.2), (1.0, 0.2)]), rays=10, gradient_bins=None, device=device)
@@ -180,8 +194,11 @@ def test_table_and_texture_paths_are_close(device):
     # The CPU texture filters in float32; CUDA's hardware uses 8-bit fractional weights, which on these
     # partial-volume edges under narrow peaks moves the VH by L1 ~0.26 (measured on H200): why "auto" is "array".
     assert l1(texture.vh, analytic.vh) < (1e-4 if device == "cpu" else 0.5)
-    # the (value, |gradient|) texture: the same mass in 2D; its bins match where the filtering is float32
-    assert np.isclose(texture.vh2d.sum(), texture.vh.sum(), rtol=1e-5)
+    # the (value, |gradient|) texture (its VH is the 2D one's row sums) against the value texture of a 1D-only
+    # march: the same filtering of the same values; the 2D bins match where the filtering is float32
+    value_only = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=20, sampling="texture", tf_eval="analytic",
+                                         gradient_bins=None, device=device)  # fmt: skip
+    assert l1(texture.vh, value_only.vh) < (1e-6 if device == "cpu" else 0.5)
     if device == "cpu":
         assert l1(texture.vh2d, analytic.vh2d) < 1e-4
     assert conserved(texture)

@@ -156,7 +156,9 @@ def test_cylinder_omni_runs_in_2d(device):
     vs = viewsets.cylinder(4, 2, orthographic=False)
     h = ind.omni_histogram(SHELLS, SHELLS_TF, vs, rays=10, device=device)
     assert h.settings["n_views"] == 8 and h.settings["views"]["kind"] == "cylinder"
-    assert np.isclose(h.vh2d.sum(), h.vh.sum(), rtol=1e-5) and h.vh.sum() > 0
+    assert h.vh.sum() > 0 and h.vh2d is not None
+    alone = ind.omni_histogram(SHELLS, SHELLS_TF, vs, rays=10, gradient_bins=None, device=device)  # kernel 1D bins
+    np.testing.assert_allclose(h.vh, alone.vh, rtol=1e-5, atol=1e-6 * h.vh.max())
 
 
 # --- radial and hybrid ----------------------------------------------------------------------------------------
