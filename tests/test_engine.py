@@ -28,8 +28,8 @@ def test_transparent_tf_gives_empty_histogram(device):
 
 @pytest.mark.parametrize("mode", ["post", "nearest", "fractional"])
 def test_1d_vh_is_the_same_with_and_without_2d_bins(device, mode):
-    """With 2D bins in post and nearest mode the 1D VH is the 2D VH's row sums (`engine.vh_from_2d`), binned by the
-    kernel otherwise: the two agree, also in deterministic mode (exactly, in its fixed point)."""
+    """With 2D bins the 1D VH is the 2D VH's row sums (`engine.vh_from_2d`), binned by the kernel without: the two
+    agree in every mode, also in deterministic mode."""
     kw = dict(rays=16, mode=mode, device=device)
     both = vh.visibility_histogram(SHELLS, SHELLS_TF, **kw)
     alone = vh.visibility_histogram(SHELLS, SHELLS_TF, gradient_bins=None, **kw)

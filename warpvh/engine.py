@@ -210,11 +210,12 @@ def _view_dtype() -> np.dtype:
     return np.dtype(mk.ViewParams.numpy_dtype())  # Warp gives a dict spec, which numpy parses on every use (~60 us)
 
 
-def vh_from_2d(bins: int, gradient_bins: int, mode: str) -> bool:
-    """Whether the 1D VH is summed from the 2D VH's rows instead of binned by the kernel: both are asked for and
-    each sample falls in one value bin (post or nearest), so the two are the same sums. The kernel then keeps one
-    run and one set of bins a sample (the 1D ones cost ~6% of the 1D+2D sample loop's SASS)."""
-    return bins > 0 and gradient_bins > 0 and mode != "fractional"
+def vh_from_2d(bins: int, gradient_bins: int) -> bool:
+    """Whether the 1D VH is summed from the 2D VH's rows instead of binned by the kernel: where both are asked
+    for. Every contribution goes to the same value bin in both (in fractional mode, each corner's), so the row
+    sums are the 1D VH; the kernel then keeps one set of bins and one run a sample (the 1D bins cost ~10% of the
+    1D+2D sample loop's SASS)."""
+    return bins > 0 and gradient_bins > 0
 
 
 def cpu_workers(dev, n_items: int) -> int:
@@ -282,7 +283,7 @@ class Marcher:
         ds = settings.step * float(spacing.min())
         step = ds / unit  # a full step in unit distances
         modulation = _modulation(tf)
-        self.vh_from_2d = vh_from_2d(bins, gradient_bins, mode)
+        self.vh_from_2d = vh_from_2d(bins, gradient_bins)
         self.flags = flags = mk.MarchFlags(
             vol_dtype=res.array.dtype,
             texture=texture,

@@ -140,7 +140,7 @@ def march_views(
     per_launch = max(1, min(len(views), rays_per_launch // max(width * height, 1)))
     fixed = settings.deterministic
     acc = wp.int64 if fixed else wp.float64
-    from_2d = vh_from_2d(bins, gradient_bins, mode)
+    from_2d = vh_from_2d(bins, gradient_bins)
     total1 = wp.zeros(max(bins, 1), dtype=acc, device=dev) if bins and not from_2d else None
     total2 = wp.zeros(max(bins, 1) * max(gradient_bins, 1), dtype=acc, device=dev) if gradient_bins else None
     tally_rows = wp.zeros((TALLY_ROWS, 3), dtype=wp.int64, device=dev)
