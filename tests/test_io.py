@@ -402,6 +402,16 @@ def test_raw_without_dims(tmp_path):
         read_volume(tmp_path / "v.raw")
 
 
+@pytest.mark.parametrize("ext", SUPPORTED_EXTENSIONS)
+def test_empty_file(tmp_path, ext):
+    # pynrrd raises StopIteration on an empty header and metaimageio an AttributeError: say what is wrong first
+    path = tmp_path / f"v_4x4x4_uint8{ext}"
+    path.write_bytes(b"")
+    with pytest.raises(VolumeFormatError) as excinfo:
+        read_volume(path)
+    assert one_line(excinfo) == f"{path.name}: the file is empty"
+
+
 def test_unknown_extension(tmp_path):
     (tmp_path / "v.dcm").write_bytes(bytes(8))
     with pytest.raises(VolumeFormatError) as excinfo:

@@ -943,6 +943,8 @@ def read_volume(
         raise _fail(
             path, f"unknown volume format {ext or '(no extension)'!r}; use one of {', '.join(SUPPORTED_EXTENSIONS)}"
         )
+    if path.stat().st_size == 0:
+        raise _fail(path, "the file is empty")
     dims = _dims_arg(dims)
     if ext not in (".raw", ".raw.gz") and (dims is not None or dtype is not None or endian is not None):
         raise ValueError(f"dims, dtype and endian apply to raw files only, not to {path.name}")
