@@ -109,6 +109,21 @@ def test_stiff_weights_stay_finite(head, device):
     assert r.reason.startswith(("converged", "stopped"))
 
 
+@pytest.mark.parametrize("method", ["cg", "sd", "lbfgs"])
+def test_energy_scale_does_not_change_the_path(head, device, method):
+    """Weights of 1e200 or 1e-200 (the gradient's squares over- or underflow float64) give the iterates of weights 1;
+    a mixture 1e600 apart stays finite and stops with a reason (it had divided by a zero slope)."""
+    ref = minimize(problem(head, device, visibility="contribution"), method=method, max_iter=8)
+    for c in (1e200, 1e-200):
+        r = minimize(problem(head, device, visibility="contribution", weights=(c, c, c)), method=method, max_iter=8)
+        assert len(r.iterations) == len(ref.iterations)
+        np.testing.assert_allclose(r.theta, ref.theta, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(r.energies / c, ref.energies, rtol=1e-9)
+    r = minimize(problem(head, device, weights=(1e-300, 1e300, 1.0)), method=method, max_iter=8)
+    assert np.isfinite(r.theta).all() and np.isfinite(r.energies).all()
+    assert r.reason.startswith(("converged", "stopped"))
+
+
 def test_all_zero_start_grows_where_visibility_pays(head, device):
     """a = 0 everywhere: transmittance mode is already optimal (a bound stops it); contribution mode grows."""
     zero = warpvh.gaussians([(0.0, 0.26, 0.01), (0.0, 0.56, 0.03)])  # skin (an occluder), bone

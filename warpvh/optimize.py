@@ -258,6 +258,8 @@ def _descent(f: _Scaled, method: str, max_iter: int, tol: float, callback):
     _record(f, its, 0, parts, pg, 0.0, False, callback)
     if not np.isfinite(e):
         return u, "stopped: the starting energy is not finite", False, its
+    # Steps and slopes are taken along directions of unit inf-norm and dot products of gradients over their largest
+    # entry, so that no product over- or underflows, whatever the energy's scale (weights 1e-300 and 1e300 alike)
     d = -pg
     t_prev = None
     stalls = 0
@@ -265,21 +267,22 @@ def _descent(f: _Scaled, method: str, max_iter: int, tol: float, callback):
     restart = True
     slope_prev = 0.0
     for k in range(1, max_iter + 1):
-        if not np.abs(pg).max() > 0:
+        gmax = float(np.abs(pg).max()) if pg.size else 0.0
+        if not gmax > 0:
             return u, "converged: the projected gradient is zero", True, its
         d = np.where(pg == 0, 0.0, d)  # keep active bounds
-        if not float(pg @ d) < 0:
+        if not float((pg / gmax) @ d) < 0:
             d, restart = -pg, True
-        dmax = float(np.abs(d).max())
-        slope = float(pg @ d)
-        t0 = MAX_STEP / dmax
+        dn = d / float(np.abs(d).max())
+        slope = float((pg / gmax) @ dn) * gmax
+        t0 = MAX_STEP
         if t_prev is not None:  # expect the same first-order decrease as last time (Nocedal & Wright eq. 3.60)
-            t0 = min(MAX_JUMP / dmax, max(t0, 2.0 * t_prev * slope_prev / slope))
+            t0 = min(MAX_JUMP, max(t0, 2.0 * t_prev * (slope_prev / slope)))
         slope_prev = slope
-        ls = _line_search(f, u, e, g, d, t0)
+        ls = _line_search(f, u, e, g, dn, t0)
         if ls is None and not restart:  # a CG direction that does not work: fall back to steepest descent
             d, restart = -pg, True
-            ls = _line_search(f, u, e, g, d, MAX_STEP / float(np.abs(d).max()))
+            ls = _line_search(f, u, e, g, d / gmax, MAX_STEP)
         if ls is None:
             return u, "stopped: the line search found no decrease (flat to float precision)", False, its
         t_prev, un, en, gn, parts = ls
@@ -295,9 +298,11 @@ def _descent(f: _Scaled, method: str, max_iter: int, tol: float, callback):
         if method == "sd":
             d = -pg
             continue
-        denom = float(pg_old @ pg_old)
-        beta = max(0.0, float(pg @ (pg - pg_old)) / denom) if denom > 0 else 0.0
-        if (abs(float(pg @ pg_old)) >= POWELL_RESTART * float(pg @ pg) or beta == 0.0
+        s = max(float(np.abs(pg).max()), float(np.abs(pg_old).max()))
+        pn, po = (pg / s, pg_old / s) if s > 0 else (pg, pg_old)
+        denom = float(po @ po)
+        beta = max(0.0, float(pn @ (pn - po)) / denom) if denom > 0 else 0.0
+        if (abs(float(pn @ po)) >= POWELL_RESTART * float(pn @ pn) or beta == 0.0
                 or k % max(pg.size, 1) == 0):  # fmt: skip
             d, restart = -pg, True
         else:
@@ -313,10 +318,12 @@ def _lbfgs(f: _Scaled, max_iter: int, tol: float, callback):
     its: list[Iteration] = []
     last: dict = {}
 
+    c = 1.0 / max(f.e.weights)  # scipy sees E / max(b): its ftol test floors |E| at 1, and 1e300 would overflow
+
     def fun(u):
         e, g, parts = f(u)
         last.update(u=u.copy(), g=g, parts=parts)
-        return e, g
+        return c * e, c * g
 
     _e0, g0, parts0 = f(f.u0)
     _record(f, its, 0, parts0, f.projected_gradient(f.u0, g0), 0.0, False, callback)
