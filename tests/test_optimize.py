@@ -161,7 +161,8 @@ def test_gradient_modulation_is_optimised(head, device):
 @pytest.mark.parametrize(
     "kwargs, match",
     [({"weights": (1, -1, 1)}, "weights"), ({"weights": (0, 0, 0)}, "weights"), ({"weights": (1, 1)}, "weights"),
-     ({"importance": [(3.0, 4.0)]}, "nothing to make visible"), ({"importance": [(0.5, 0.4)]}, "empty"),
+     ({"importance": [(3.0, 4.0)]}, r"nothing to make visible \(intervals are in data units; the TF covers \[0, 1\]"),
+     ({"importance": [(0.5, 0.4)]}, "empty"),
      ({"boxes": {"a": (0.6, 0.5)}}, "infeasible"), ({"boxes": {"sigma": (2.0, 3.0)}}, "infeasible"),
      ({"boxes": {"q1": (0, 1)}}, "unknown parameter"), ({"freeze": ("a", "mu", "sigma")}, "every parameter"),
      ({"visibility": "x"}, "visibility"), ({"modulation": "x"}, "modulation"),

@@ -125,6 +125,7 @@ def importance_table(volume: Volume, tf: TransferFunction, importance) -> np.nda
             intervals in data units (weight 1 by default).
     """
     x = np.linspace(0.0, 1.0, IMPORTANCE_SIZE)
+    intervals = None  # the data range x in [0, 1] stands for, where importance is given as intervals
     if importance is None:
         w = tf.opacity_max_over_gradient(x)
     elif isinstance(importance, np.ndarray) and importance.ndim == 1 and importance.dtype.kind == "f":
@@ -134,6 +135,7 @@ def importance_table(volume: Volume, tf: TransferFunction, importance) -> np.nda
     else:
         vol = classified(volume, tf)
         lo_v, scale = vol.value_range[0], vol.value_scale
+        intervals = (lo_v, lo_v + 1.0 / scale if scale > 0 else lo_v)
         w = np.zeros_like(x)
         try:
             rows = [tuple(float(v) for v in r) for r in importance]
@@ -151,7 +153,12 @@ def importance_table(volume: Volume, tf: TransferFunction, importance) -> np.nda
     if not np.isfinite(w).all() or w.min() < 0:
         raise ValueError("importance must be finite and >= 0")
     if not w.max() > 0:
-        raise ValueError("importance is zero for every value in the TF's range: nothing to make visible")
+        where = (
+            ""
+            if intervals is None
+            else f" (intervals are in data units; the TF covers [{intervals[0]:g}, {intervals[1]:g}])"
+        )
+        raise ValueError(f"importance is zero for every value in the TF's range: nothing to make visible{where}")
     return w
 
 
