@@ -84,6 +84,10 @@ class ViewParams:
     half_width: float
     half_height: float
     orthographic: int
+    # camera rays start from the plane through the volume centre, eye + near * forward (made in float64): float32
+    # positions of a far eye would round every ray's origin and samples by ulp(distance)
+    near_point: wp.vec3
+    near: float
 
 
 @wp.struct
@@ -132,9 +136,9 @@ def slab(o: float, d: float, lo: float, hi: float, t: wp.vec2) -> wp.vec2:
 
 
 @wp.func
-def box_interval(o: wp.vec3, d: wp.vec3, lo: wp.vec3, hi: wp.vec3) -> wp.vec2:
-    """Parametric interval of the ray o + t d inside the box, clipped to t >= 0."""
-    t = wp.vec2(0.0, 3.4e38)
+def box_interval(o: wp.vec3, d: wp.vec3, lo: wp.vec3, hi: wp.vec3, t_min: float) -> wp.vec2:
+    """Parametric interval of the ray o + t d inside the box, clipped to t >= t_min."""
+    t = wp.vec2(t_min, 3.4e38)
     t = slab(o[0], d[0], lo[0], hi[0], t)
     t = slab(o[1], d[1], lo[1], hi[1], t)
     t = slab(o[2], d[2], lo[2], hi[2], t)
@@ -154,19 +158,15 @@ def pixel_offset(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
 
 
 @wp.func
-def ray_origin(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
-    """Origin of global camera ray ``ray``."""
+def ray_start(view: ViewParams, p: MarchParams, ray: int):
+    """Camera ray ``ray`` as the point q where it crosses the near plane, its unit direction d and the (negative)
+    parameter t_eye of the eye (plane) on q + t d."""
+    off = pixel_offset(view, p, ray)
     if view.orthographic != 0:
-        return view.eye + pixel_offset(view, p, ray)
-    return view.eye
-
-
-@wp.func
-def ray_direction(view: ViewParams, p: MarchParams, ray: int) -> wp.vec3:
-    """Unit direction of global camera ray ``ray``."""
-    if view.orthographic != 0:
-        return view.forward
-    return wp.normalize(view.forward + pixel_offset(view, p, ray))
+        return view.near_point + off, view.forward, -view.near
+    d = view.forward + off  # its component along forward is 1: it meets the near plane at eye + near * d
+    n = wp.length(d)
+    return view.near_point + off * view.near, d / n, -view.near * n
 
 
 @wp.func
@@ -274,10 +274,12 @@ def flush(hist: Any, rep: int, b: int, v: float):
 
 @wp.func
 def camera_ray(view: ViewParams, p: MarchParams, ray: int):
-    """Origin, direction, parameter interval in the box and Jacobian factor (1) of camera ray ``ray``."""
-    o = ray_origin(view, p, ray)
-    d = ray_direction(view, p, ray)
-    return o, d, box_interval(o, d, p.box_lo, p.box_hi), float(1.0)
+    """Origin, direction, parameter interval in the box and Jacobian factor (1) of camera ray ``ray``: the origin is
+    where the ray enters the box (or the eye, inside it), so that t stays of the order of the box in float32."""
+    q, d, t_eye = ray_start(view, p, ray)
+    t = box_interval(q, d, p.box_lo, p.box_hi, t_eye)
+    o = q + d * t[0]
+    return o, d, wp.vec2(0.0, t[1] - t[0]), float(1.0)
 
 
 @wp.func
@@ -301,7 +303,7 @@ def radial_ray(view: ViewParams, p: MarchParams, ray: int, spherical: int):
         o = o + view.up * ((1.0 - (float(py) + 0.5) / float(p.height) * 2.0) * view.half_height)
     o = o + radial * view.half_width
     d = -radial
-    t = box_interval(o, d, p.box_lo, p.box_hi)
+    t = box_interval(o, d, p.box_lo, p.box_hi, 0.0)
     return o, d, wp.vec2(t[0], wp.min(t[1], view.half_width)), jac
 
 
@@ -409,6 +411,10 @@ def march_kernel(flags: MarchFlags):
         state = int(RAY_EXITED)
         rgb = wp.vec3(0.0)
         depth = float(0.0)
+        eye_to_entry = float(0.0)  # depth is measured from the eye (plane), t from the box entry
+        if wp.static(RENDER and RAYS == RAYS_CAMERA):
+            q, dq, t_eye = ray_start(view, p, ray)
+            eye_to_entry = wp.dot(o - q, dq) - t_eye
         run_bin = int(-1)
         run_val = float(0.0)
         run_bin2 = int(-1)
@@ -540,7 +546,7 @@ def march_kernel(flags: MarchFlags):
                     c = c * lit + wp.vec3(spec)
                 rgb = rgb + c * vis
                 if depth == 0.0 and 1.0 - T * at[1] >= DEPTH_OPACITY:
-                    depth = tm
+                    depth = tm + eye_to_entry
             T = T * at[1]
             if T < p.ert:
                 state = RAY_TERMINATED

@@ -130,6 +130,25 @@ def test_render_matches_reference(device):
     assert over.rgba.dtype == np.float32
 
 
+@pytest.mark.parametrize("orthographic", [True, False], ids=["ortho", "persp"])
+def test_a_far_camera_is_as_precise_as_a_near_one(device, orthographic):
+    """Camera rays start from the plane through the volume centre (made in float64), not from the eye: a float32
+    eye 1000 radii away had rounded every ray's origin and samples (VH L1 1.9e-2 orthographic, 3.1e-2
+    perspective against 4e-6 near). Per-ray transmittance and depth against the float64 reference."""
+    vol = vh.Volume(make("head_phantom", 24))
+    tf = vh.gaussians([(0.3, 0.25, 0.01), (0.4, 0.27, 0.01), (0.5, 0.35, 0.02), (0.6, 0.56, 0.04)])
+    for radii in (1.5, 1e3):
+        fov = 30.0 if orthographic else 2.0 * np.degrees(np.arcsin(1.0 / radii))  # the volume fills the image
+        cam = vh.Camera(azimuth=20, elevation=10, distance=radii * vol.radius, orthographic=orthographic, fov=fov)
+        img = vh.render(vol, tf, cam, size=16, jitter=0, device=device)
+        ref = reference.march(vol, tf, cam.place(vol, 16, 16), 16, 16, render=True)
+        assert (ref["transmittance"] < 0.9).sum() > 20
+        np.testing.assert_allclose(img.transmittance.ravel(), ref["transmittance"].ravel(), atol=1e-4)
+        hit = ref["depth"].ravel() > 0
+        assert hit.sum() > 20
+        np.testing.assert_allclose(img.depth.ravel()[hit], ref["depth"].ravel()[hit], rtol=1e-6, atol=0.6)
+
+
 WIDGETS = vh.tf.Widgets2D([0.9, 0.8], [0.4, 0.7], [0.2, 0.5], [0.1, 0.1], [0.2, 0.3])
 
 

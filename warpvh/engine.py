@@ -197,11 +197,16 @@ def classified(volume: Volume, tf: TransferFunction) -> Volume:
 _VIEW_TABLES: OrderedDict = OrderedDict()
 
 
-def view_table(views, dev) -> wp.array:
-    """The placed `View`s as the kernels' `ViewParams` array (read only; cached: repeated calls skip the upload)."""
+def view_table(views, dev, center) -> wp.array:
+    """The placed `View`s as the kernels' `ViewParams` array (read only; cached: repeated calls skip the upload).
+    Camera rays start from the plane through ``center`` (the volume's) normal to the view, made here in float64."""
     vp = np.zeros(len(views), dtype=_view_dtype())
     for name in ("eye", "forward", "right", "up", "half_width", "half_height", "orthographic"):
         vp[name] = [getattr(v, name) for v in views]  # a column at a time: thousands of views in ~1 ms
+    eye = np.array([v.eye for v in views], dtype=np.float64).reshape(-1, 3)
+    forward = np.array([v.forward for v in views], dtype=np.float64).reshape(-1, 3)
+    vp["near"] = near = ((np.asarray(center, dtype=np.float64) - eye) * forward).sum(axis=1)
+    vp["near_point"] = eye + near[:, None] * forward
     return cached(_VIEW_TABLES, (vp.tobytes(), str(dev)), lambda: wp.array(vp, dtype=mk.ViewParams, device=dev), 32)
 
 
@@ -332,7 +337,7 @@ class Marcher:
         p.ambient, p.diffuse, p.specular, p.shininess = 0.25, 0.75, 0.35, 24.0
         p.background = wp.vec4(*(float(c) for c in background))
 
-        views_wp = view_table(views, dev)
+        views_wp = view_table(views, dev, volume.center)
 
         f32, vec3 = wp.float32, wp.vec3
         acc = wp.int64 if flags.deterministic else wp.float64 if flags.hist_f64 else f32
