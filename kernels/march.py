@@ -84,15 +84,16 @@ class ViewParams:
     half_width: float
     half_height: float
     orthographic: int
-    # camera rays start from the plane through the volume centre, eye + near * forward (made in float64): float32
-    # positions of a far eye would round every ray's origin and samples by ulp(distance)
+    # camera rays start from the plane through the volume centre (the frame's origin), eye + near * forward (made in
+    # float64): float32 positions of a far eye would round every ray's origin and samples by ulp(distance)
     near_point: wp.vec3
     near: float
 
 
 @wp.struct
 class MarchParams:
-    origin: wp.vec3  # world position of voxel [0, 0, 0]
+    # positions (here and in ViewParams) are world positions less the volume centre (engine.set_geometry)
+    origin: wp.vec3  # position of voxel [0, 0, 0]
     inv_spacing: wp.vec3
     box_lo: wp.vec3
     box_hi: wp.vec3

@@ -134,10 +134,12 @@ def test_render_matches_reference(device):
 def test_a_far_camera_is_as_precise_as_a_near_one(device, orthographic):
     """Camera rays start from the plane through the volume centre (made in float64), not from the eye: a float32
     eye 1000 radii away had rounded every ray's origin and samples (VH L1 1.9e-2 orthographic, 3.1e-2
-    perspective against 4e-6 near). Per-ray transmittance and depth against the float64 reference."""
-    vol = vh.Volume(make("head_phantom", 24))
+    perspective against 4e-6 near), and so had a volume far from the world origin (a CT's table position: 1.7e-3
+    at 1000 units), before positions became relative to the volume centre. Per-ray transmittance and depth
+    against the float64 reference."""
     tf = vh.gaussians([(0.3, 0.25, 0.01), (0.4, 0.27, 0.01), (0.5, 0.35, 0.02), (0.6, 0.56, 0.04)])
-    for radii in (1.5, 1e3):
+    for radii, origin in ((1.5, 0.0), (1e3, 0.0), (1.5, 1e5)):
+        vol = vh.Volume(make("head_phantom", 24), origin=(origin, -origin, 0.5 * origin))
         fov = 30.0 if orthographic else 2.0 * np.degrees(np.arcsin(1.0 / radii))  # the volume fills the image
         cam = vh.Camera(azimuth=20, elevation=10, distance=radii * vol.radius, orthographic=orthographic, fov=fov)
         img = vh.render(vol, tf, cam, size=16, jitter=0, device=device)

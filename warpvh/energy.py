@@ -52,6 +52,7 @@ from warpvh.engine import (
     classified,
     cpu_workers,
     run_threads,
+    set_geometry,
     steps_capped,
     view_table,
     worker_params,
@@ -464,9 +465,7 @@ class VisibilityEnergy:
         n_rep = CUDA_REPLICAS if dev.is_cuda else 1
         rows = n_rep if dev.is_cuda else self.workers
         p = self.params = mk.MarchParams()
-        lo, hi = volume.box
-        p.origin, p.inv_spacing = wp.vec3(*volume.origin), wp.vec3(*(1.0 / spacing))
-        p.box_lo, p.box_hi = wp.vec3(*lo), wp.vec3(*hi)
+        set_geometry(p, volume)
         p.value_lo, p.value_scale = vol.value_range[0], vol.value_scale
         p.gmag_scale = 1.0 / self.gmax
         p.ds, p.inv_unit = self.ds, 1.0 / self.unit

@@ -197,15 +197,27 @@ def classified(volume: Volume, tf: TransferFunction) -> Volume:
 _VIEW_TABLES: OrderedDict = OrderedDict()
 
 
+def set_geometry(p: mk.MarchParams, volume: Volume) -> None:
+    """The volume's grid in the kernels' frame: world coordinates less the volume centre (made here in float64), so
+    that float32 positions keep their precision however far the volume lies from the world origin."""
+    c = volume.center
+    lo, hi = volume.box
+    p.origin = wp.vec3(*(lo - c))
+    p.inv_spacing = wp.vec3(*(1.0 / np.asarray(volume.spacing, dtype=np.float64)))
+    p.box_lo, p.box_hi = wp.vec3(*(lo - c)), wp.vec3(*(hi - c))
+
+
 def view_table(views, dev, center) -> wp.array:
-    """The placed `View`s as the kernels' `ViewParams` array (read only; cached: repeated calls skip the upload).
-    Camera rays start from the plane through ``center`` (the volume's) normal to the view, made here in float64."""
+    """The placed `View`s as the kernels' `ViewParams` array (read only; cached: repeated calls skip the upload), in
+    the kernels' frame: world positions less ``center`` (the volume centre, as `set_geometry`). Camera rays start
+    from the plane through it normal to the view, made here in float64."""
     vp = np.zeros(len(views), dtype=_view_dtype())
-    for name in ("eye", "forward", "right", "up", "half_width", "half_height", "orthographic"):
+    for name in ("forward", "right", "up", "half_width", "half_height", "orthographic"):
         vp[name] = [getattr(v, name) for v in views]  # a column at a time: thousands of views in ~1 ms
-    eye = np.array([v.eye for v in views], dtype=np.float64).reshape(-1, 3)
+    eye = np.array([v.eye for v in views], dtype=np.float64).reshape(-1, 3) - np.asarray(center, dtype=np.float64)
     forward = np.array([v.forward for v in views], dtype=np.float64).reshape(-1, 3)
-    vp["near"] = near = ((np.asarray(center, dtype=np.float64) - eye) * forward).sum(axis=1)
+    vp["eye"] = eye
+    vp["near"] = near = -(eye * forward).sum(axis=1)
     vp["near_point"] = eye + near[:, None] * forward
     return cached(_VIEW_TABLES, (vp.tobytes(), str(dev)), lambda: wp.array(vp, dtype=mk.ViewParams, device=dev), 32)
 
@@ -310,16 +322,13 @@ class Marcher:
         self.kernel = mk.march_kernel(flags)
         table_step = step if flags.opacity == mk.OPACITY_STEP_TABLE else None
 
-        lo, hi = volume.box
         gmax = (gradient_range[1] if gradient_range is not None else res.gradient_max) if flags.needs_gmag else 1.0
         self.n_rays = n_rays = len(views) * width * height
         self.workers = cpu_workers(dev, n_rays)
         n_rep, n_rep2 = (CUDA_REPLICAS_1D, CUDA_REPLICAS_2D) if dev.is_cuda else (1, 1)
 
         p = self.params = mk.MarchParams()
-        p.origin = wp.vec3(*volume.origin)
-        p.inv_spacing = wp.vec3(*(1.0 / spacing))
-        p.box_lo, p.box_hi = wp.vec3(*lo), wp.vec3(*hi)
+        set_geometry(p, volume)
         p.value_lo = vol.value_range[0]
         p.value_scale = vol.value_scale
         p.tex_scale = TEXTURE_SCALE[volume.data.dtype]
