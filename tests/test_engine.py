@@ -134,7 +134,7 @@ def test_render_matches_reference(device):
 def test_a_far_camera_is_as_precise_as_a_near_one(device, orthographic):
     """Camera rays start from the plane through the volume centre (made in float64), not from the eye: a float32
     eye 1000 radii away had rounded every ray's origin and samples (VH L1 1.9e-2 orthographic, 3.1e-2
-    perspective against 4e-6 near), and so had a volume far from the world origin (a CT's table position: 1.7e-3
+    perspective against 4e-6 near), and so had a volume far from the world origin (a CT's table position: 4.1e-3
     at 1000 units), before positions became relative to the volume centre. Per-ray transmittance and depth
     against the float64 reference."""
     tf = vh.gaussians([(0.3, 0.25, 0.01), (0.4, 0.27, 0.01), (0.5, 0.35, 0.02), (0.6, 0.56, 0.04)])
