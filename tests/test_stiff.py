@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from support import scene_tf
@@ -117,3 +119,17 @@ def test_grazing_rays_along_box_faces(device):
     finite_and_conserved(h)
     # 4x4 rays over [-2, 2]^2 at -1.5, -0.5, 0.5, 1.5: those at 0.5 and 1.5 lie in [0, 2]
     assert h.rays_hit == 4
+
+
+def test_float64_beyond_float32_is_refused_and_a_coarse_conversion_warns():
+    """float64 data is stored as float32: values it cannot hold are an error (they had become Inf and were reported
+    as NaN/Inf voxels), and a range far from 0 that float32 resolves into few values warns."""
+    with pytest.raises(ValueError, match=r"beyond float32's range \(\|v\| up to 1e\+300\)"):
+        vh.Volume(np.full((4, 4, 4), 1e300))
+    with pytest.warns(UserWarning, match=r"keeps ~16 distinct values over its range \[1000000, 1000001\]"):
+        vh.Volume(1e6 + np.linspace(0.0, 1.0, 64).reshape(4, 4, 4))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        vh.Volume(np.linspace(0.0, 1.0, 64).reshape(4, 4, 4))  # near 0: ~8e6 float32 values across the range
+        vh.Volume(np.full((4, 4, 4), 1e6))  # constant: nothing to resolve
+        vh.Volume(np.arange(64, dtype=np.int64).reshape(4, 4, 4) * 100_000)

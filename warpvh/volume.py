@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import hashlib
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
 
 #: dtypes kept on the device as they are; anything else is converted (see `Volume`).
 NATIVE_DTYPES = (np.uint8, np.uint16, np.int16, np.float32)
+#: Data converted to float32 with fewer distinct values than this across its range (a range far from 0, e.g.
+#: 1e6 + [0, 1)) warns: 16 per bin of a 256-bin histogram.
+FLOAT32_MIN_LEVELS = 4096
 
 
 def _triple(value, name: str, positive: bool) -> tuple[float, float, float]:
@@ -32,7 +36,9 @@ class Volume:
     Args:
         data: array of shape ``(nz, ny, nx)``, each axis >= 2. uint8, uint16, int16 and float32 are kept as
             they are; bool, int8 and uint8-like integers that fit int16 become int16, other types float32.
-            Byte-swapped (big-endian) input becomes native.
+            Byte-swapped (big-endian) input becomes native. Values beyond float32's range raise ValueError;
+            a conversion to float32 that leaves fewer than `FLOAT32_MIN_LEVELS` distinct values across the
+            data's range (a range far from 0) warns.
         spacing: voxel size ``(sx, sy, sz)`` in world units, or one number.
         origin: world position ``(x, y, z)`` of voxel ``[0, 0, 0]``.
         value_range: ``(lo, hi)`` data values mapped to 0 and 1; default: the data's finite min and max.
@@ -162,4 +168,15 @@ def _native(data: np.ndarray) -> np.ndarray:
         return data.astype(np.uint16)
     if dt.kind in "iu" and data.size and data.min() >= -32768 and data.max() <= 32767:
         return data.astype(np.int16)
+    values = data[np.isfinite(data)] if dt.kind == "f" else data
+    if values.size:
+        lo, hi = float(values.min()), float(values.max())
+        big = max(abs(lo), abs(hi))
+        if big > float(np.finfo(np.float32).max):
+            raise ValueError(f"data holds values beyond float32's range (|v| up to {big:.3g}): rescale it")
+        levels = (hi - lo) / float(np.spacing(np.float32(big)))
+        if 0 < levels < FLOAT32_MIN_LEVELS:
+            kept = f"keeps ~{levels:.0f} distinct values over its range [{lo:.9g}, {hi:.9g}]"
+            warnings.warn(f"{dt} data stored as float32 {kept}, which lies far from 0: subtract an offset first",
+                          stacklevel=4)  # fmt: skip
     return data.astype(np.float32)
