@@ -32,7 +32,8 @@ def gradient_kernel(
         central_difference(vol, k, j, i, 2) * inv_spacing[2],
     )
     out_grad[k, j, i] = g
-    out_gmag[k, j, i] = wp.length(g)
+    m = wp.max(wp.abs(g[0]), wp.max(wp.abs(g[1]), wp.abs(g[2])))  # its squares over- or underflow far sooner
+    out_gmag[k, j, i] = wp.where(m > 0.0, m * wp.length(g / m), 0.0)
 
 
 @wp.kernel(enable_backward=False)

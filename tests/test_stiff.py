@@ -10,6 +10,7 @@ from support import scene_tf
 from warpvh.data_gen import make
 
 import warpvh as vh
+from warpvh import reference
 from warpvh.tf import SIGMA_MIN
 
 SHELL = vh.Volume(make("thin_shell", 24))
@@ -133,3 +134,17 @@ def test_float64_beyond_float32_is_refused_and_a_coarse_conversion_warns():
         vh.Volume(np.linspace(0.0, 1.0, 64).reshape(4, 4, 4))  # near 0: ~8e6 float32 values across the range
         vh.Volume(np.full((4, 4, 4), 1e6))  # constant: nothing to resolve
         vh.Volume(np.arange(64, dtype=np.int64).reshape(4, 4, 4) * 100_000)
+
+
+@pytest.mark.parametrize("spacing", [1e-30, 1e30])
+def test_extreme_spacings_keep_the_2d_vh(device, spacing):
+    """Gradients of ~1e29 or ~1e-31 per world unit: their squares over- or underflow float32, which had made the
+    gradient magnitudes Inf or 0 and put every sample in one gradient bin. The 2D VH against float64."""
+    vol = vh.Volume(make("head_phantom", 16), spacing=(spacing, 1.2 * spacing, 0.8 * spacing))
+    tf = scene_tf("head_phantom")
+    cam = vh.Camera(azimuth=20, elevation=10)
+    h = vh.visibility_histogram(vol, tf, cam, rays=16, bins=32, gradient_bins=8, device=device)
+    gmax = h.settings["gradient_max"]
+    assert np.isfinite(gmax) and 0.1 < gmax * spacing < 10.0
+    ref = reference.march(vol, tf, cam.place(vol, 16, 16), 16, 16, bins=32, gradient_bins=8, gradient_max=gmax)
+    assert np.abs(h.vh2d / h.vh2d.sum() - ref["vh2d"] / ref["vh2d"].sum()).sum() < 5e-3
