@@ -419,7 +419,7 @@ def test_gradient_resources_on_the_device(device, shape):
         data[:] = 7  # constant: no gradient anywhere, the maximum falls back to 1
     res = volume_resources(vh.Volume(data), resolve_device(device))
     g = res.gradient_magnitude.numpy()
-    want = float(np.percentile(g, GRADIENT_PERCENTILE))
+    want = float(np.percentile(g, GRADIENT_PERCENTILE)) / res.gradient_scale
     assert res.gradient_max == (pytest.approx(want, rel=1e-6) if want > 0 else 1.0)
     assert res.gradient_max == volume_resources(vh.Volume(data), resolve_device("cpu")).gradient_max
     pair = res.value_gradient.numpy()

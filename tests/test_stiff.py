@@ -11,6 +11,7 @@ from warpvh.data_gen import make
 
 import warpvh as vh
 from warpvh import reference
+from warpvh.energy import VisibilityEnergy
 from warpvh.tf import SIGMA_MIN
 
 SHELL = vh.Volume(make("thin_shell", 24))
@@ -136,15 +137,27 @@ def test_float64_beyond_float32_is_refused_and_a_coarse_conversion_warns():
         vh.Volume(np.arange(64, dtype=np.int64).reshape(4, 4, 4) * 100_000)
 
 
-@pytest.mark.parametrize("spacing", [1e-30, 1e30])
-def test_extreme_spacings_keep_the_2d_vh(device, spacing):
-    """Gradients of ~1e29 or ~1e-31 per world unit: their squares over- or underflow float32, which had made the
-    gradient magnitudes Inf or 0 and put every sample in one gradient bin. The 2D VH against float64."""
-    vol = vh.Volume(make("head_phantom", 16), spacing=(spacing, 1.2 * spacing, 0.8 * spacing))
+@pytest.mark.parametrize("scale, spacing", [(1.0, 1e-30), (1.0, 1e30), (1e-24, 1e20), (1e20, 1e-20)])
+def test_gradients_in_any_units(device, scale, spacing):
+    """Gradients of 1e29, 1e-31 or 1e-44 per world unit (the last: a density of 1e-24 g/cm^3 over cells of 1e20 cm,
+    as astrophysics codes write): their squares over- or underflow float32, and 1e-44 itself does, which had put
+    every sample in one gradient bin. The device stores gradients times a power of two (`gradient_scale`): the 2D
+    VH matches float64, and a gradient-modulated energy is the one of the same volume in unit sizes."""
+    data = make("head_phantom", 16).astype(np.float64)
+    vol = vh.Volume(data * scale, spacing=(spacing, 1.2 * spacing, 0.8 * spacing))
     tf = scene_tf("head_phantom")
     cam = vh.Camera(azimuth=20, elevation=10)
     h = vh.visibility_histogram(vol, tf, cam, rays=16, bins=32, gradient_bins=8, device=device)
     gmax = h.settings["gradient_max"]
-    assert np.isfinite(gmax) and 0.1 < gmax * spacing < 10.0
+    assert np.isfinite(gmax) and 0.1 < gmax * spacing / scale < 10.0
     ref = reference.march(vol, tf, cam.place(vol, 16, 16), 16, 16, bins=32, gradient_bins=8, gradient_max=gmax)
     assert np.abs(h.vh2d / h.vh2d.sum() - ref["vh2d"] / ref["vh2d"].sum()).sum() < 5e-3
+    unit = vh.Volume(data, spacing=(1.0, 1.2, 0.8))
+    tf_k = vh.gaussians([(0.5, 0.3, 0.05), (0.6, 0.56, 0.04)], gradient_exponent=0.5)
+
+    def energy(v):
+        e = VisibilityEnergy(v, tf_k, [cam.place(v, 8, 8)], 8, 8, modulation="global", device=device)
+        return e(e.theta0)
+
+    (e1, g1, _), (e0, g0, _) = energy(vol), energy(unit)
+    assert e1 == pytest.approx(e0, rel=1e-5) and np.allclose(g1, g0, rtol=1e-4, atol=1e-7)

@@ -75,19 +75,29 @@ class VolumeResources:
             shape = self.volume.shape
             grad = wp.empty(shape, dtype=wp.vec3, device=self.device)
             gmag = wp.empty(shape, dtype=float, device=self.device)
-            inv = wp.vec3(*(1.0 / s for s in self.volume.spacing))
+            inv = wp.vec3(*(self.gradient_scale / s for s in self.volume.spacing))
             wp.launch(gradient_kernel, dim=shape, inputs=[self.array, inv], outputs=[grad, gmag], device=self.device)
             return grad, gmag
 
         return self._get("gradients", make)
 
     @property
+    def gradient_scale(self) -> float:
+        """The power of two the device's gradients are stored times: a change over the data's range within the
+        smallest voxel spacing is ~1 there, so that float32 holds gradients in any units (1e-24 g/cm^3 over
+        1e20 cm would underflow). Kernels bin magnitudes by ``gradient_max * gradient_scale``."""
+        lo, hi = self.volume.data_range
+        per_voxel = ((hi - lo) if hi > lo else 1.0) / min(self.volume.spacing)
+        return float(np.ldexp(1.0, -round(float(np.log2(per_voxel)))))
+
+    @property
     def gradient(self) -> wp.array:
-        """World-space gradient vectors (data units per world unit), shape [z, y, x]."""
+        """World-space gradient vectors times `gradient_scale` (data units per world unit), shape [z, y, x]."""
         return self._gradients()[0]
 
     @property
     def gradient_magnitude(self) -> wp.array:
+        """Their lengths (times `gradient_scale`)."""
         return self._gradients()[1]
 
     @property
@@ -133,8 +143,8 @@ class VolumeResources:
             else:
                 mags = self.gradient_magnitude.numpy().ravel()  # a view of the CPU array
                 lo, hi, top = (float(v) for v in np.partition(mags, ks)[ks])
-            g = lo + (hi - lo) * (rank - k)
-            return g if g > 0 else max(top, 1.0)
+            g = (lo + (hi - lo) * (rank - k)) / self.gradient_scale
+            return g if g > 0 else max(top / self.gradient_scale, 1.0)
 
         return self._get("gmax", make)
 

@@ -467,7 +467,7 @@ class VisibilityEnergy:
         p = self.params = mk.MarchParams()
         set_geometry(p, volume)
         p.value_lo, p.value_scale = vol.value_range[0], vol.value_scale
-        p.gmag_scale = 1.0 / self.gmax
+        p.gmag_scale = 1.0 / (self.gmax * res.gradient_scale)
         p.ds, p.inv_unit = self.ds, 1.0 / self.unit
         p.ert, p.max_steps = self.settings.early_termination, MAX_STEPS
         p.width, p.height = self.width, self.height
@@ -547,8 +547,8 @@ class VisibilityEnergy:
         self._s_offset = 0.0
         if self.satisfaction == "data":
             gmag = self.res.gradient_magnitude if gb else None  # gb > 0 whenever A0 depends on g
-            h, xx, gg, a0, a0_sq = voxel_bins(self.classified, self.tf0, self.res.array, gmag, nb, gb,
-                                              self.res.gradient_max if gb else 1.0)  # fmt: skip
+            gtop = self.res.gradient_max * self.res.gradient_scale if gb else 1.0  # the device's units
+            h, xx, gg, a0, a0_sq = voxel_bins(self.classified, self.tf0, self.res.array, gmag, nb, gb, gtop)
         else:
             x = (np.arange(nb) + 0.5) / nb
             if gb:

@@ -332,7 +332,7 @@ class Marcher:
         p.value_lo = vol.value_range[0]
         p.value_scale = vol.value_scale
         p.tex_scale = TEXTURE_SCALE[volume.data.dtype]
-        p.gmag_scale = 1.0 / gmax
+        p.gmag_scale = 1.0 / (gmax * res.gradient_scale)
         p.ds = ds
         p.inv_unit = 1.0 / unit
         p.ert = settings.early_termination

@@ -112,7 +112,12 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
     cached = res._get(  # a pass over every voxel on the device: once per value range and binning
         ("data_histograms", vol.value_range, bins, gradient_bins, gmax),
         lambda: data_histograms(
-            vol, res.array, res.gradient_magnitude if gradient_bins else None, bins, gradient_bins, gmax
+            vol,
+            res.array,
+            res.gradient_magnitude if gradient_bins else None,
+            bins,
+            gradient_bins,
+            gmax * res.gradient_scale,
         ),
     )
     data_hist, data_hist2d = (None if h is None else h.copy() for h in cached)
