@@ -26,6 +26,14 @@ def _summary(volume, bins: int) -> dict:
     }
 
 
+def _digits(lo: float, hi: float, step: float) -> int:
+    """Significant digits that tell values ``step`` apart in [lo, hi] (4 at least): a range far from 0 needs more."""
+    import math
+
+    big = max(abs(lo), abs(hi))
+    return 4 if not (step > 0 and big > 0) else max(4, math.ceil(math.log10(big / step)) + 2)
+
+
 def _orientation(rows) -> str:
     if rows is None:
         return "none stored"
@@ -36,6 +44,8 @@ def _text(volume, s: dict) -> str:
     meta = getattr(volume, "meta", {})
     nx, ny, nz = volume.dims
     orient = meta.get("orientation")
+    lo, hi = volume.data_range
+    n = _digits(lo, hi, (hi - lo) / 1000)  # values to a thousandth of the range
     lines = [
         f"{meta.get('path', volume.name)}  ({meta.get('format', '?')})",
         f"  dims         {nx} x {ny} x {nz} (x, y, z), {s['voxels']:,} voxels",
@@ -43,17 +53,18 @@ def _text(volume, s: dict) -> str:
         f"  spacing      {', '.join(f'{v:g}' for v in volume.spacing)}",
         f"  origin       {', '.join(f'{v:g}' for v in volume.origin)}",
         f"  orientation  {_orientation(orient)}",
-        f"  value range  {volume.data_range[0]:g} .. {volume.data_range[1]:g}",
-        f"  mean, std    {s['mean']:.6g}, {s['std']:.6g}",
-        "  percentiles  " + ", ".join(f"{p}%: {v:g}" for p, v in s["percentiles"].items()),
+        f"  value range  {lo:.{n}g} .. {hi:.{n}g}",
+        f"  mean, std    {s['mean']:.{max(n, 6)}g}, {s['std']:.6g}",
+        "  percentiles  " + ", ".join(f"{p}%: {v:.{n}g}" for p, v in s["percentiles"].items()),
         f"  zeros        {s['zero_fraction']:.2%}",
         "  histogram",
     ]
     counts, edges = s["histogram"]["counts"], s["histogram"]["edges"]
     top = max(max(counts), 1)
+    n = _digits(edges[0], edges[-1], edges[1] - edges[0])
     for c, a, b in zip(counts, edges[:-1], edges[1:]):
         bar = "#" * round(BAR_WIDTH * c / top)
-        lines.append(f"    {a:>10.4g} .. {b:<10.4g} {bar:<{BAR_WIDTH}} {c / s['voxels']:6.2%}")
+        lines.append(f"    {a:>10.{n}g} .. {b:<10.{n}g} {bar:<{BAR_WIDTH}} {c / s['voxels']:6.2%}")
     return "\n".join(lines)
 
 

@@ -14,6 +14,17 @@ def test_info_text(run, data_dir):
     assert f"{N} x {N} x {N}" in r.stdout and "float32" in r.stdout and "histogram" in r.stdout
 
 
+def test_info_text_resolves_a_range_far_from_zero(run, tmp_path):
+    """Values 1e6 + [0, 1) had printed as "1e+06 .. 1e+06" on every histogram row; the float32 conversion warns."""
+    import numpy as np
+
+    np.save(tmp_path / "off.npy", 1e6 + np.linspace(0.0, 1.0, 64).reshape(4, 4, 4))
+    r = run("info", tmp_path / "off.npy", "--bins", "4")
+    assert r.exit_code == 0, r.output
+    assert "value range  1000000 .. 1000001" in r.stdout and "1000000.25 .. 1000000.5" in r.stdout
+    assert "keeps ~16 distinct values" in r.stderr
+
+
 def test_info_json(run, data_dir):
     r = run("info", data_dir / f"head_{N}x{N}x{N}_uint8.raw", "--json", "--bins", "4")
     assert r.exit_code == 0, r.output
