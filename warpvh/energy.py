@@ -472,7 +472,7 @@ class VisibilityEnergy:
         p.ert, p.max_steps = self.settings.early_termination, MAX_STEPS
         p.width, p.height = self.width, self.height
         p.n_rep, p.brick = n_rep, BRICK
-        self._views = view_table(self.views, dev, volume.center)
+        self._views = view_table(self.views, volume, dev)
         self._worker = worker_params(p, n_rays, self.workers, dev.is_cuda)
         n_max = max(8, 1 << (lay.n - 1).bit_length())
         kmode = {"none": ak.K_NONE, "global": ak.K_GLOBAL, "per-gaussian": ak.K_PER_GAUSSIAN}[lay.modulation]

@@ -207,14 +207,14 @@ def set_geometry(p: mk.MarchParams, volume: Volume) -> None:
     p.box_lo, p.box_hi = wp.vec3(*(lo - c)), wp.vec3(*(hi - c))
 
 
-def view_table(views, dev, center) -> wp.array:
+def view_table(views, volume: Volume, dev) -> wp.array:
     """The placed `View`s as the kernels' `ViewParams` array (read only; cached: repeated calls skip the upload), in
-    the kernels' frame: world positions less ``center`` (the volume centre, as `set_geometry`). Camera rays start
-    from the plane through it normal to the view, made here in float64."""
+    the kernels' frame of `set_geometry` (world positions less the volume centre). Camera rays start from the plane
+    through the centre normal to the view, made here in float64."""
     vp = np.zeros(len(views), dtype=_view_dtype())
     for name in ("forward", "right", "up", "half_width", "half_height", "orthographic"):
         vp[name] = [getattr(v, name) for v in views]  # a column at a time: thousands of views in ~1 ms
-    eye = np.array([v.eye for v in views], dtype=np.float64).reshape(-1, 3) - np.asarray(center, dtype=np.float64)
+    eye = np.array([v.eye for v in views], dtype=np.float64).reshape(-1, 3) - volume.center
     forward = np.array([v.forward for v in views], dtype=np.float64).reshape(-1, 3)
     vp["eye"] = eye
     vp["near"] = near = -(eye * forward).sum(axis=1)
@@ -346,7 +346,7 @@ class Marcher:
         p.ambient, p.diffuse, p.specular, p.shininess = 0.25, 0.75, 0.35, 24.0
         p.background = wp.vec4(*(float(c) for c in background))
 
-        views_wp = view_table(views, dev, volume.center)
+        views_wp = view_table(views, volume, dev)
 
         f32, vec3 = wp.float32, wp.vec3
         acc = wp.int64 if flags.deterministic else wp.float64 if flags.hist_f64 else f32

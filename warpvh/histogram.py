@@ -109,16 +109,10 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
     edges = np.linspace(lo, hi if hi > lo else lo + 1.0, bins + 1)
     gmax = out.settings["gradient_max"]
     res = volume_resources(volume, resolve_device(device))
+    gmag, gtop = (res.gradient_magnitude, gmax * res.gradient_scale) if gradient_bins else (None, gmax)
     cached = res._get(  # a pass over every voxel on the device: once per value range and binning
         ("data_histograms", vol.value_range, bins, gradient_bins, gmax),
-        lambda: data_histograms(
-            vol,
-            res.array,
-            res.gradient_magnitude if gradient_bins else None,
-            bins,
-            gradient_bins,
-            gmax * res.gradient_scale,
-        ),
+        lambda: data_histograms(vol, res.array, gmag, bins, gradient_bins, gtop),
     )
     data_hist, data_hist2d = (None if h is None else h.copy() for h in cached)
     hit, exit_t, dropped = int(out.tally[0]), out.tally[1] / float(FIXED_SCALE), out.tally[2] / float(FIXED_SCALE)
