@@ -103,6 +103,21 @@ def test_axis_aligned_polar_and_inside_cameras(device, camera):
     assert h.rays_hit > 0
 
 
+def test_cameras_beyond_float32_are_refused():
+    """An eye 1e300 away or an image 1e301 wide had become Inf in the kernels: an orthographic render then wrote Inf
+    depths, and a zoom of 1e-300 counted 64 rays as hits that absorbed nothing. Up to 1e37 they stay finite."""
+    vol = vh.Volume(make("nested_shells", 8))
+    with pytest.raises(ValueError, match=r"^distance 1e\+300 puts the eye 1e\+300 world units from the volume"):
+        vh.Camera(distance=1e300, orthographic=True).place(vol, 4, 4)
+    with pytest.raises(ValueError, match=r"^zoom 1e-300 makes the image .* wide at the volume, beyond 1e\+37"):
+        vh.Camera(zoom=1e-300).place(vol, 4, 4)
+    with pytest.raises(ValueError, match=r"^distance"):
+        vh.Camera(center=(1e38, 0.0, 0.0)).place(vol, 4, 4)
+    img = vh.render(vol, scene_tf("nested_shells"), vh.Camera(distance=1e36, orthographic=True), size=8,
+                    device="cpu")  # fmt: skip
+    assert np.isfinite(img.depth).all() and np.isfinite(img.rgba).all() and img.rgba[..., 3].max() > 0.1
+
+
 def test_grazing_rays_along_box_faces(device):
     """Orthographic rays exactly on the faces of the box (direction components exactly zero)."""
     vol = vh.Volume(np.ones((3, 3, 3), np.float32))

@@ -37,6 +37,11 @@ def _unit(v, name: str) -> np.ndarray:
     return v / n
 
 
+#: Largest distance of the eye from the volume centre, and largest image-plane half extent, in world units: inside
+#: float32 (3.4e38), which the kernels use, with room for their sums and products.
+MAX_EXTENT = 1e37
+
+
 @dataclass(frozen=True)
 class View:
     """One camera placed for one volume, float64: what the kernels and the references consume."""
@@ -136,6 +141,15 @@ class Camera:
             distance = self.distance if self.distance is not None else 1.05 * radius / np.sin(np.radians(self.fov) / 2)
             hh = t / self.zoom * (1.0 if aspect >= 1 else 1.0 / aspect)
         eye = center - distance * forward
+        # the kernels hold the eye (relative to the volume centre) and the image plane in float32
+        far = float(np.abs(eye - volume.center).max())
+        if not far <= MAX_EXTENT:
+            raise ValueError(f"distance {distance:g} puts the eye {far:.3g} world units from the volume centre, "
+                             f"beyond {MAX_EXTENT:g}")  # fmt: skip
+        wide = hh * max(aspect, 1.0) * (1.0 if self.orthographic else distance)
+        if not wide <= MAX_EXTENT:
+            raise ValueError(f"zoom {self.zoom:g} makes the image {wide:.3g} world units wide at the volume, beyond "
+                             f"{MAX_EXTENT:g}")  # fmt: skip
         right = np.cross(forward, up)
         right /= np.linalg.norm(right, axis=1, keepdims=True)
         true_up = np.cross(right, forward)

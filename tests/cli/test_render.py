@@ -62,6 +62,8 @@ def test_refuses_to_overwrite(run, data_dir, tmp_path):
         (["--step", "0"], 2, "--step"),
         (["--step", "-0.5"], 2, "--step"),
         (["--fov", "0"], 2, "fov"),
+        (["--distance", "1e300"], 2, "--distance"),  # beyond the kernels' float32
+        (["--zoom", "1e-300"], 2, "--zoom"),
         (["--background", "2,0,0"], 2, "background"),
         (["--device", "gpu"], 2, "--device"),
         (["--device", "cuda:7"], 2, "--device"),
