@@ -113,6 +113,10 @@ def test_cameras_beyond_float32_are_refused():
         vh.Camera(zoom=1e-300).place(vol, 4, 4)
     with pytest.raises(ValueError, match=r"^distance"):
         vh.Camera(center=(1e38, 0.0, 0.0)).place(vol, 4, 4)
+    far = vh.View(np.array([-1e300, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]),
+                  np.array([0.0, 0.0, 1.0]), 0.1, 0.1, False)  # fmt: skip
+    with pytest.raises(ValueError, match=r"^view 0: its eye or image lies 1e\+300 world units from the volume"):
+        vh.visibility_histogram(vol, scene_tf("nested_shells"), far, rays=4, device="cpu")
     img = vh.render(vol, scene_tf("nested_shells"), vh.Camera(distance=1e36, orthographic=True), size=8,
                     device="cpu")  # fmt: skip
     assert np.isfinite(img.depth).all() and np.isfinite(img.rgba).all() and img.rgba[..., 3].max() > 0.1

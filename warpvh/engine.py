@@ -15,7 +15,7 @@ import warp as wp
 
 from warpvh import __version__
 from warpvh._resources import BRICK, TEXTURE_SCALE, add_rows, cached, dummy, read_back, resolve_device, volume_resources
-from warpvh.camera import Camera, View
+from warpvh.camera import MAX_EXTENT, Camera, View
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import ALPHA_MAX, FIXED_SCALE
 from warpvh.kernels.tally import TALLY_ROWS, ray_tally_kernel
@@ -211,14 +211,21 @@ def view_table(views, volume: Volume, dev) -> wp.array:
     """The placed `View`s as the kernels' `ViewParams` array (read only; cached: repeated calls skip the upload), in
     the kernels' frame of `set_geometry` (world positions less the volume centre). Camera rays start from the plane
     through the centre normal to the view, made here in float64."""
+    col = {name: np.array([getattr(v, name) for v in views], dtype=np.float64)  # a column at a time: 4096 views ~5 ms
+           for name in ("eye", "forward", "right", "up", "half_width", "half_height", "orthographic")}  # fmt: skip
+    eye = col["eye"].reshape(-1, 3) - volume.center
+    forward = col["forward"].reshape(-1, 3)
+    near = -(eye * forward).sum(axis=1)
+    wide = np.maximum(col["half_width"], col["half_height"]) * np.where(col["orthographic"] != 0, 1.0, np.abs(near))
+    far = np.maximum(np.abs(eye).max(axis=1), wide)
+    if not np.all(far <= MAX_EXTENT):  # `Camera.place` names distance or zoom; this catches hand-made Views
+        i = int(np.argmax(~(far <= MAX_EXTENT)))
+        raise ValueError(f"view {i}: its eye or image lies {far[i]:.3g} world units from the volume, beyond "
+                         f"{MAX_EXTENT:g} (the kernels' float32)")  # fmt: skip
     vp = np.zeros(len(views), dtype=_view_dtype())
     for name in ("forward", "right", "up", "half_width", "half_height", "orthographic"):
-        vp[name] = [getattr(v, name) for v in views]  # a column at a time: thousands of views in ~1 ms
-    eye = np.array([v.eye for v in views], dtype=np.float64).reshape(-1, 3) - volume.center
-    forward = np.array([v.forward for v in views], dtype=np.float64).reshape(-1, 3)
-    vp["eye"] = eye
-    vp["near"] = near = -(eye * forward).sum(axis=1)
-    vp["near_point"] = eye + near[:, None] * forward
+        vp[name] = col[name]
+    vp["eye"], vp["near"], vp["near_point"] = eye, near, eye + near[:, None] * forward
     return cached(_VIEW_TABLES, (vp.tobytes(), str(dev)), lambda: wp.array(vp, dtype=mk.ViewParams, device=dev), 32)
 
 
