@@ -6,7 +6,7 @@ import warnings
 
 import numpy as np
 import pytest
-from support import scene_tf
+from support import l1, scene_tf
 from warpvh.data_gen import make
 
 import warpvh as vh
@@ -35,6 +35,19 @@ def test_extreme_opacity_and_steps(device, a, step):
     img = vh.render(SHELL, tf, size=rays, step=step, device=device)
     assert np.isfinite(img.rgba).all() and np.isfinite(img.depth).all()
     assert img.rgba.min() >= 0 and img.rgba[..., 3].max() <= 1.0
+
+
+@pytest.mark.parametrize("step", [30.0, 1e3, 1e30])
+def test_steps_longer_than_the_volume_match_the_reference(device, step):
+    """A step longer than a ray is one segment of the ray's length. A full step's transparency underflows the step
+    table there, and its partial segment (1 - T^f) had come out far too transparent (VH L1 0.2 to 1): auto takes the
+    opacity table instead."""
+    vol = vh.Volume(make("nested_shells", 20))
+    tf, cam = vh.gaussians([(0.5, 0.5, 0.3)]), vh.Camera(azimuth=30, elevation=20)
+    h = vh.visibility_histogram(vol, tf, cam, rays=12, bins=32, gradient_bins=None, step=step, device=device)
+    ref = reference.march(vol, tf, cam.place(vol, 12, 12), 12, 12, step=step, bins=32)
+    assert ref["vh"].sum() > 0.5 * h.rays_hit and l1(h.vh, ref["vh"]) < 1e-5
+    assert h.settings["table_form"] == ("step" if step < 100 else "opacity")
 
 
 def test_thin_opaque_shell_absorbs_everything_behind_it(device):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 from collections import OrderedDict
@@ -104,6 +105,15 @@ class MarchSettings:
             raise ValueError(f"table_size must be an integer in [2, 2^20], got {self.table_size!r}")
 
 
+def resolve_settings(settings: MarchSettings | None, overrides: dict, **defaults) -> MarchSettings:
+    """``settings`` (default: `MarchSettings` of ``defaults``) with the keyword ``overrides`` applied."""
+    if settings is None:
+        return MarchSettings(**{**defaults, **overrides})
+    if not isinstance(settings, MarchSettings):
+        raise TypeError(f"settings must be a warpvh.MarchSettings, got {type(settings).__name__}")
+    return dataclasses.replace(settings, **overrides) if overrides else settings
+
+
 @dataclass
 class MarchResult:
     """Raw outputs of one march over ``n_views`` views of ``height`` x ``width`` rays (numpy, host)."""
@@ -171,9 +181,11 @@ class Image:
 
 def _check_size(size, name: str) -> tuple[int, int]:
     try:
-        w, h = (size, size) if isinstance(size, int | np.integer) else tuple(int(s) for s in size)
+        w, h = (size, size) if isinstance(size, int | np.integer) else tuple(size)
+        if w != int(w) or h != int(h):
+            raise ValueError
     except (TypeError, ValueError):
-        raise TypeError(f"{name} must be an int or (width, height), got {size!r}") from None
+        raise TypeError(f"{name} must be an int or (width, height) of ints, got {size!r}") from None
     if not (1 <= w <= 1 << 15 and 1 <= h <= 1 << 15):
         raise ValueError(f"{name} must be between 1 and 32768 per side, got {(w, h)}")
     return int(w), int(h)
@@ -531,7 +543,8 @@ _TABLE_ERRORS: OrderedDict = OrderedDict()
 def table_error(tf: TransferFunction, n: int, step: float | None = None) -> float:
     """Largest |table lookup - opacity| over x in [0, 1], relative to the peak opacity (cached per TF, size and
     form). With ``step`` (the step over the unit distance), of the step table's opacity of a full step (see
-    `MarchSettings.table_form`).
+    `MarchSettings.table_form`); inf where a full step's transparency reaches `TRANSPARENCY_FLOOR` (huge steps,
+    opacities near 1), whose partial segments, 1 - T^f, would be far off.
 
     Measured at 7 points inside every cell and at the corners of a piecewise TF (where its error peaks); a Gaussian
     narrower than two cells counts as unresolved (inf).
@@ -549,6 +562,8 @@ def table_error(tf: TransferFunction, n: int, step: float | None = None) -> floa
         if step is None:  # as the kernels
             looked_up = np.minimum(np.interp(x, grid, nodes), 1.0)
         else:
+            if step_opacity(nodes, step)[1].min() <= TRANSPARENCY_FLOOR:  # partial segments' 1 - T^f: far off
+                return np.inf
             exact, nodes = step_opacity(exact, step)[0], step_table(nodes, step)[:, 0].astype(np.float64)
             looked_up = np.interp(x, grid, nodes)
         peak = max(float(exact.max()), min(float(nodes.max()), 1.0))
@@ -557,11 +572,15 @@ def table_error(tf: TransferFunction, n: int, step: float | None = None) -> floa
     return cached(_TABLE_ERRORS, (tf.digest, n, step), measure, 64)
 
 
+#: The step table keeps a full step's transparency at least this (float32 normal, so its log is finite).
+TRANSPARENCY_FLOOR = 1e-30
+
+
 def step_opacity(a: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
     """float64 (alpha, transparency) of a step of ``step`` unit distances at opacity a (clipped to the kernels'
-    largest opacity, 1 - 2^-24); the transparency is kept above 1e-30 (float32 normal, so its log is finite)."""
+    largest opacity, 1 - 2^-24); the transparency is kept above `TRANSPARENCY_FLOOR`."""
     lt = step * np.log1p(-np.clip(a, 0.0, ALPHA_MAX))
-    return -np.expm1(lt), np.maximum(np.exp(lt), 1e-30)
+    return -np.expm1(lt), np.maximum(np.exp(lt), TRANSPARENCY_FLOOR)
 
 
 def step_table(opacity_table: np.ndarray, step: float) -> np.ndarray:
