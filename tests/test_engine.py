@@ -325,6 +325,34 @@ def test_package_names_resolve_to_the_api():
     assert callable(vh.render) and callable(vh.visibility_histogram) and callable(vh.omni_histogram)
 
 
+BAD_ARGUMENTS = [
+    (lambda: vh.visibility_histogram(SHELLS, SHELLS_TF, rays=(8.5, 8)), TypeError, "rays"),
+    (lambda: vh.visibility_histogram(SHELLS, SHELLS_TF, rays=(0, 8)), ValueError, "rays"),
+    (lambda: vh.visibility_histogram(SHELLS, SHELLS_TF, settings={"step": 1}), TypeError, "settings"),
+    (lambda: vh.visibility_histogram(SHELLS, SHELLS_TF, gradient_range=(0, 1, 2)), ValueError, "gradient_range"),
+    (lambda: vh.visibility_histogram(SHELLS, SHELLS_TF, gradient_range="big"), ValueError, "gradient_range"),
+    (lambda: vh.render(SHELLS, SHELLS_TF, background="white"), ValueError, "background"),
+    (lambda: vh.render(SHELLS, SHELLS_TF, settings=vh.MarchSettings(), step=-1), ValueError, "step"),
+    (lambda: vh.Camera(center=(1.0, 2.0)), ValueError, "center"),
+    (lambda: vh.Camera(center=(np.inf, 0.0, 0.0)), ValueError, "center"),
+    (lambda: vh.gaussians([(0.5, 0.1)]), ValueError, "triples"),
+    (lambda: vh.gaussians([]), ValueError, "triples"),
+    (lambda: vh.piecewise([(0.0, 0.5, 1.0)]), ValueError, "pairs"),
+]
+
+
+@pytest.mark.parametrize("call, error, name", BAD_ARGUMENTS)
+def test_bad_arguments_raise_errors_naming_them(call, error, name):
+    with pytest.raises(error, match=name):
+        call()
+
+
+def test_setting_overrides_apply_to_given_settings(device):
+    base = vh.MarchSettings(step=1.0, early_termination=0.0)
+    h = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=8, settings=base, step=0.25, device=device)
+    assert h.settings["step"] == 0.25 and h.settings["early_termination"] == 0.0
+
+
 def test_camera_roll_turns_the_image():
     up = vh.Camera(view="+y").place(SHELLS, 8, 8)
     turned = vh.Camera(view="+y", roll=180).place(SHELLS, 8, 8)

@@ -113,6 +113,10 @@ class Camera:
         if self.view is not None and self.view not in AXIS_VIEWS:
             raise ValueError(f"view must be one of {sorted(AXIS_VIEWS)}, got {self.view!r}")
         _unit(self.up, "up")
+        if self.center is not None:
+            c = np.asarray(self.center, dtype=np.float64)
+            if c.shape != (3,) or not np.isfinite(c).all():
+                raise ValueError(f"center must be three finite numbers (x, y, z), got {self.center!r}")
 
     def place(self, volume, width: int, height: int) -> View:
         """The `View` of this camera for ``volume`` and an image of ``width`` x ``height`` rays."""

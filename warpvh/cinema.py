@@ -16,7 +16,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from warpvh.engine import Image, Marcher, MarchSettings, _check_inputs, _check_size
+from warpvh.engine import Image, Marcher, MarchSettings, _check_inputs, _check_size, resolve_settings
 from warpvh.rendering import RENDER_JITTER, check_background
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import ViewSet
@@ -64,7 +64,7 @@ def render_sweep(
     """
     from warpvh.image_io import write_image
 
-    settings = settings or MarchSettings(jitter=RENDER_JITTER)
+    settings = resolve_settings(settings, {}, jitter=RENDER_JITTER)
     _check_inputs(volume, tf, [])
     if not isinstance(views, ViewSet):
         raise TypeError(f"views must be a warpvh.viewsets.ViewSet, got {type(views).__name__}")

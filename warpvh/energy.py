@@ -51,6 +51,7 @@ from warpvh.engine import (
     MarchSettings,
     classified,
     cpu_workers,
+    resolve_settings,
     run_threads,
     set_geometry,
     steps_capped,
@@ -372,7 +373,7 @@ class VisibilityEnergy:
         rays: str = "camera",
         device=None,
     ):
-        settings = settings or MarchSettings()
+        settings = resolve_settings(settings, {})
         if settings.jitter:
             raise ValueError("settings: jitter is not supported here (the adjoint samples every ray from its entry)")
         if visibility is None:

@@ -20,6 +20,7 @@ from warpvh.engine import (
     classified,
     cpu_workers,
     march,
+    resolve_settings,
     run_threads,
 )
 from warpvh.kernels import voxels as vk
@@ -41,8 +42,11 @@ def check_bins(bins: int, gradient_bins: int | None, mode: str, gradient_range) 
     if mode not in MODES:
         raise ValueError(f"mode must be one of {tuple(MODES)}, got {mode!r}")
     if gradient_range is not None:
-        lo, hi = gradient_range
-        if not (np.isfinite(lo) and np.isfinite(hi) and lo == 0 and hi > 0):
+        try:
+            g = np.asarray(gradient_range, dtype=np.float64).ravel()
+        except (TypeError, ValueError):
+            g = np.array([np.nan])
+        if not (g.size == 2 and np.isfinite(g).all() and g[0] == 0 and g[1] > 0):
             raise ValueError(f"gradient_range must be (0, g_max) with g_max > 0, got {gradient_range!r}")
 
 
@@ -78,7 +82,7 @@ def visibility_histogram(
     Returns:
         A `VisibilityHistogram`.
     """
-    settings = settings or MarchSettings(**setting_overrides)
+    settings = resolve_settings(settings, setting_overrides)
     camera = camera if camera is not None else Camera()
     _check_inputs(volume, tf, [camera])
     width, height = _check_size(rays, "rays")

@@ -41,6 +41,7 @@ from warpvh.engine import (
     VisibilityHistogram,
     _check_inputs,
     _check_size,
+    resolve_settings,
     vh_from_2d,
     view_table,
 )
@@ -186,12 +187,7 @@ def finish(volume: Volume, tf: TransferFunction, part: Partial, bins: int, gradi
 
 
 def _common(volume, tf, rays, bins, gradient_bins, mode, gradient_range, settings, overrides):
-    if settings is None:
-        settings = MarchSettings(**overrides)
-    elif not isinstance(settings, MarchSettings):
-        raise TypeError(f"settings must be a warpvh.MarchSettings, got {type(settings).__name__}")
-    elif overrides:
-        settings = dataclasses.replace(settings, **overrides)
+    settings = resolve_settings(settings, overrides)
     _check_inputs(volume, tf, [])
     width, height = _check_size(rays, "rays")
     check_bins(bins, gradient_bins, mode, gradient_range)

@@ -32,7 +32,7 @@ import numpy as np
 
 from warpvh.camera import Camera, View, radial_frame
 from warpvh.energy import SATISFACTION_BINS, Parts, VisibilityEnergy
-from warpvh.engine import MarchSettings, _check_inputs, _check_size
+from warpvh.engine import MarchSettings, _check_inputs, _check_size, resolve_settings
 from warpvh.tf import TransferFunction
 from warpvh.volume import Volume
 
@@ -521,7 +521,7 @@ def optimize(
     Returns:
         An `OptimizationResult` (``.tf`` is the optimised TF).
     """
-    settings = settings or MarchSettings(**setting_overrides)
+    settings = resolve_settings(settings, setting_overrides)
     if radial is not None and radial not in ("spherical", "cylindrical"):
         raise ValueError(f"radial must be 'spherical', 'cylindrical' or None, got {radial!r}")
     if radial is not None and camera is not None:

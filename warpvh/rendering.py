@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from warpvh.camera import Camera, View
-from warpvh.engine import Image, MarchSettings, _check_inputs, _check_size, march
+from warpvh.engine import Image, MarchSettings, _check_inputs, _check_size, march, resolve_settings
 from warpvh.histogram import _describe
 from warpvh.tf import TransferFunction
 from warpvh.volume import Volume
@@ -16,7 +16,10 @@ RENDER_JITTER = 1
 
 def check_background(background) -> np.ndarray:
     """RGBA float32 from 3 or 4 numbers in [0, 1] (RGB gets alpha 1)."""
-    bg = np.asarray(background, dtype=np.float32).ravel()
+    try:
+        bg = np.asarray(background, dtype=np.float32).ravel()
+    except (TypeError, ValueError):
+        bg = np.array([np.nan], np.float32)
     if bg.size == 3:
         bg = np.append(bg, 1.0).astype(np.float32)
     if bg.size != 4 or not np.isfinite(bg).all() or bg.min() < 0 or bg.max() > 1:
@@ -48,7 +51,7 @@ def render(
     Returns:
         An `Image` with ``rgba`` (H, W, 4) float32 premultiplied, ``depth`` and ``transmittance`` (H, W).
     """
-    settings = settings or MarchSettings(**{"jitter": RENDER_JITTER, **setting_overrides})
+    settings = resolve_settings(settings, setting_overrides, jitter=RENDER_JITTER)
     camera = camera if camera is not None else Camera()
     _check_inputs(volume, tf, [camera])
     width, height = _check_size(size, "size")

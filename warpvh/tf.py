@@ -402,11 +402,15 @@ def bilinear(table: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 def gaussians(peaks: Sequence[Sequence[float]], **kwargs) -> TransferFunction:
     """A TF from ``[(a, mu, sigma), ...]`` peaks (convenience)."""
-    p = np.asarray(peaks, dtype=np.float64).reshape(-1, 3)
+    p = np.asarray(peaks, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"gaussians: peaks must be (a, mu, sigma) triples, got shape {p.shape}")
     return TransferFunction(GaussianMixture(p[:, 0], p[:, 1], p[:, 2]), **kwargs)
 
 
 def piecewise(points: Sequence[Sequence[float]], **kwargs) -> TransferFunction:
     """A TF from ``[(x, a), ...]`` opacity points (convenience)."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"piecewise: points must be (x, a) pairs, got shape {p.shape}")
     return TransferFunction(PiecewiseLinear(p[:, 0], p[:, 1]), **kwargs)
