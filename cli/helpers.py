@@ -427,6 +427,9 @@ def render_sweep(ctx, volume: Path, output: Path, views: int, hemisphere: bool, 
     for name in _CAMERA_PLACEMENT:
         if _given(ctx, name):
             raise click.UsageError(f"--{name} places one camera; --views renders a sphere of viewpoints")
+    if output.suffix.lower() != ".cdb":
+        raise click.BadParameter(f"{output}: with --views, -o names the Cinema database folder (NAME.cdb)",
+                                 param_hint="--output")  # fmt: skip
     if output.exists() and not overwrite:
         raise OutputError(f"{output}: already exists; pass --overwrite to replace it")
     if not output.parent.is_dir():

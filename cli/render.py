@@ -83,6 +83,7 @@ def render(ctx, volume, output, size, step, shading, jitter, background, depth, 
 
     from warpvh.cli.helpers import (
         Progress,
+        _given,
         check_device,
         check_output,
         emit,
@@ -118,6 +119,8 @@ def render(ctx, volume, output, size, step, shading, jitter, background, depth, 
         return
     if hemisphere:
         raise click.UsageError("--hemisphere needs --views")
+    if _given(ctx, "image_format"):
+        raise click.UsageError("--image-format needs --views (a single image's format is -o's extension)")
     check_output(output, overwrite, IMAGE_EXTENSIONS)
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step, jitter, opts), check_device(device)

@@ -140,6 +140,12 @@ def test_render_views_writes_a_cinema_database(run, data_dir, tmp_path):
             tmp_path / "x.cdb")  # fmt: skip
     assert r.exit_code == 2 and "--azimuth" in one_line_error(r)
     assert not (tmp_path / "x.cdb").exists()
+    r = run("render", data_dir / "head.npy", "-t", data_dir / "tf.json", "--views", "2", "-o", tmp_path / "x.png")
+    assert r.exit_code == 2 and ".cdb" in one_line_error(r)
+    r = run("render", data_dir / "head.npy", "-t", data_dir / "tf.json", "--image-format", "exr", "-o",
+            tmp_path / "x.png")  # fmt: skip
+    assert r.exit_code == 2 and "--image-format needs --views" in one_line_error(r)
+    assert not (tmp_path / "x.png").exists()
 
 
 def test_choices_mirror_the_library():
