@@ -199,7 +199,7 @@ def adjoint_kernel(flags: AdjointFlags):
         length = t[1] - t[0]
         if not (length > 0.0):
             return
-        n = wp.min(int(wp.ceil(length / p.ds)), p.max_steps)
+        n = int(wp.min(wp.ceil(length / p.ds), float(p.max_steps)))  # in float: a tiny step overflows an int
         ds = wp.where(n == p.max_steps, length / float(n), p.ds)
         f0 = wp.cw_mul(o - p.origin, p.inv_spacing)
         df = wp.cw_mul(d, p.inv_spacing)

@@ -395,12 +395,14 @@ def march_kernel(flags: MarchFlags):
         if p.jitter != 0:
             rng = wp.rand_init(p.jitter, ray)
             off = wp.randf(rng) * p.ds
-        n = int(wp.ceil((length + off) / p.ds))
+        steps = wp.ceil((length + off) / p.ds)  # in float: a tiny step over a long ray overflows an int
+        n = p.max_steps
         ds = p.ds
-        if n > p.max_steps:  # capped: stretch the steps to cover L
-            n = p.max_steps
+        if steps > float(n):  # capped: stretch the steps to cover L
             ds = length / float(n)
             off = 0.0
+        else:
+            n = int(steps)
         # segments [full_lo, full_hi) have length p.ds (the step table's); the first with jitter, the last and all
         # of a stretched ray have their own
         full_lo = wp.where(off > 0.0, 1, 0)

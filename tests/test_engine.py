@@ -401,6 +401,31 @@ def test_capped_steps_are_reported(device, monkeypatch):
     assert h.settings["steps_capped"] is True and h.settings["max_steps"] == 9 and conserved(h)
 
 
+@pytest.mark.parametrize("step", [1e-9, 1e-40])
+def test_tiny_steps_are_stretched_not_lost(device, monkeypatch, step):
+    """Steps far below the diagonal over MAX_STEPS: ceil(L / ds) had overflowed an int (no samples: an empty VH
+    and image) and 1 / ds float32 (every ray opaque). The march takes the diagonal over MAX_STEPS instead: the
+    float64 reference at that step, and the energy stays finite."""
+    from warpvh.energy import VisibilityEnergy
+
+    for module in (vh.engine, vh.energy):
+        monkeypatch.setattr(module, "MAX_STEPS", 64)
+    cam = vh.Camera(azimuth=30, elevation=20)
+    h = vh.visibility_histogram(SHELLS, SHELLS_TF, cam, rays=8, bins=32, gradient_bins=None, step=step,
+                                early_termination=0.0, device=device)  # fmt: skip
+    ds = h.settings["step_world"]
+    assert h.settings["steps_capped"] and ds == pytest.approx(2.0 * SHELLS.radius / 64)
+    ref = reference.march(SHELLS, SHELLS_TF, cam.place(SHELLS, 8, 8), 8, 8, step=ds / min(SHELLS.spacing),
+                          bins=32, early_termination=0.0)  # fmt: skip
+    assert l1(h.vh, ref["vh"]) < 1e-4 and conserved(h)
+    img = vh.render(SHELLS, SHELLS_TF, cam, size=8, step=step, jitter=0, early_termination=0.0, device=device)
+    assert np.abs(img.transmittance.ravel() - ref["transmittance"]).max() < 1e-4
+    settings = vh.MarchSettings(step=step, early_termination=0.0)
+    e = VisibilityEnergy(SHELLS, SHELLS_TF, [cam.place(SHELLS, 8, 8)], 8, 8, settings=settings, device=device)
+    total, grad, parts = e(e.theta0)
+    assert np.isfinite(total) and np.isfinite(grad).all() and -1.0 <= parts.visibility < -0.1
+
+
 def test_plots_show_a_2d_tf(device):
     """The 1D plot draws a 2D TF's largest opacity over the gradient (not its flat 1D factor); the 2D plot draws
     iso-opacity lines of A(value, |gradient|)."""

@@ -54,6 +54,7 @@ from warpvh.engine import (
     resolve_settings,
     run_threads,
     set_geometry,
+    step_world,
     steps_capped,
     view_table,
     worker_params,
@@ -457,7 +458,7 @@ class VisibilityEnergy:
         res = self.res = volume_resources(volume, dev)
         spacing = np.asarray(volume.spacing)
         self.unit = tf.unit_distance if tf.unit_distance is not None else float(spacing.min())
-        self.ds = self.settings.step * float(spacing.min())
+        self.ds = step_world(volume, self.settings)
         t2 = tf.opacity_2d
         needs_gmag = lay.nk or t2 is not None  # the kernels read g / g_max
         self.gmax = res.gradient_max if needs_gmag else 1.0

@@ -281,6 +281,12 @@ def steps_capped(volume: Volume, settings: MarchSettings) -> bool:
     return 2.0 * volume.radius > MAX_STEPS * settings.step * float(np.min(volume.spacing))
 
 
+def step_world(volume: Volume, settings: MarchSettings) -> float:
+    """A full step in world units: ``settings.step`` smallest spacings, but no shorter than the diagonal over
+    `MAX_STEPS`, where the longest rays are stretched anyway (far below it 1 / step leaves float32)."""
+    return max(settings.step * float(np.min(volume.spacing)), 2.0 * volume.radius / MAX_STEPS)
+
+
 class Marcher:
     """One march set up on the device: build once, `launch` any number of times, read back with `result`.
 
@@ -316,7 +322,7 @@ class Marcher:
         texture = settings.sampling == "texture"
         spacing = np.asarray(volume.spacing)
         unit = tf.unit_distance if tf.unit_distance is not None else float(spacing.min())
-        ds = settings.step * float(spacing.min())
+        ds = step_world(volume, settings)
         step = ds / unit  # a full step in unit distances
         modulation = _modulation(tf)
         self.vh_from_2d = vh_from_2d(bins, gradient_bins)
