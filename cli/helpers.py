@@ -28,6 +28,7 @@ PARAM_HINTS = {
     "dtype": "--dtype", "endian": "--endian", "spacing": "--spacing", "origin": "--origin", "nan_as": "--nan-as",
     "value_range": "--value-range", "seed": "--seed", "name": "SCENE", "views": "--views", "roll": "--roll",
     "center": "--center", "tf": "--tf", "table_form": "--table-form", "tf_eval": "--tf-eval", "sampling": "--sampling",
+    "hybrid": "--hybrid", "scheduler": "--scheduler",
 }  # fmt: skip
 
 
@@ -349,6 +350,10 @@ def check_independent(ctx, opts: dict) -> str | None:
         for name in _CAMERA_PLACEMENT:
             if _given(ctx, name):
                 raise click.UsageError(f"--{name} places one camera; --{kind} histograms do not use it")
+        for name in ("roll",) + (("zoom", "fov", "orthographic") if kind != "omni" else ()):  # radial rays: no camera
+            if _given(ctx, name):
+                flag = "--orthographic/--perspective" if name == "orthographic" else f"--{name}"
+                raise click.UsageError(f"{flag} does not apply to --{kind} histograms")
     return kind
 
 
@@ -424,7 +429,7 @@ def render_sweep(ctx, volume: Path, output: Path, views: int, hemisphere: bool, 
     """``warpvh render --views N -o DIR``: one image per viewpoint and a Cinema database (Spec D)."""
     import time
 
-    for name in _CAMERA_PLACEMENT:
+    for name in (*_CAMERA_PLACEMENT, "roll"):
         if _given(ctx, name):
             raise click.UsageError(f"--{name} places one camera; --views renders a sphere of viewpoints")
     if output.suffix.lower() != ".cdb":

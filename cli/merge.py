@@ -29,6 +29,7 @@ def merge(ctx, parts, output, allow_missing, overwrite, as_json):
     """
     from warpvh.cli.helpers import check_output, emit, library_errors, shard_errors, staged_outputs
 
+    check_not_an_input(output, parts)
     check_output(output, overwrite, HISTOGRAM_EXTENSIONS)
     log_2d = "the 2D histogram is not written to CSV" if output.suffix.lower() == ".csv" else None
     from warpvh.histogram_io import write_histogram
@@ -44,3 +45,19 @@ def merge(ctx, parts, output, allow_missing, overwrite, as_json):
     note = f" ({log_2d})" if log_2d and h.vh2d is not None else ""
     emit(ctx, summary, as_json, f"merged {len(report['merged'])} of {report['count']} shards "
                                 f"({h.settings['n_views']} views) into {output}{gaps}{note}")  # fmt: skip
+
+
+def check_not_an_input(output: Path, parts) -> None:
+    """Refuse an -o that is one of the shards (it would be replaced by the merge, even with --overwrite)."""
+    for part in parts:
+        if _same_file(output, part):
+            raise click.BadParameter(f"{output} is also one of the shards to merge; write the merged histogram "
+                                     "elsewhere", param_hint="'-o' / '--output'")  # fmt: skip
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """The same file (links followed; hard links too where both exist)."""
+    try:
+        return a.samefile(b)
+    except OSError:
+        return a.resolve() == b.resolve()

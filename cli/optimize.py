@@ -40,7 +40,7 @@ PLOT_FILES = ("energy.png", "vh-before.png", "vh-after.png", "render-before.png"
 PLOT_RENDER_SIZE = 512
 #: The library arguments of `warpvh.optimize.optimize` that its errors name, as this command's options.
 OPTIMIZE_HINTS = {"freeze": "--freeze", "boxes": "--box", "direction": "--refine", "weights": "--weights",
-                  "importance": "--importance", "satisfaction_bins": "--satisfaction-bins"}  # fmt: skip
+                  "tol": "--tol", "importance": "--importance", "satisfaction_bins": "--satisfaction-bins"}  # fmt: skip
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
 
@@ -317,7 +317,8 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step, opts=opts), check_device(device)
     vol, tf = read_inputs(volume, opts, settings)
-    views = None if radial else camera if viewset is None else viewset.views(vol, *rays)
+    with library_errors():
+        views = None if radial else camera if viewset is None else viewset.views(vol, *rays)
     n_views = 1 if viewset is None else len(viewset)
 
     from warpvh.optimize import optimize as run_optimize

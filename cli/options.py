@@ -226,12 +226,13 @@ _SHARD_RE = re.compile(r"^\s*(\d+)\s*/\s*(\d+)\s*$")
 
 
 def cb_shard(ctx, param, value):
-    """``I/N`` with 0 <= I < N -> (I, N)."""
+    """``I/N`` with 0 <= I < N <= 2^20 (`warpvh.shards.MAX_SHARDS`) -> (I, N)."""
     if value is None:
         return None
     m = _SHARD_RE.match(value)
-    if not m or not int(m[1]) < int(m[2]):
-        raise click.BadParameter(f"expected I/N with 0 <= I < N (I counted from 0), got {value!r}", param=param)
+    if not m or not int(m[1]) < int(m[2]) <= 1 << 20:
+        raise click.BadParameter(f"expected I/N with 0 <= I < N <= 1048576 (I counted from 0), got {value!r}",
+                                 param=param)  # fmt: skip
     return int(m[1]), int(m[2])
 
 

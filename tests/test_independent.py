@@ -205,6 +205,21 @@ def test_jacobian_off_centre_and_hybrid_give_the_data_histogram(device, kind):
     np.testing.assert_allclose(mixed.vh, off.vh + w[1] * mid.vh, rtol=1e-6)
 
 
+@pytest.mark.parametrize("scale", [1e-15, 1e18])
+def test_radial_histograms_do_not_depend_on_the_units(device, scale):
+    """Radii below 1e-12 had been floored to it (an empty VH at spacing 1e-15), and an off-centre radial frame had
+    been refused as a camera beyond float32 (its radius taken for an image's extent at unit depth)."""
+    c = np.array([6.0, 11.0, 8.0])
+    kw = dict(rays=(16, 8), bins=32, gradient_bins=8, device=device)
+    scaled = vh.Volume(SHELLS.data, spacing=scale)
+    for kind in ("spherical", "cylindrical"):
+        a = ind.radial_histogram(SHELLS, SHELLS_TF, kind, c, **kw)
+        b = ind.radial_histogram(scaled, SHELLS_TF, kind, c * scale, **kw)
+        assert a.vh.sum() > 0.1 and l1(b.vh, a.vh) < 1e-4 and l1(b.vh2d, a.vh2d) < 1e-4
+    a, b = (ind.hybrid_histogram(v, SHELLS_TF, 8, **kw) for v in (SHELLS, scaled))
+    assert l1(b.vh, a.vh) < 1e-4
+
+
 def test_hybrid_of_one_centre_is_the_radial_histogram(device):
     kw = dict(rays=(16, 8), bins=32, gradient_bins=8, deterministic=True, device=device)
     a = ind.radial_histogram(SHELLS, SHELLS_TF, **kw)

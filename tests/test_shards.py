@@ -88,9 +88,15 @@ def test_killed_and_resumed_run_gives_the_same_result(device, tmp_path):
     # the "kill": shard 1 never finished (only a half-written temporary is left), shard 3 is truncated
     paths[1].unlink()
     (tmp_path / f".{paths[1].name}.abc123.tmp.npz").write_bytes(b"PK\x03\x04 half a zip")
-    paths[3].write_bytes(paths[3].read_bytes()[:100])
+    paths[3].write_bytes(truncated := paths[3].read_bytes()[:100])
+    # the rerun recomputes shard 1, then stops at shard 3: a file that is not a readable shard is not replaced
+    # (it may be something else given a shard's name); removed, it is recomputed
+    with pytest.raises(shards.ShardError, match=r"exists and is not a warpvh shard.*--overwrite"):
+        shards.run_shards(VOL, TF, VIEWS, 4, tmp_path, device=device, **KW)
+    assert paths[1].is_file() and paths[3].read_bytes() == truncated
+    paths[3].unlink()
     done = shards.run_shards(VOL, TF, VIEWS, 4, tmp_path, device=device, **KW)
-    assert [computed for _, computed in done] == [False, True, False, True]
+    assert [computed for _, computed in done] == [False, False, False, True]
     assert paths[0].stat().st_mtime_ns == stamps[paths[0]] and paths[2].stat().st_mtime_ns == stamps[paths[2]]
     merged, _ = shards.merge_shards(paths)
     assert_same(merged, single_run(device))
@@ -105,3 +111,61 @@ def test_a_shard_of_another_job_is_not_overwritten(device, tmp_path):
     meta = shards.read_shard(path).meta
     assert meta["volume"] == VOL.digest and meta["tf"] == TF.digest and meta["index"] == 0
     assert json.loads(json.dumps(meta)) == meta
+
+
+def test_a_file_that_is_not_a_shard_is_not_replaced(device, tmp_path):
+    from warpvh.histogram_io import write_histogram
+
+    histogram = write_histogram(single_run(device), tmp_path / "precious.npz")
+    notes = tmp_path / "notes.npz"
+    notes.write_text("not an archive\n")
+    for path in (histogram, notes):
+        before = path.read_bytes()
+        with pytest.raises(shards.ShardError, match=r"exists and is not a warpvh shard.*pass --overwrite"):
+            shards.run_shard(VOL, TF, VIEWS, 0, 2, path, device=device, **KW)
+        assert path.read_bytes() == before
+
+
+def test_the_shard_count_is_capped():
+    cap = viewsets.MAX_VIEWS  # as many shards as a view set may hold views (more than its views: empty shards)
+    for bad in (f"0/{cap + 1}", "0/99999999999999999999"):
+        with pytest.raises(ValueError, match=f"count <= {cap}"):
+            shards.parse_shard(bad)
+    with pytest.raises(ValueError, match="shard"):
+        shards.compute_shard(VOL, TF, VIEWS, 0, 10**20, **KW)
+    with pytest.raises(ValueError, match="shard"):
+        shards.check_shard(True, 2)
+    assert shards.MAX_SHARDS == cap and shards.parse_shard(f"{cap - 1}/{cap}") == (cap - 1, cap)
+
+
+def _edit(path, meta=None, drop=(), **arrays):
+    """Rewrite the shard file at ``path`` by hand: meta keys and arrays replaced, those named in ``drop`` removed."""
+    with np.load(path) as f:
+        old = {k: f[k] for k in f.files}
+    m = json.loads(str(old.pop("meta"))) | (meta or {})
+    m = {k: v for k, v in m.items() if k not in drop}
+    new = {k: v for k, v in old.items() if k not in drop} | arrays
+    np.savez(path, meta=np.array(json.dumps(m)), **new)
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (dict(meta={"version": 99}), "format version 99"),
+        (dict(drop=("bins",)), "meta key 'bins' missing"),
+        (dict(meta={"index": "0"}), "meta key 'index' has the wrong type"),
+        (dict(meta={"index": 7}), "shard index 7 out of range for 2 shards"),
+        (dict(meta={"count": 10**20}), "count .* out of range"),
+        (dict(meta={"bins": 16}), "job digest"),
+        (dict(vh=np.zeros(10, np.int64)), r"'vh' has shape \(10,\), expected \(32,\)"),
+        (dict(vh=np.zeros(32)), "'vh' has the wrong type float64"),
+        (dict(drop=("vh2d",)), "'vh2d' missing"),
+    ],
+)
+def test_hand_edited_shards_are_refused(device, tmp_path, edit, message):
+    a, b = (p for p, _ in shards.run_shards(VOL, TF, VIEWS, 2, tmp_path, device=device, **KW))
+    _edit(b, **edit)
+    with pytest.raises(shards.ShardError, match=f"{b.name}: not a valid shard .*{message}"):
+        shards.merge_shards([a, b])
+    with pytest.raises(shards.ShardError, match="exists and is not a valid shard"):
+        shards.run_shard(VOL, TF, VIEWS, 1, 2, b, device=device, **KW)

@@ -124,8 +124,10 @@ def test_cameras_beyond_float32_are_refused():
         vh.Camera(distance=1e300, orthographic=True).place(vol, 4, 4)
     with pytest.raises(ValueError, match=r"^zoom 1e-300 makes the image .* wide at the volume, beyond 1e\+37"):
         vh.Camera(zoom=1e-300).place(vol, 4, 4)
-    with pytest.raises(ValueError, match=r"^distance"):
+    with pytest.raises(ValueError, match=r"^center"):
         vh.Camera(center=(1e38, 0.0, 0.0)).place(vol, 4, 4)
+    with pytest.raises(ValueError, match=r"^fov 1e-36 \(fitting the volume from"):
+        vh.Camera(fov=1e-36).place(vol, 4, 4)
     far = vh.View(np.array([-1e300, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]),
                   np.array([0.0, 0.0, 1.0]), 0.1, 0.1, False)  # fmt: skip
     with pytest.raises(ValueError, match=r"^view 0: its eye or image lies 1e\+300 world units from the volume"):
@@ -133,6 +135,23 @@ def test_cameras_beyond_float32_are_refused():
     img = vh.render(vol, scene_tf("nested_shells"), vh.Camera(distance=1e36, orthographic=True), size=8,
                     device="cpu")  # fmt: skip
     assert np.isfinite(img.depth).all() and np.isfinite(img.rgba).all() and img.rgba[..., 3].max() > 0.1
+
+
+def test_value_ranges_and_boxes_beyond_float_precision_are_refused():
+    """A value range float32 cannot hold (0..1e-300, +-1e200) had classified every sample to 0 (an empty VH); a box
+    1e16 voxels from the origin cannot be placed to a voxel in float64, nor one 1e38 wide in float32."""
+    data = make("nested_shells", 8)
+    for bad in ((0.0, 1e-300), (-1e200, 1e200)):
+        with pytest.raises(ValueError, match=r"value_range .* float32"):
+            vh.Volume(data, value_range=bad)
+        with pytest.raises(ValueError, match=r"value_range .* float32"):
+            vh.gaussians([(0.5, 0.5, 0.1)], value_range=bad)
+    vh.Volume(data, value_range=(0.0, 1e-30))  # fine in float32
+    with pytest.raises(ValueError, match=r"^origin .* voxels from 0"):
+        vh.Volume(data, origin=(1e16, 0.0, 0.0))
+    with pytest.raises(ValueError, match=r"^spacing .* beyond 1e\+37"):
+        vh.Volume(data, spacing=1e37)
+    vh.Volume(data, origin=(1e9, 0.0, 0.0), spacing=1e-3)  # 1e12 voxels out: still resolved
 
 
 def test_grazing_rays_along_box_faces(device):

@@ -148,8 +148,14 @@ class Camera:
         # the kernels hold the eye (relative to the volume centre) and the image plane in float32
         far = float(np.abs(eye - volume.center).max())
         if not far <= MAX_EXTENT:
-            raise ValueError(f"distance {distance:g} puts the eye {far:.3g} world units from the volume centre, "
-                             f"beyond {MAX_EXTENT:g}")  # fmt: skip
+            if float(np.abs(center - volume.center).max()) > distance:
+                cause = f"center {center.tolist()}"
+            elif self.distance is not None:
+                cause = f"distance {distance:g}"
+            else:
+                cause = f"fov {self.fov:g} (fitting the volume from {distance:.3g})"
+            raise ValueError(f"{cause} puts the eye {far:.3g} world units from the volume centre, beyond "
+                             f"{MAX_EXTENT:g}")  # fmt: skip
         wide = hh * max(aspect, 1.0) * (1.0 if self.orthographic else distance)
         if not wide <= MAX_EXTENT:
             raise ValueError(f"zoom {self.zoom:g} makes the image {wide:.3g} world units wide at the volume, beyond "
@@ -212,4 +218,4 @@ def radial_frame(volume, kind: str, center=None, axis=(0.0, 0.0, 1.0)) -> View:
     else:
         radius = float(np.linalg.norm(corners - along[:, None] * up, axis=1).max())
         half = float(np.abs(along).max())
-    return View(c, forward, right, up, max(radius, 1e-12), max(half, 1e-12), False)
+    return View(c, forward, right, up, radius, half, False)  # > 0: a volume has 2 voxels a side at least

@@ -260,7 +260,10 @@ def dask_histogram(
     elif isinstance(scheduler, Client):
         client = scheduler
     else:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler)
+        except (ValueError, TypeError) as e:  # a malformed address (an unreachable one is an OSError)
+            raise ValueError(f"scheduler {scheduler!r}: {e}") from None
     try:
         vol_ref = client.scatter(VolumePayload.of(volume), broadcast=True, hash=False) if path is None else path
         tasks = [list(b) for b in split(len(views), max(1, -(-len(views) // views_per_task)))]

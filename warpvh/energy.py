@@ -77,6 +77,8 @@ GROUPS = ("a", "mu", "sigma", "k", *WIDGET_GROUPS)
 MU_BOUNDS = (0.0, 1.0)
 SIGMA_MAX = 1.0
 K_MAX = 64.0
+#: Largest weight b_i: above it the weighted terms (E_S over ~1e8 samples) and their gradient can overflow float64.
+MAX_WEIGHT = 1e300
 #: Smallest widget widths (x, g / g_max): two cells of the node table, which resolves them (`widget_table_error`).
 WIDGET_SIGMA_MIN = (2.0 / (WIDGET_TABLE[0] - 1), 2.0 / (WIDGET_TABLE[1] - 1))
 #: Resolution of the importance table w(x) (linearly interpolated, as `table_lookup`).
@@ -150,6 +152,8 @@ def importance_table(volume: Volume, tf: TransferFunction, importance) -> np.nda
             lo, hi, wt = (*r, 1.0) if len(r) == 2 else r
             if not hi > lo:
                 raise ValueError(f"importance interval [{lo:g}, {hi:g}] is empty: need lo < hi")
+            if wt < 0:
+                raise ValueError(f"importance weight of [{lo:g}, {hi:g}] must be >= 0, got {wt:g}")
             xl, xh = (lo - lo_v) * scale, (hi - lo_v) * scale
             w = np.where((x >= xl) & (x <= xh), np.maximum(w, wt), w)
     w = np.asarray(w, dtype=np.float64)
@@ -398,6 +402,9 @@ class VisibilityEnergy:
         w = np.asarray(weights, dtype=np.float64).ravel()
         if w.size != 3 or not np.isfinite(w).all() or w.min() < 0 or not w.max() > 0:
             raise ValueError(f"weights must be three finite numbers b1, b2, b3 >= 0, not all 0, got {weights!r}")
+        if w.max() > MAX_WEIGHT:  # the optimisers see only the weights' ratios
+            raise ValueError(f"weights must be at most {MAX_WEIGHT:g} (the weighted terms would overflow float64); "
+                             f"only their ratios matter, got {weights!r}")  # fmt: skip
         if not views:
             raise ValueError("views must hold at least one View")
         self.volume, self.tf0, self.views = volume, tf, list(views)
@@ -474,7 +481,7 @@ class VisibilityEnergy:
         p.ert, p.max_steps = self.settings.early_termination, MAX_STEPS
         p.width, p.height = self.width, self.height
         p.n_rep, p.brick = n_rep, BRICK
-        self._views = view_table(self.views, volume, dev)
+        self._views = view_table(self.views, volume, dev, camera=self.rays == "camera")
         self._worker = worker_params(p, n_rays, self.workers, dev.is_cuda)
         n_max = max(8, 1 << (lay.n - 1).bit_length())
         kmode = {"none": ak.K_NONE, "global": ak.K_GLOBAL, "per-gaussian": ak.K_PER_GAUSSIAN}[lay.modulation]

@@ -219,16 +219,18 @@ def set_geometry(p: mk.MarchParams, volume: Volume) -> None:
     p.box_lo, p.box_hi = wp.vec3(*(lo - c)), wp.vec3(*(hi - c))
 
 
-def view_table(views, volume: Volume, dev) -> wp.array:
+def view_table(views, volume: Volume, dev, camera: bool = True) -> wp.array:
     """The placed `View`s as the kernels' `ViewParams` array (read only; cached: repeated calls skip the upload), in
     the kernels' frame of `set_geometry` (world positions less the volume centre). Camera rays start from the plane
-    through the centre normal to the view, made here in float64."""
+    through the centre normal to the view, made here in float64. ``camera=False``: `radial_frame`s (whose half
+    width is a radius, not an image's extent at unit depth)."""
     col = {name: np.array([getattr(v, name) for v in views], dtype=np.float64)  # a column at a time: 4096 views ~5 ms
            for name in ("eye", "forward", "right", "up", "half_width", "half_height", "orthographic")}  # fmt: skip
     eye = col["eye"].reshape(-1, 3) - volume.center
     forward = col["forward"].reshape(-1, 3)
     near = -(eye * forward).sum(axis=1)
-    wide = np.maximum(col["half_width"], col["half_height"]) * np.where(col["orthographic"] != 0, 1.0, np.abs(near))
+    perspective = (col["orthographic"] == 0) & camera
+    wide = np.maximum(col["half_width"], col["half_height"]) * np.where(perspective, np.abs(near), 1.0)
     far = np.maximum(np.abs(eye).max(axis=1), wide)
     if not np.all(far <= MAX_EXTENT):  # `Camera.place` names distance or zoom; this catches hand-made Views
         i = int(np.argmax(~(far <= MAX_EXTENT)))
@@ -371,7 +373,7 @@ class Marcher:
         p.ambient, p.diffuse, p.specular, p.shininess = 0.25, 0.75, 0.35, 24.0
         p.background = wp.vec4(*(float(c) for c in background))
 
-        views_wp = view_table(views, volume, dev)
+        views_wp = view_table(views, volume, dev, camera=rays == "camera")
 
         f32, vec3 = wp.float32, wp.vec3
         acc = wp.int64 if flags.deterministic else wp.float64 if flags.hist_f64 else f32

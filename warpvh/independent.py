@@ -154,7 +154,7 @@ def march_views(
                               gradient_bins=gradient_bins, mode=mode, gradient_range=gradient_range, rays=rays,
                               device=dev)  # fmt: skip
         else:
-            marcher.inputs[0] = view_table(chunk, volume, dev)
+            marcher.inputs[0] = view_table(chunk, volume, dev, camera=rays == "camera")
         marcher.launch()
         for reps, total in ((marcher.out_hist, total1), (marcher.out_hist2d, total2)):
             if total is not None:

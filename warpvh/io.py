@@ -952,7 +952,7 @@ def read_volume(
         "spacing": _user_triple(spacing, "spacing"),
         "origin": _user_triple(origin, "origin"),
         "nan_as": nan_as,
-        "value_range": value_range,
+        "value_range": None if value_range is None else Volume._check_range(value_range),  # errors name the option
     }
     if ext in (".raw", ".raw.gz"):
         return _read_raw(path, ext[1:], dims, dtype, endian, args)

@@ -391,6 +391,8 @@ def refine(
         d = np.asarray(direction, np.float64).copy()
         if d.shape != (lay.size,) or not np.isfinite(d).all():
             raise ValueError(f"direction must be a finite vector of {lay.size} parameters")
+    if not isinstance(direction, str) and not np.abs(d).max() > 0:
+        raise ValueError("direction: a user direction must have a non-zero component")
     d[~energy.free] = 0.0
     its = []
 

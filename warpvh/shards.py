@@ -19,7 +19,8 @@ exact, so the merge of any complete set of shards is bit-identical to a single u
 `warpvh.independent.omni_histogram` with the same deterministic settings. `run_shard` skips a shard whose
 file already exists for the same job (so a killed job array resumes where it stopped); it refuses to replace
 a shard of another job. Hidden ``.NAME.*.tmp.npz`` files next to the shards are leftovers of killed runs and
-are never read.
+are never read. A file at a shard's path that is not a readable shard is never replaced either (it may be
+something else that was given the wrong name); it must be removed (or, in the CLI, replaced with --overwrite).
 """
 
 from __future__ import annotations
@@ -42,21 +43,41 @@ from warpvh.histogram_io import to_jsonable
 from warpvh.independent import Partial, _common, finish, march_views
 from warpvh.io import _atomic_write
 from warpvh.tf import TransferFunction
-from warpvh.viewsets import ViewSet
+from warpvh.viewsets import MAX_VIEWS, ViewSet
 from warpvh.volume import Volume
 
 log = logging.getLogger("warpvh")
 
 SHARD_FORMAT = "warpvh-shard"
 SHARD_VERSION = 1
+#: Most shards of one job (as many as a view set may hold views; more shards than views are empty).
+MAX_SHARDS = MAX_VIEWS
 #: Settings of a march that may differ between shards of one job (where and with what it ran).
 PER_SHARD_SETTINGS = ("device", "warpvh")
 _ARRAYS = ("vh", "vh2d", "tally", "data_hist", "data_hist2d", "value_edges", "gradient_edges")
 _SPEC = re.compile(r"^\s*(\d+)\s*/\s*(\d+)\s*$")
+#: The meta keys that describe the job (hashed into ``job``).
+_JOB_KEYS = ("volume", "value_range", "tf", "views", "rays", "bins", "gradient_bins", "mode", "gradient_range",
+             "settings")  # fmt: skip
+#: The meta keys a shard file must have, and their JSON types.
+_META_TYPES = {"job": str, "index": int, "count": int, "n_views": int, "views_total": int, "volume": str,
+               "value_range": list, "tf": str, "views": dict, "rays": list, "bins": int,
+               "gradient_bins": (int, type(None)), "mode": str, "gradient_range": (list, type(None)),
+               "settings": dict, "march": dict}  # fmt: skip
+#: The fixed-point sums (integer arrays).
+_SUMS = ("vh", "vh2d", "tally")
 
 
 class ShardError(ValueError):
     """Shards that cannot be merged (mismatched, duplicated, missing) or a file that is not a shard."""
+
+
+class BadShardFile(ShardError):
+    """A file that is not a shard this warpvh can read; ``why`` says what is wrong (``"not a ..."``)."""
+
+    def __init__(self, path: str | os.PathLike, why: str):
+        self.path, self.why = Path(path), why
+        super().__init__(f"{self.path.name}: {why}")
 
 
 def parse_shard(spec: str) -> tuple[int, int]:
@@ -70,8 +91,14 @@ def parse_shard(spec: str) -> tuple[int, int]:
 
 
 def check_shard(index: int, count: int) -> None:
-    if not (isinstance(count, int) and count >= 1 and isinstance(index, int) and 0 <= index < count):
-        raise ValueError(f"shard index must be in [0, count) with count >= 1, got {index!r}/{count!r}")
+    """Refuse anything but ints with 0 <= index < count <= `MAX_SHARDS`."""
+    if not (_is_int(count) and 1 <= count <= MAX_SHARDS and _is_int(index) and 0 <= index < count):
+        raise ValueError(f"shard index must be in [0, count) with 1 <= count <= {MAX_SHARDS}, "
+                         f"got {index!r}/{count!r}")  # fmt: skip
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def shard_indices(n_views: int, index: int, count: int) -> list[int]:
@@ -96,8 +123,13 @@ def job_description(volume: Volume, tf: TransferFunction, views: ViewSet, width:
         "mode": mode, "gradient_range": None if gradient_range is None else list(gradient_range),
         "settings": dataclasses.asdict(settings),
     })  # fmt: skip
-    d["job"] = hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+    d["job"] = _job_digest(d)
     return d
+
+
+def _job_digest(meta: dict) -> str:
+    """SHA-256 of the job keys of ``meta`` (the ``job`` of `job_description`)."""
+    return hashlib.sha256(json.dumps({k: meta.get(k) for k in _JOB_KEYS}, sort_keys=True).encode()).hexdigest()
 
 
 def _prepare(
@@ -212,43 +244,91 @@ def read_shard(path: str | os.PathLike) -> Shard:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
+    if not zipfile.is_zipfile(path):
+        raise BadShardFile(path, "not a warpvh shard (not an .npz archive)")
     try:
         with np.load(path, allow_pickle=False) as f:
             meta = json.loads(str(f["meta"]))
             arrays = {k: np.asarray(f[k]) for k in _ARRAYS if k in f}
     except (ValueError, KeyError, OSError, EOFError, TypeError, zipfile.BadZipFile) as e:
-        raise ShardError(f"{path.name}: not a warpvh shard ({' '.join(str(e).split())})") from None
-    if not isinstance(meta, dict) or meta.get("format") != SHARD_FORMAT or "tally" not in arrays:
-        raise ShardError(f"{path.name}: not a warpvh shard")
+        raise BadShardFile(path, f"not a warpvh shard ({' '.join(str(e).split())})") from None
+    if not isinstance(meta, dict) or meta.get("format") != SHARD_FORMAT:
+        raise BadShardFile(path, "not a warpvh shard")
+    problem = _meta_problem(meta) or _array_problem(meta, arrays)
+    if problem:
+        raise BadShardFile(path, f"not a valid shard ({problem})")
     return Shard(meta, arrays)
+
+
+def _meta_problem(meta: dict) -> str | None:
+    """What is wrong with the meta of a shard file (hand-edited, another version), or None."""
+    if meta.get("version") != SHARD_VERSION:
+        return f"format version {meta.get('version')!r}; this warpvh reads version {SHARD_VERSION}"
+    for key, types in _META_TYPES.items():
+        if key not in meta:
+            return f"meta key {key!r} missing"
+        value = meta[key]
+        if not isinstance(value, types) or isinstance(value, bool):
+            return f"meta key {key!r} has the wrong type {type(value).__name__}"
+    if meta["job"] != _job_digest(meta):
+        return "the job digest does not match the job it describes"
+    index, count = meta["index"], meta["count"]
+    if not 1 <= count <= MAX_SHARDS:
+        return f"shard count {count} out of range [1, {MAX_SHARDS}]"
+    if not 0 <= index < count:
+        return f"shard index {index} out of range for {count} shards"
+    if meta["bins"] < 1 or (meta["gradient_bins"] is not None and meta["gradient_bins"] < 1):
+        return "bins and gradient_bins must be positive"
+    return None
+
+
+def _array_problem(meta: dict, arrays: dict) -> str | None:
+    """What is wrong with the arrays of a shard file (missing, extra, wrong shape or type), or None."""
+    bins, gbins = meta["bins"], meta["gradient_bins"]
+    shapes = {"vh": (bins,), "tally": (3,), "data_hist": (bins,), "value_edges": (bins + 1,)}
+    if gbins:
+        shapes |= {"vh2d": (bins * gbins,), "data_hist2d": (bins, gbins), "gradient_edges": (gbins + 1,)}
+    for key in _ARRAYS:
+        if key not in shapes:
+            if key in arrays:
+                return f"unexpected array {key!r} without gradient bins"
+            continue
+        if key not in arrays:
+            return f"array {key!r} missing"
+        a = arrays[key]
+        if a.shape != shapes[key]:
+            return f"array {key!r} has shape {a.shape}, expected {shapes[key]}"
+        if a.dtype.kind not in ("i" if key in _SUMS else "iuf"):
+            return f"array {key!r} has the wrong type {a.dtype}"
+    return None
 
 
 def run_shard(volume: Volume, tf: TransferFunction, views: ViewSet, index: int, count: int,
               path: str | os.PathLike, **kwargs) -> tuple[Path, bool]:  # fmt: skip
     """Compute shard ``index`` of ``count`` into ``path`` unless it is already there.
 
-    A readable shard of the same job and index is kept (returns computed=False). A file that is not a shard
-    (e.g. truncated by a crashed copy) is recomputed and replaced. A shard of another job or index is refused.
+    A readable shard of the same job and index is kept (returns computed=False). Any other file is refused and
+    left as it is: a shard of another job or index, and a file that is not a readable shard (another result
+    given a shard's name, a truncated copy, a shard of another format version).
 
     Returns:
         (path, computed).
 
     Raises:
-        ShardError: ``path`` holds a shard of another job or another index.
+        ShardError: ``path`` holds a shard of another job or another index, or is not a readable shard.
     """
     path = Path(path)
     if path.exists():
         try:
             old = read_shard(path)
-        except ShardError as e:
-            log.warning("%s; recomputing it", e)
-        else:
-            job = _prepare(volume, tf, views, **kwargs)[3]
-            if old.meta.get("job") != job["job"] or (old.index, old.count) != (index, count):
-                raise ShardError(f"{path}: holds shard {old.index}/{old.count} of another job or index; "
-                                 "remove it or write elsewhere")  # fmt: skip
-            log.info("%s: shard %d/%d already computed, skipped", path, index, count)
-            return path, False
+        except BadShardFile as e:
+            raise ShardError(f"{path}: exists and is {e.why}; remove it or pass --overwrite to replace it") from None
+        job = _prepare(volume, tf, views, **kwargs)[3]
+        if old.meta["job"] != job["job"] or (old.index, old.count) != (index, count):
+            raise ShardError(f"{path}: holds shard {old.index}/{old.count} of another job or index; "
+                             "remove it or write elsewhere")  # fmt: skip
+        log.info("%s: shard %d/%d already computed, skipped", path, index, count)
+        return path, False
     shard = compute_shard(volume, tf, views, index, count, **kwargs)
     write_shard(shard, path)
     return path, True
@@ -308,7 +388,7 @@ def merge_shards(paths, *, allow_missing: bool = False) -> tuple[VisibilityHisto
             raise ShardError(f"shard {s.index}/{s.count} given twice: {seen[s.index].name} and {p.name}")
         seen[s.index] = p
     count = first.count
-    missing = sorted(set(range(count)) - set(seen))
+    missing = [i for i in range(count) if i not in seen]
     if missing and not allow_missing:
         shown = ", ".join(map(str, missing[:20])) + (" ..." if len(missing) > 20 else "")
         raise ShardError(f"{len(missing)} of {count} shards missing: {shown}")

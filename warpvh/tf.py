@@ -33,6 +33,18 @@ TABLE_SIZE = 8192
 WIDGET_TABLE = (512, 256)
 
 
+def float32_range_problem(lo: float, hi: float) -> str | None:
+    """Why the kernels' float32 classification, x = (v - lo) / (hi - lo), cannot hold the range [lo, hi]; or None."""
+    with np.errstate(over="ignore"):
+        lo32, hi32 = np.float32(lo), np.float32(hi)
+        scale = np.float32(1.0 / (hi - lo)) if hi > lo else np.float32(0.0)
+    if not (np.isfinite(lo32) and np.isfinite(hi32)):
+        return "lies beyond float32 (+-3.4e38)"
+    if hi > lo and not (hi32 > lo32 and np.isfinite(scale)):
+        return "is too narrow for float32 to resolve"
+    return None
+
+
 def _points(xs, ys, name: str, lo: float = 0.0, hi: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     xs = np.asarray(xs, dtype=np.float64).ravel()
     ys = np.asarray(ys, dtype=np.float64)
@@ -291,6 +303,8 @@ class TransferFunction:
             lo, hi = (float(v) for v in self.value_range)
             if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
                 raise ValueError(f"value_range must be finite with lo < hi, got {self.value_range!r}")
+            if problem := float32_range_problem(lo, hi):
+                raise ValueError(f"value_range [{lo:g}, {hi:g}] {problem}")
             object.__setattr__(self, "value_range", (lo, hi))
 
     @property

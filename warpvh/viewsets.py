@@ -62,7 +62,8 @@ class ViewSet:
             if not (isinstance(v, int | np.integer) and v >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         if self.count * self.heights > MAX_VIEWS:
-            raise ValueError(f"views: a view set holds at most {MAX_VIEWS} views, got {self.count * self.heights}")
+            what = "views" if self.heights == 1 else f"views x heights ({self.count} x {self.heights})"
+            raise ValueError(f"{what}: a view set holds at most {MAX_VIEWS} views, got {self.count * self.heights}")
         if self.kind == "sphere" and self.heights != 1:
             raise ValueError(f"heights is for cylinders; a sphere has heights=1, got {self.heights!r}")
         if self.kind == "cylinder" and self.hemisphere:

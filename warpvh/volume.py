@@ -8,6 +8,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from warpvh.tf import float32_range_problem
+
+#: Largest extent of the box in world units (camera.MAX_EXTENT: the kernels hold positions in float32).
+MAX_BOX_EXTENT = 1e37
+#: Largest |box coordinate| in smallest spacings: float64 positions then resolve a voxel to 2^-12 of it.
+MAX_OFFSET_VOXELS = 2.0**40
+
 #: dtypes kept on the device as they are; anything else is converted (see `Volume`).
 NATIVE_DTYPES = (np.uint8, np.uint16, np.int16, np.float32)
 #: Data converted to float32 with fewer distinct values than this across its range (a range far from 0, e.g.
@@ -75,12 +82,23 @@ class Volume:
                 self.data[bad] = nan_as
         self.spacing = _triple(spacing, "spacing", positive=True)
         self.origin = _triple(origin, "origin", positive=False)
+        self._check_geometry()
         self.name = str(name)
         lo, hi = float(self.data.min()), float(self.data.max())
         self.data_range = (lo, hi)
         self.value_range = self._check_range(value_range) if value_range is not None else (lo, hi)
         self._digest: str | None = None
         self._device_cache: dict = {}
+
+    def _check_geometry(self) -> None:
+        lo, hi = self.box
+        if not np.all(hi - lo <= MAX_BOX_EXTENT):
+            raise ValueError(f"spacing {self.spacing} makes the box {float((hi - lo).max()):.3g} world units wide, "
+                             f"beyond {MAX_BOX_EXTENT:g} (the kernels' float32)")  # fmt: skip
+        offset = float(np.maximum(np.abs(lo), np.abs(hi)).max()) / min(self.spacing)
+        if not offset <= MAX_OFFSET_VOXELS:
+            raise ValueError(f"origin {self.origin} puts the box {offset:.3g} voxels from 0, beyond "
+                             f"{MAX_OFFSET_VOXELS:.3g} (float64 no longer resolves a voxel's position)")  # fmt: skip
 
     @staticmethod
     def _check_range(value_range) -> tuple[float, float]:
@@ -90,6 +108,8 @@ class Volume:
             raise TypeError(f"value_range must be two numbers (lo, hi), got {value_range!r}") from None
         if not (np.isfinite(lo) and np.isfinite(hi)) or hi < lo:
             raise ValueError(f"value_range must be finite with lo <= hi, got {(lo, hi)}")
+        if problem := float32_range_problem(lo, hi):
+            raise ValueError(f"value_range [{lo:g}, {hi:g}] {problem}")
         return lo, hi
 
     def with_value_range(self, value_range: tuple[float, float] | None) -> Volume:

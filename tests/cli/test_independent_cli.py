@@ -98,7 +98,16 @@ def test_shard_merge_equals_single_run(run, data_dir, tmp_path):
         (["--shard", "0/2"], "--shard needs --omni"),
         (["--omni", "sphere", "--shard", "2/2"], "I/N"),
         (["--omni", "sphere", "--views", "0"], "positive"),
-        (["--hybrid", "6"], "cube"),
+        (["--hybrid", "6"], "Invalid value for --hybrid"),
+        (["--omni", "sphere", "--roll", "30"], "--roll does not apply to --omni"),
+        (["--radial", "spherical", "--zoom", "2"], "--zoom does not apply to --radial"),
+        (["--hybrid", "8", "--orthographic"], "--orthographic/--perspective does not apply to --hybrid"),
+        (["--radial", "cylindrical", "--fov", "20"], "--fov does not apply"),
+        (["--omni", "cylinder", "--views", "100", "--heights", "100000"], "--views: views x heights (100 x 100000)"),
+        (["--omni", "sphere", "--views", "4", "--fov", "1e-36"], "Invalid value for --fov"),
+        (["--omni", "sphere", "--scheduler", "garbage!!"], "Invalid value for --scheduler"),
+        (["--tf-range", "0,1e-300"], "too narrow for float32"),
+        (["--value-range", "-1e200,1e200"], "--value-range: value_range [-1e+200, 1e+200] lies beyond float32"),
         (["--radial", "spherical", "--center", "1,2"], "x, y, z"),
         (["--radial", "spherical", "--device", "cuda:all"], "cuda:all"),
     ],
@@ -167,3 +176,53 @@ def test_scheduler_runs_on_a_dask_cluster(run, data_dir, tmp_path):
     assert r.exit_code == 0, r.output
     h = read_histogram(out)
     assert h["meta"]["backend"] == "dask" and h["meta"]["n_views"] == 6 and h["vh"].sum() > 0
+
+
+def test_shard_output_that_is_not_a_shard_is_kept(run, data_dir, tmp_path):
+    precious, notes = tmp_path / "precious.npz", tmp_path / "notes.npz"
+    assert run(*_args(data_dir, "-o", precious)).exit_code == 0
+    notes.write_text("my notes\n")
+    shard = [*_args(data_dir, "--omni", "sphere", "--views", "4"), "--shard", "0/2", "-o"]
+    for path in (precious, notes):
+        before = path.read_bytes()
+        r = run(*shard, path)
+        assert r.exit_code == 1 and "exists and is not a warpvh shard" in one_line_error(r)
+        assert "pass --overwrite to replace it" in one_line_error(r) and path.read_bytes() == before
+    r = run(*shard, precious, "--overwrite")
+    assert r.exit_code == 0, r.output
+    r = run(*shard, precious, "--json")  # a shard of the same job: kept
+    assert r.exit_code == 0 and json.loads(r.stdout)["computed"] is False
+
+
+def test_shard_count_is_capped(run, data_dir, tmp_path):
+    for spec in ("0/99999999999999999999", "0/1048577"):
+        r = run(*_args(data_dir, "--omni", "sphere", "--views", "4"), "--shard", spec, "-o", tmp_path / "p.npz")
+        assert r.exit_code == 2 and "--shard" in one_line_error(r) and "1048576" in one_line_error(r)
+    assert listing(tmp_path) == []
+
+
+def test_merge_refuses_an_output_among_its_inputs(run, data_dir, tmp_path):
+    base = _args(data_dir, "--omni", "sphere", "--views", "4")
+    parts = [tmp_path / f"p.{i}.npz" for i in range(2)]
+    for i, p in enumerate(parts):
+        assert run(*base, "--shard", f"{i}/2", "-o", p).exit_code == 0
+    before = [p.read_bytes() for p in parts]
+    (tmp_path / "link.npz").symlink_to(parts[1])
+    (tmp_path / "sub").mkdir()
+    for out in (parts[0], tmp_path / "sub" / ".." / "p.1.npz", tmp_path / "link.npz"):
+        r = run("merge", *parts, "-o", out, "--overwrite")
+        assert r.exit_code == 2 and "'-o'" in one_line_error(r) and "one of the shards" in one_line_error(r)
+    assert [p.read_bytes() for p in parts] == before
+
+
+def test_merge_refuses_a_hand_edited_shard(run, data_dir, tmp_path):
+    base = _args(data_dir, "--omni", "sphere", "--views", "4")
+    parts = [tmp_path / f"p.{i}.npz" for i in range(2)]
+    for i, p in enumerate(parts):
+        assert run(*base, "--shard", f"{i}/2", "-o", p).exit_code == 0
+    with np.load(parts[1]) as f:
+        arrays = {k: f[k] for k in f.files}
+    np.savez(parts[1], **(arrays | {"vh": arrays["vh"][:5]}))  # short vh
+    r = run("merge", *parts, "-o", tmp_path / "m.npz")
+    assert r.exit_code == 1 and "p.1.npz: not a valid shard" in one_line_error(r) and "'vh'" in one_line_error(r)
+    assert not (tmp_path / "m.npz").exists()

@@ -81,7 +81,10 @@ def test_optimize_plots(run, head, data_dir, tmp_path, views):
     [(["--weights", "1,-1,1"], "weights"), (["--weights", "1,1"], "three"), (["--weights", "0,0,0"], "not all 0"),
      (["--importance", "5,6"], "nothing to make visible"), (["--box", "a=0.6,0.5"], "infeasible"),
      (["--box", "a:1"], "NAME=LO,HI"), (["--freeze", "zz"], "--freeze: freeze: unknown parameter"),
-     (["--satisfaction-bins", "1"], "satisfaction-bins"), (["-t", "ramp"], "pass --gaussians N")],
+     (["--satisfaction-bins", "1"], "satisfaction-bins"), (["-t", "ramp"], "pass --gaussians N"),
+     (["--weights", "1e308,1,1"], "at most 1e+300"), (["--tol", "inf"], "Invalid value for --tol"),
+     (["--importance", "0.2,0.5,-1"], "must be >= 0"), (["--omni", "sphere", "--views", "2", "--zoom", "1e-40"],
+     "Invalid value for --zoom")],
 )  # fmt: skip
 def test_bad_options_exit_2(run, head, data_dir, tmp_path, args, words):
     assert_refused(run, head, data_dir, tmp_path, args, words)
@@ -274,6 +277,7 @@ def test_refine_along_one_parameter(run, head, tmp_path):
         (["--refine", "k"], "--refine: direction: parameter 'k' needs --gradient-modulation (global"),
         (["--refine", "a1=up"], "expected NAME or NAME=V"),
         (["--refine", "a1=1,a1=2"], "a1 is given twice"),
+        (["--refine", "a1=0"], "non-zero component"),
     ],
 )
 def test_refine_usage_errors(run, head, tmp_path, args, message):
