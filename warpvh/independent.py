@@ -316,12 +316,17 @@ def radial_histogram(
     return finish(volume, tf, part, bins, gradient_bins, mode, device, extra)
 
 
+#: Most centres of a hybrid histogram (16^3): each is a full radial VH.
+MAX_CENTERS = 4096
+
+
 def octant_centers(volume: Volume, k: int = 8) -> np.ndarray:
     """(k, 3) float64 world centres of the cells of an m x m x m split of the box, k = m^3 (8: the octants),
     in x-fastest order."""
-    m = round(k ** (1.0 / 3.0)) if isinstance(k, int | np.integer) and k >= 1 else 0
+    m = round(k ** (1.0 / 3.0)) if isinstance(k, int | np.integer) and 1 <= k <= MAX_CENTERS else 0
     if m < 1 or m**3 != k:
-        raise ValueError(f"the number of hybrid centres must be a cube (1, 8, 27, 64, ...), got {k!r}")
+        raise ValueError(f"the number of hybrid centres must be a cube (1, 8, 27, 64, ...) up to {MAX_CENTERS}, "
+                         f"got {k!r}")  # fmt: skip
     lo, hi = volume.box
     f = (np.arange(m) + 0.5) / m
     zz, yy, xx = np.meshgrid(f, f, f, indexing="ij")
@@ -365,6 +370,8 @@ def hybrid_histogram(
         pts = np.asarray(centers, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.isfinite(pts).all():
             raise ValueError(f"centers must be (k, 3) finite points (x, y, z), got shape {pts.shape}")
+    if len(pts) > MAX_CENTERS:
+        raise ValueError(f"a hybrid histogram takes at most {MAX_CENTERS} centres, got {len(pts)}")
     frames = [radial_frame(volume, kind, p, axis) for p in pts]
     radii = np.array([f.half_width for f in frames])
     scale = radii**2 if kind == "spherical" else radii * np.array([f.half_height for f in frames])

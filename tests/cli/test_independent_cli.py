@@ -99,6 +99,7 @@ def test_shard_merge_equals_single_run(run, data_dir, tmp_path):
         (["--omni", "sphere", "--shard", "2/2"], "I/N"),
         (["--omni", "sphere", "--views", "0"], "positive"),
         (["--hybrid", "6"], "Invalid value for --hybrid"),
+        (["--hybrid", "1000000"], "up to 4096"),
         (["--omni", "sphere", "--roll", "30"], "--roll does not apply to --omni"),
         (["--radial", "spherical", "--zoom", "2"], "--zoom does not apply to --radial"),
         (["--hybrid", "8", "--orthographic"], "--orthographic/--perspective does not apply to --hybrid"),
