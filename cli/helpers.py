@@ -221,9 +221,11 @@ def read_volume(path: Path, opts: dict):
 
 def load_tf(opts: dict):
     """Read -t/--tf (preset or file) with the shared TF options; unknown preset names are usage errors."""
-    from warpvh.tf_io import PRESETS, TFFormatError, get_tf
+    from warpvh.tf_io import PRESETS, TFFormatError, check_value_range, get_tf
 
     spec = opts["tf_spec"]
+    with library_errors(param_hint="'--tf-range'"):
+        check_value_range(opts["tf_range"])
     p = Path(spec)
     if spec not in PRESETS and not (p.exists() or p.suffix or len(p.parts) > 1):
         raise click.BadParameter(f"unknown preset {spec!r}; use one of {', '.join(PRESETS)} or a file path",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import warnings
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 
 from warpvh.tf import ColorMap, GaussianMixture, PiecewiseLinear, TransferFunction, Widgets2D, widget_table_error
 from warpvh.tf_io import (
+    PARAVIEW_MAX_EXTRA_POINTS,
     PARAVIEW_SEGMENT_SAMPLES,
     PRESETS,
     TFFormatError,
@@ -20,6 +22,7 @@ from warpvh.tf_io import (
     paraview_preset,
     read_tf,
     tf_from_dict,
+    tf_from_paraview,
     write_paraview,
     write_tf,
 )
@@ -426,3 +429,161 @@ def test_atomic_no_temp_left_on_failure(tmp_path, monkeypatch, overwrite):
 def test_write_into_missing_folder(tmp_path):
     with pytest.raises(FileNotFoundError, match="folder does not exist"):
         write_tf(get_tf("ramp"), tmp_path / "no" / "a.json")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# numbers: huge integers, float32 range, booleans, versions
+
+
+HUGE = 10**400  # a valid JSON integer that no float holds
+_PV = {"RGBPoints": [0, 0, 0, 0, 1, 1, 1, 1], "Points": [0, 0, 0.5, 0, 1, 1, 0.5, 0]}
+
+
+@pytest.mark.parametrize("big", [HUGE, 1e39, -1e39], ids=["huge-int", "1e39", "-1e39"])
+@pytest.mark.parametrize(
+    ("content", "field"),
+    [
+        (lambda b: {"RGBPoints": [0, 0, 0, 0, b, 1, 1, 1]}, "RGBPoints"),
+        (lambda b: {**_PV, "Points": [0, 0, 0.5, 0, b, 1, 0.5, 0]}, "Points"),
+        (lambda b: _with(opacity={"type": "piecewise", "points": [[0, 0], [b, 1]]}), "opacity.points"),
+        (lambda b: _with(opacity={"type": "gaussians", "gaussians": [[0.5, b, 0.1]]}), "opacity.gaussians"),
+        (lambda b: _with(color={"points": [[0, 0, 0, 0], [b, 1, 1, 1]]}), "color.points"),
+        (lambda b: _with(gradient_modulation={"points": [[0, 1], [b, 1]]}), "gradient_modulation.points"),
+        (lambda b: _with(gradient_modulation={"k": b}), "gradient_modulation.k"),
+        (lambda b: _with(widgets_2d=[[0.5, b, 0.5, 0.1, 0.1]]), "widgets_2d"),
+        (lambda b: _with(opacity_2d=[[0, 1], [b, 1]]), "opacity_2d"),
+        (lambda b: _with(unit_distance=b), "unit_distance"),
+        (lambda b: _with(value_range=[0, b] if b > 0 else [b, 0]), "value_range"),
+    ],
+)
+def test_numbers_too_large_are_file_errors(tmp_path, content, field, big):
+    path = _write(tmp_path, content(big))
+    with pytest.raises(TFFormatError) as info:
+        read_tf(path)
+    msg = str(info.value)
+    assert msg.startswith(f"{path}: {field}") and "\n" not in msg and len(msg) < 200
+
+
+def test_integer_too_long_for_python_is_a_file_error(tmp_path):
+    path = _write(
+        tmp_path, '{"format": "warpvh-tf", "opacity": {"type": "piecewise", "points": [[0, 1%s]]}}' % ("0" * 5000)
+    )
+    with pytest.raises(TFFormatError, match="too many digits"):
+        read_tf(path)
+
+
+def test_large_integers_that_fit_are_numbers(tmp_path):
+    """Integers beyond int64 but within float32 (numpy would make them objects) are ordinary numbers."""
+    tf = read_tf(_write(tmp_path, {"RGBPoints": [0, 0, 0, 0, 10**20, 1, 1, 1]}))
+    assert tf.value_range == (0.0, 1e20)
+
+
+def test_data_points_mapped_beyond_float32(tmp_path):
+    d = _with(units="data", opacity={"type": "piecewise", "points": [[0, 0], [3e38, 1]]})
+    with pytest.raises(TFFormatError, match=r"opacity.points: point 1 .* too far outside value_range"):
+        tf_from_dict(d, value_range=(0, 1e-30))
+
+
+@pytest.mark.parametrize(
+    ("content", "field"),
+    [
+        (_with(opacity={"type": "piecewise", "points": [[0, False], [True, 1]]}), "opacity.points"),
+        (_with(opacity={"type": "gaussians", "gaussians": [[True, 0.5, 0.1]]}), "opacity.gaussians"),
+        (_with(color={"points": [[0, 0, 0, 0], [1, True, 1, 1]]}), "color.points"),
+        (_with(gradient_modulation={"points": [[0, True], [1, 1]]}), "gradient_modulation.points"),
+        (_with(widgets_2d=[[0.5, 0.5, 0.5, 0.1, True]]), "widgets_2d"),
+        (_with(opacity_2d=[[0, True], [1, 1]]), "opacity_2d"),
+        (_with(value_range=[False, 1]), "value_range"),
+        (_with(unit_distance=True), "unit_distance"),
+        ({"RGBPoints": [0, 0, 0, 0, True, 1, 1, 1]}, "RGBPoints"),
+        ({**_PV, "Points": [0, 0, 0.5, False, 1, 1, 0.5, 0]}, "Points"),
+    ],
+)
+def test_booleans_are_not_numbers(tmp_path, content, field):
+    path = _write(tmp_path, content)
+    with pytest.raises(TFFormatError, match=rf"^{re.escape(str(path))}: {field}.*numbers?\b"):
+        read_tf(path)
+
+
+def test_integral_float_version_accepted(tmp_path):
+    assert read_tf(_write(tmp_path, _with(version=1.0))).name == "tf"
+    for bad in (1.5, 2.0, True, "1"):
+        with pytest.raises(TFFormatError, match="unsupported version"):
+            read_tf(_write(tmp_path, _with(version=bad)))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# a value_range override is the caller's argument, not the file's
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [(0, float("inf")), (0, HUGE), (0, 1e39), (True, 2), (3, 3), (0,), (1e7, 1e7 + 1e-9), (-3e38, 3e38)],
+    ids=["inf", "huge-int", "1e39", "bool", "degenerate", "short", "narrow", "wide"],
+)
+@pytest.mark.parametrize("content", [GOOD, PARAVIEW_LIST], ids=["warpvh-tf", "paraview"])
+def test_bad_override_is_a_value_error_naming_it(tmp_path, content, bad):
+    path = _write(tmp_path, content)
+    with pytest.raises(ValueError, match=r"^value_range override") as info:
+        read_tf(path, value_range=bad)
+    assert not isinstance(info.value, TFFormatError) and str(path) not in str(info.value)
+    with pytest.raises(ValueError, match=r"^value_range override"):
+        get_tf(str(path), value_range=bad)
+    with pytest.raises(ValueError, match=r"^value_range override"):
+        tf_from_dict(GOOD, value_range=bad)
+    with pytest.raises(ValueError, match=r"^value_range override"):
+        read_tf(_write(tmp_path, "not json", "broken.json"), value_range=bad)  # the option is checked first
+
+
+def test_bad_range_in_file_still_names_the_file(tmp_path):
+    path = _write(tmp_path, _with(value_range=[0, 1e39]))
+    with pytest.raises(TFFormatError, match=rf"^{re.escape(str(path))}: value_range"):
+        read_tf(path)
+    assert read_tf(path, value_range=(0, 10)).value_range == (0.0, 10.0)  # a good override replaces it
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# ParaView presets with many non-linear segments
+
+
+def _curved_preset(n: int, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    x = np.sort(rng.random(n))
+    x[0], x[-1] = 0.0, 1.0
+    pts = np.stack([x, rng.random(n), rng.uniform(0.1, 0.9, n), rng.uniform(0.05, 0.9, n)], axis=1)
+    return {"Name": "curved", "RGBPoints": [0, 0, 0, 0, 1, 1, 1, 1], "Points": pts.ravel().tolist()}
+
+
+def _reference_opacity(preset: dict, x: np.ndarray) -> np.ndarray:
+    """vtkPiecewiseFunction evaluated segment by segment (no resampling)."""
+    pts = np.asarray(preset["Points"]).reshape(-1, 4)
+    out = np.empty_like(x)
+    for (x1, y1, mid, sharp), (x2, y2) in zip(pts[:-1], pts[1:, :2], strict=True):
+        inside = (x >= x1) & (x <= x2)
+        out[inside] = _vtk_segment((x[inside] - x1) / (x2 - x1), y1, y2, mid, sharp)
+    return out
+
+
+def test_paraview_many_curved_segments_match_vtk():
+    preset = _curved_preset(200)
+    tf = tf_from_paraview(preset)
+    assert tf.opacity.xs.size == 1 + 199 * PARAVIEW_SEGMENT_SAMPLES
+    x = tf.opacity.xs  # the samples lie on the vtk curve
+    np.testing.assert_allclose(tf.opacity(x), _reference_opacity(preset, x), atol=1e-12)
+    pts = np.asarray(preset["Points"]).reshape(-1, 4)
+    np.testing.assert_array_equal(tf.opacity(pts[:, 0]), pts[:, 1])  # every node is hit exactly
+
+
+def test_paraview_too_many_curved_segments_refused_fast(tmp_path):
+    import time
+
+    path = _write(tmp_path, [_curved_preset(20_000)], "pv.json")
+    t0 = time.perf_counter()
+    with pytest.raises(TFFormatError, match=rf"^{re.escape(str(path))}: Points: 19999 non-linear segments"):
+        read_tf(path)
+    assert time.perf_counter() - t0 < 5.0
+    # linear nodes add no points: many of them are fine
+    n = PARAVIEW_MAX_EXTRA_POINTS + 10
+    flat = np.stack([np.linspace(0, 1, n), np.zeros(n), np.full(n, 0.5), np.zeros(n)], axis=1)
+    tf = tf_from_paraview({"RGBPoints": [0, 0, 0, 0, 1, 1, 1, 1], "Points": flat.ravel().tolist()})
+    assert tf.opacity.xs.size == n

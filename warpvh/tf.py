@@ -36,10 +36,12 @@ WIDGET_TABLE = (512, 256)
 def float32_range_problem(lo: float, hi: float) -> str | None:
     """Why the kernels' float32 classification, x = (v - lo) / (hi - lo), cannot hold the range [lo, hi]; or None."""
     with np.errstate(over="ignore"):
-        lo32, hi32 = np.float32(lo), np.float32(hi)
+        lo32, hi32, width = np.float32(lo), np.float32(hi), np.float32(hi - lo)
         scale = np.float32(1.0 / (hi - lo)) if hi > lo else np.float32(0.0)
     if not (np.isfinite(lo32) and np.isfinite(hi32)):
         return "lies beyond float32 (+-3.4e38)"
+    if not np.isfinite(width):
+        return "is wider than float32 holds (3.4e38)"
     if hi > lo and not (hi32 > lo32 and np.isfinite(scale)):
         return "is too narrow for float32 to resolve"
     return None

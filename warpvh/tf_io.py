@@ -29,7 +29,8 @@ The CT presets are in 12-bit CT units as stored in the "cthead" volume (air ~0-1
 brain 1030, skin 1070, muscle 1100, vessel 1450, bone 2300). They do not suit data in other units (e.g. the
 float32 phantom, whose values are ``ct / 4095``); `check_tf_range` detects that.
 
-All problems with a file raise `TFFormatError` (a ValueError) with a one-line message naming the file.
+All problems with a file raise `TFFormatError` (a ValueError) with a one-line message naming the file; a bad
+``value_range`` argument raises a plain ValueError (`check_value_range`). Every number must fit float32 (the kernels').
 """
 
 from __future__ import annotations
@@ -43,13 +44,22 @@ from pathlib import Path
 
 import numpy as np
 
-from warpvh.tf import WHITE, ColorMap, GaussianMixture, PiecewiseLinear, TransferFunction, Widgets2D
+from warpvh.tf import (
+    WHITE,
+    ColorMap,
+    GaussianMixture,
+    PiecewiseLinear,
+    TransferFunction,
+    Widgets2D,
+    float32_range_problem,
+)
 
 __all__ = [
     "GRADIENT_EXPONENT_MAX",
     "PRESETS",
     "TFFormatError",
     "check_tf_range",
+    "check_value_range",
     "get_tf",
     "paraview_preset",
     "read_tf",
@@ -63,6 +73,9 @@ __all__ = [
 GRADIENT_EXPONENT_MAX = 1e3
 #: Samples per ParaView opacity segment whose midpoint / sharpness make it non-linear.
 PARAVIEW_SEGMENT_SAMPLES = 64
+#: Most points that resampling non-linear ParaView opacity segments may add (about 2000 segments; bounds time
+#: and memory, and the size of every output that stores the TF).
+PARAVIEW_MAX_EXTRA_POINTS = 1 << 17
 #: Uniform samples used to write a Gaussian mixture as ParaView opacity points (plus a few around each peak).
 PARAVIEW_GAUSSIAN_SAMPLES = 256
 #: Extra samples per Gaussian, spread over +-4 sigma, so narrow peaks survive the conversion.
@@ -75,6 +88,8 @@ _INFER_SIGMAS = 3.0
 _FORMAT = "warpvh-tf"
 _VERSION = 1
 _DICT_SOURCE = "<dict>"
+#: Largest magnitude accepted for any number (the kernels compute in float32).
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 class TFFormatError(ValueError):
@@ -82,45 +97,76 @@ class TFFormatError(ValueError):
 
 
 def _err(src: str, msg: str) -> TFFormatError:
-    return TFFormatError(f"{src}: {msg}")
+    return TFFormatError(f"{src}: {msg}" if src else msg)
 
 
 # ----------------------------------------------------------------------------------------------------------------
 # validation helpers
 
 
-def _table(value, cols: int, where: str, src: str, layout: str) -> np.ndarray:
-    """A non-empty list of rows of ``cols`` finite numbers as float64 of shape (n, cols)."""
+def _table(value, cols: int | None, where: str, src: str, layout: str) -> np.ndarray:
+    """A non-empty list of rows of ``cols`` (None: any equal number of) finite numbers as float64 (n, cols)."""
     if not isinstance(value, list) or not value:
         raise _err(src, f"{where} must be a non-empty list of {layout} rows")
-    try:
-        arr = np.asarray(value)
-    except ValueError:
-        raise _err(src, f"{where} must be a list of {layout} rows (rows of unequal length)") from None
-    if arr.dtype.kind not in "iuf":
+    if not all(isinstance(row, list | tuple) or (isinstance(row, np.ndarray) and row.ndim == 1) for row in value):
+        raise _err(src, f"{where} must be a list of {layout} rows, got a flat list")
+    lengths = {len(row) for row in value}
+    if len(lengths) > 1:
+        raise _err(src, f"{where} must be a list of {layout} rows (rows of unequal length)")
+    width = lengths.pop()
+    if cols is not None and width != cols:
+        raise _err(src, f"{where} must be a list of {layout} rows, got shape {[len(value), width]}")
+    flat = [v for row in value for v in row]
+    if not _all_numbers(flat):
         raise _err(src, f"{where} must hold numbers only ({layout} rows)")
-    if arr.ndim != 2 or arr.shape[1] != cols:
-        raise _err(src, f"{where} must be a list of {layout} rows, got shape {list(arr.shape)}")
-    return _finite(arr.astype(np.float64), where, src)
+    return _finite(_floats(flat, where, src).reshape(len(value), width), where, src)
 
 
 def _flat(value, stride: int, where: str, src: str, layout: str) -> np.ndarray:
     """A flat list of numbers, ``stride`` per point, as float64 of shape (n, stride)."""
     if not isinstance(value, list) or not value:
         raise _err(src, f"{where} must be a non-empty flat list [{layout}, ...]")
-    arr = np.asarray(value) if all(isinstance(v, int | float) and not isinstance(v, bool) for v in value) else None
-    if arr is None or arr.ndim != 1:
+    if not _all_numbers(value):
         raise _err(src, f"{where} must be a flat list of numbers [{layout}, ...]")
-    if arr.size % stride:
-        raise _err(src, f"{where} must hold {stride} numbers per point [{layout}, ...], got {arr.size} numbers")
-    return _finite(arr.astype(np.float64).reshape(-1, stride), where, src)
+    if len(value) % stride:
+        raise _err(src, f"{where} must hold {stride} numbers per point [{layout}, ...], got {len(value)} numbers")
+    return _finite(_floats(value, where, src).reshape(-1, stride), where, src)
+
+
+def _is_number_type(t: type) -> bool:
+    """A JSON (or numpy) number type; booleans are not numbers here although bool is an int in Python."""
+    return issubclass(t, int | float | np.integer | np.floating) and not issubclass(t, bool | np.bool_)
+
+
+def _all_numbers(values: list) -> bool:
+    return all(map(_is_number_type, set(map(type, values))))
+
+
+def _floats(values: list, where: str, src: str) -> np.ndarray:
+    """A flat list of numbers as float64; integers too large for a float are refused, not a crash."""
+    try:
+        return np.array(values, dtype=np.float64)
+    except OverflowError:
+        big = next(v for v in values if abs(v) > _FLOAT32_MAX)
+        raise _err(src, f"{where}: number {_show(big)} is too large") from None
+
+
+def _show(value) -> str:
+    """``repr(value)``, shortened: a JSON integer can have thousands of digits."""
+    text = repr(value)
+    return text if len(text) <= 24 else f"{text[:20]}...({len(text)} characters)"
 
 
 def _finite(arr: np.ndarray, where: str, src: str) -> np.ndarray:
+    """Every value finite and within float32 range (the kernels compute in float32)."""
     bad = ~np.isfinite(arr)
     if bad.any():
         row = int(np.argwhere(bad)[0][0])
         raise _err(src, f"{where}: NaN or infinite value in point {row}")
+    big = np.abs(arr) > _FLOAT32_MAX
+    if big.any():
+        row, col = (int(i) for i in np.argwhere(big)[0])
+        raise _err(src, f"{where}: value {arr[row, col]:g} in point {row} is beyond float32 range (+-3.4e38)")
     return arr
 
 
@@ -138,20 +184,58 @@ def _within(values: np.ndarray, lo: float, hi: float, what: str, where: str, src
 
 
 def _number(value, where: str, src: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-        raise _err(src, f"{where} must be a finite number, got {value!r}")
-    return float(value)
+    """A finite number within float32 range."""
+    if not _is_number_type(type(value)):
+        raise _err(src, f"{where} must be a finite number, got {_show(value)}")
+    try:
+        number = float(value)
+    except OverflowError:
+        raise _err(src, f"{where}: number {_show(value)} is too large") from None
+    if not np.isfinite(number):
+        raise _err(src, f"{where} must be a finite number, got {_show(value)}")
+    if abs(number) > _FLOAT32_MAX:
+        raise _err(src, f"{where}: {number:g} is beyond float32 range (+-3.4e38)")
+    return number
 
 
 def _range(value, where: str, src: str) -> tuple[float, float]:
     if isinstance(value, np.ndarray):
         value = value.tolist()
     if not isinstance(value, list | tuple) or len(value) != 2:
-        raise _err(src, f"{where} must be [lo, hi], got {value!r}")
+        raise _err(src, f"{where} must be [lo, hi], got {_show(value)}")
     lo, hi = (_number(v, where, src) for v in value)
     if not hi > lo:
         raise _err(src, f"{where} [{lo:g}, {hi:g}] is degenerate: need lo < hi")
+    if problem := float32_range_problem(lo, hi):  # the kernels classify in float32: x = (v - lo) * scale
+        raise _err(src, f"{where} [{lo:g}, {hi:g}] {problem}")
     return lo, hi
+
+
+def check_value_range(value_range) -> tuple[float, float] | None:
+    """A caller's ``value_range`` override as ``(lo, hi)`` floats (None stays None).
+
+    Raises:
+        ValueError: not two finite numbers with lo < hi that float32 resolves. Not a `TFFormatError`: the
+            argument is wrong, not a file.
+    """
+    if value_range is None:
+        return None
+    try:
+        return _range(value_range, "value_range override", "")
+    except TFFormatError as e:
+        raise ValueError(str(e)) from None
+
+
+def _to_unit(xs: np.ndarray, vr: tuple[float, float], where: str, src: str) -> np.ndarray:
+    """Data values mapped to x by the value range; x must stay within float32 range too."""
+    lo, width = vr[0], vr[1] - vr[0]
+    with np.errstate(over="ignore"):
+        x = (xs - lo) / width
+    big = ~(np.abs(x) <= _FLOAT32_MAX)
+    if big.any():
+        i = int(np.flatnonzero(big)[0])
+        raise _err(src, f"{where}: point {i} ({xs[i]:g}) lies too far outside value_range [{vr[0]:g}, {vr[1]:g}]")
+    return x
 
 
 def _key(d: dict, key: str, where: str, src: str):
@@ -170,6 +254,14 @@ def _build(src: str, **kwargs) -> TransferFunction:
 
 # ----------------------------------------------------------------------------------------------------------------
 # our format
+
+
+def _check_version(version, src: str) -> None:
+    """Versions 1.._VERSION; an integral float (``1.0``, as some JSON writers put it) counts as that integer."""
+    if isinstance(version, float) and version.is_integer():
+        version = int(version)
+    if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= _VERSION:
+        raise _err(src, f"unsupported version {_show(version)} (this warpvh reads version {_VERSION})")
 
 
 def tf_from_dict(
@@ -195,22 +287,22 @@ def tf_from_dict(
 
     Raises:
         TFFormatError: wrong structure, missing keys, NaN, decreasing x, values out of range, lo >= hi.
+        ValueError: a bad ``value_range`` argument (see `check_value_range`).
     """
     src = source
+    override = check_value_range(value_range)
     if not isinstance(d, dict):
         raise _err(src, f"a transfer function must be a JSON object, got {type(d).__name__}")
     fmt = d.get("format", _FORMAT)
     if fmt != _FORMAT:
-        raise _err(src, f"unknown format {fmt!r}, expected {_FORMAT!r}")
-    version = d.get("version", _VERSION)
-    if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= _VERSION:
-        raise _err(src, f"unsupported version {version!r} (this warpvh reads version {_VERSION})")
+        raise _err(src, f"unknown format {_show(fmt)}, expected {_FORMAT!r}")
+    _check_version(d.get("version", _VERSION), src)
     name = d.get("name", "tf")
     if not isinstance(name, str):
-        raise _err(src, f"name must be a string, got {name!r}")
+        raise _err(src, f"name must be a string, got {_show(name)}")
     units = d.get("units", "normalized")
     if units not in ("normalized", "data"):
-        raise _err(src, f"units must be 'normalized' or 'data', got {units!r}")
+        raise _err(src, f"units must be 'normalized' or 'data', got {_show(units)}")
 
     # opacity
     op = _key(d, "opacity", "the transfer function", src)
@@ -227,7 +319,7 @@ def tf_from_dict(
         if opacity[:, 2].min() <= 0:
             raise _err(src, f"opacity.gaussians: sigma must be > 0, got {opacity[:, 2].min():g}")
     else:
-        raise _err(src, f"opacity.type must be 'piecewise' or 'gaussians', got {kind!r}")
+        raise _err(src, f"opacity.type must be 'piecewise' or 'gaussians', got {_show(kind)}")
 
     # colour
     color = None
@@ -255,14 +347,9 @@ def tf_from_dict(
 
     opacity_2d = None
     if d.get("opacity_2d") is not None:
-        t = d["opacity_2d"]
-        try:
-            t = np.asarray(t)
-        except ValueError:
-            raise _err(src, "opacity_2d must be a rectangular nested list (rows of unequal length)") from None
-        if t.dtype.kind not in "iuf" or t.ndim != 2 or min(t.shape) < 2:
-            raise _err(src, f"opacity_2d must be a nested list of numbers of shape (>=2, >=2), got {list(t.shape)}")
-        opacity_2d = _finite(t.astype(np.float64), "opacity_2d", src)
+        opacity_2d = _table(d["opacity_2d"], None, "opacity_2d", src, "[a, ...]")
+        if min(opacity_2d.shape) < 2:
+            raise _err(src, f"opacity_2d must be a nested list of shape (>=2, >=2), got {list(opacity_2d.shape)}")
         _within(opacity_2d, 0.0, 1.0, "values", "opacity_2d", src)
     widgets = None
     if d.get("widgets_2d") is not None:
@@ -280,8 +367,8 @@ def tf_from_dict(
         if unit_distance <= 0:
             raise _err(src, f"unit_distance must be > 0, got {unit_distance:g}")
 
-    if value_range is not None:
-        vr = _range(value_range, "value_range", src)
+    if override is not None:
+        vr = override
     elif d.get("value_range") is not None:
         vr = _range(d["value_range"], "value_range", src)
     else:
@@ -300,18 +387,18 @@ def tf_from_dict(
                 xs += [widgets[:, 1] - _INFER_SIGMAS * widgets[:, 3], widgets[:, 1] + _INFER_SIGMAS * widgets[:, 3]]
             allx = np.concatenate(xs)
             vr = _range([float(allx.min()), float(allx.max())], "value_range inferred from the points", src)
-        lo, width = vr[0], vr[1] - vr[0]
+        width = vr[1] - vr[0]
         if kind == "piecewise":
-            opacity[:, 0] = (opacity[:, 0] - lo) / width
+            opacity[:, 0] = _to_unit(opacity[:, 0], vr, "opacity.points", src)
         else:
-            opacity[:, 1] = (opacity[:, 1] - lo) / width
+            opacity[:, 1] = _to_unit(opacity[:, 1], vr, "opacity.gaussians", src)
             opacity[:, 2] /= width
         if color is not None:
-            color[:, 0] = (color[:, 0] - lo) / width
+            color[:, 0] = _to_unit(color[:, 0], vr, "color.points", src)
         if k_points is not None:
-            k_points[:, 0] = (k_points[:, 0] - lo) / width
+            k_points[:, 0] = _to_unit(k_points[:, 0], vr, "gradient_modulation.points", src)
         if widgets is not None:
-            widgets[:, 1] = (widgets[:, 1] - lo) / width
+            widgets[:, 1] = _to_unit(widgets[:, 1], vr, "widgets_2d", src)
             widgets[:, 3] /= width
 
     try:
@@ -344,42 +431,66 @@ def tf_from_dict(
 # ParaView presets
 
 
-def _vtk_segment(s: np.ndarray, y1: float, y2: float, midpoint: float, sharpness: float) -> np.ndarray:
-    """vtkPiecewiseFunction between two nodes at normalised positions ``s`` in [0, 1] (sharpness < 0.99)."""
-    m = min(max(midpoint, _MIDPOINT_EPS), 1.0 - _MIDPOINT_EPS)
+def _vtk_segment(s: np.ndarray, y1, y2, midpoint, sharpness) -> np.ndarray:
+    """vtkPiecewiseFunction between two nodes at normalised positions ``s`` in [0, 1] (sharpness < 0.99).
+
+    The node values, midpoint and sharpness are numbers or arrays broadcasting with ``s`` (one per sample).
+    """
+    m = np.clip(midpoint, _MIDPOINT_EPS, 1.0 - _MIDPOINT_EPS)
     s = np.where(s < m, 0.5 * s / m, 0.5 + 0.5 * (s - m) / (1.0 - m))
-    if sharpness < 0.01:
-        return (1.0 - s) * y1 + s * y2
+    linear = (1.0 - s) * y1 + s * y2
     p = 1.0 + 10.0 * sharpness
     s = np.where(s < 0.5, 0.5 * np.power(2.0 * s, p), np.where(s > 0.5, 1.0 - 0.5 * np.power(2.0 * (1.0 - s), p), s))
     ss, sss = s * s, s * s * s
     h1, h2, h3, h4 = 2 * sss - 3 * ss + 1, -2 * sss + 3 * ss, sss - 2 * ss + s, sss - ss
     t = (1.0 - sharpness) * (y2 - y1)
-    val = h1 * y1 + h2 * y2 + (h3 + h4) * t
-    return np.clip(val, min(y1, y2), max(y1, y2))
+    curved = np.clip(h1 * y1 + h2 * y2 + (h3 + h4) * t, np.minimum(y1, y2), np.maximum(y1, y2))
+    return np.where(np.asarray(sharpness) < 0.01, linear, curved)
 
 
-def _paraview_opacity(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """ParaView opacity nodes ``(x, y, midpoint, sharpness)`` as piecewise-linear points.
+def _segment_samples(pts: np.ndarray, src: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment between nodes: how many points replace it, and whether it is a step at its midpoint.
 
-    Linear segments (midpoint 0.5, sharpness 0) are kept as they are; others are resampled with
-    ``PARAVIEW_SEGMENT_SAMPLES`` points, and sharpness > 0.99 (a step at the midpoint) is kept exact.
+    Linear segments (midpoint 0.5, sharpness 0; flat or zero-width ones) need their end only, a step (sharpness
+    > 0.99) three points, others ``PARAVIEW_SEGMENT_SAMPLES``; adding over ``PARAVIEW_MAX_EXTRA_POINTS`` is refused.
     """
-    xs, ys = [pts[0, 0]], [pts[0, 1]]
-    for (x1, y1, mid, sharp), (x2, y2) in zip(pts[:-1], pts[1:, :2], strict=True):
-        linear = abs(mid - 0.5) < 1e-9 and sharp < 0.01
-        if linear or x2 <= x1 or y1 == y2:
-            xs.append(x2)
-            ys.append(y2)
-        elif sharp > 0.99:
-            xm = x1 + min(max(mid, _MIDPOINT_EPS), 1.0 - _MIDPOINT_EPS) * (x2 - x1)
-            xs += [xm, xm, x2]
-            ys += [y1, y2, y2]
-        else:
-            s = np.linspace(0.0, 1.0, PARAVIEW_SEGMENT_SAMPLES + 1)[1:]
-            xs += list(x1 + s * (x2 - x1))
-            ys += list(_vtk_segment(s, y1, y2, mid, sharp))
-    return np.asarray(xs), np.asarray(ys)
+    x1, y1, mid, sharp = pts[:-1].T
+    x2, y2 = pts[1:, 0], pts[1:, 1]
+    linear = ((np.abs(mid - 0.5) < 1e-9) & (sharp < 0.01)) | (x2 <= x1) | (y1 == y2)
+    step = ~linear & (sharp > 0.99)
+    counts = np.where(linear, 1, np.where(step, 3, PARAVIEW_SEGMENT_SAMPLES))
+    extra = int(counts.sum()) - counts.size
+    if extra > PARAVIEW_MAX_EXTRA_POINTS:
+        curved = int((~linear & ~step).sum())
+        raise _err(
+            src,
+            f"Points: {curved} non-linear segments (midpoint or sharpness set) would add {extra} points, more "
+            f"than {PARAVIEW_MAX_EXTRA_POINTS}",
+        )
+    return counts, step
+
+
+def _paraview_opacity(pts: np.ndarray, src: str = _DICT_SOURCE) -> tuple[np.ndarray, np.ndarray]:
+    """ParaView opacity nodes ``(x, y, midpoint, sharpness)`` as piecewise-linear points (see `_segment_samples`).
+
+    All segments at once: sample j of n in segment i lies at s = (j + 1) / n; every segment ends on its node.
+    """
+    counts, step = _segment_samples(pts, src)
+    seg = np.repeat(np.arange(counts.size), counts)
+    j = np.arange(seg.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    n = counts[seg]
+    s = (j + 1) / n
+    x1, y1, mid, sharp = pts[:-1][seg].T
+    x2, y2 = pts[1:, 0][seg], pts[1:, 1][seg]
+    xs = x1 + s * (x2 - x1)
+    ys = _vtk_segment(s, y1, y2, mid, sharp)
+    st = step[seg]
+    xm = x1 + np.clip(mid, _MIDPOINT_EPS, 1.0 - _MIDPOINT_EPS) * (x2 - x1)
+    xs = np.where(st & (j < 2), xm, xs)
+    ys = np.where(st, np.where(j < 1, y1, y2), ys)
+    end = j == n - 1
+    xs, ys = np.where(end, x2, xs), np.where(end, y2, ys)
+    return np.concatenate([pts[:1, 0], xs]), np.concatenate([pts[:1, 1], ys])
 
 
 def tf_from_paraview(
@@ -393,7 +504,8 @@ def tf_from_paraview(
 
     Without ``"Points"`` the opacity is a ramp from 0 to 1 over the range of the ``"RGBPoints"``. Opacity
     midpoint and sharpness follow vtkPiecewiseFunction (midpoint 0.5 and sharpness 0 are linear; other
-    segments are resampled into ``PARAVIEW_SEGMENT_SAMPLES`` linear pieces).
+    segments are resampled into ``PARAVIEW_SEGMENT_SAMPLES`` linear pieces, adding at most
+    ``PARAVIEW_MAX_EXTRA_POINTS`` points).
 
     Args:
         preset: dict with ``"RGBPoints"`` and optionally ``"Points"``, ``"Name"``.
@@ -402,6 +514,11 @@ def tf_from_paraview(
         value_range: data values ``(lo, hi)`` that x = 0 and 1 stand for. With data units it defaults to the
             smallest and largest x of the points; with normalized units it is just stored in the TF.
         source: label for error messages.
+
+    Raises:
+        TFFormatError: a malformed preset, or one whose non-linear segments would add over
+            ``PARAVIEW_MAX_EXTRA_POINTS`` points.
+        ValueError: a bad ``value_range`` argument (see `check_value_range`).
     """
     src = source
     if paraview_units not in ("auto", "normalized", "data"):
@@ -410,9 +527,10 @@ def tf_from_paraview(
         raise _err(src, f"a ParaView preset must be a JSON object, got {type(preset).__name__}")
     name = preset.get("Name", "paraview")
     if not isinstance(name, str):
-        raise _err(src, f"Name must be a string, got {name!r}")
+        raise _err(src, f"Name must be a string, got {_show(name)}")
     if "RGBPoints" not in preset:
         raise _err(src, f"missing key 'RGBPoints' in ParaView preset {name!r}")
+    vr = check_value_range(value_range)
     rgb = _flat(preset["RGBPoints"], 4, "RGBPoints", src, "x, r, g, b")
     _increasing(rgb[:, 0], "RGBPoints", src)
     _within(rgb[:, 1:], 0.0, 1.0, "colour components", "RGBPoints", src)
@@ -429,7 +547,6 @@ def tf_from_paraview(
     units = paraview_units
     if units == "auto":
         units = "normalized" if allx.min() >= 0.0 and allx.max() <= 1.0 else "data"
-    vr = _range(value_range, "value_range", src) if value_range is not None else None
     if units == "normalized":
         if allx.min() < 0.0 or allx.max() > 1.0:
             raise _err(
@@ -439,9 +556,9 @@ def tf_from_paraview(
     else:
         if vr is None:
             vr = _range([float(allx.min()), float(allx.max())], "value_range inferred from the points", src)
-        rgb[:, 0] = (rgb[:, 0] - vr[0]) / (vr[1] - vr[0])
-        op[:, 0] = (op[:, 0] - vr[0]) / (vr[1] - vr[0])
-    xs, ys = _paraview_opacity(op)
+        rgb[:, 0] = _to_unit(rgb[:, 0], vr, "RGBPoints", src)
+        op[:, 0] = _to_unit(op[:, 0], vr, "Points", src)
+    xs, ys = _paraview_opacity(op, src)
     try:
         opacity = PiecewiseLinear(xs, np.clip(ys, 0.0, 1.0))
         color = ColorMap(rgb[:, 0], rgb[:, 1:])
@@ -554,7 +671,9 @@ def read_tf(
     Raises:
         FileNotFoundError: no such file.
         TFFormatError: empty file, invalid JSON (with line and column), unknown structure, bad values.
+        ValueError: a bad ``value_range`` argument (see `check_value_range`).
     """
+    check_value_range(value_range)
     path = Path(path)
     src = str(path)
     if not path.exists():
@@ -572,6 +691,8 @@ def read_tf(
         d = json.loads(text)
     except json.JSONDecodeError as e:
         raise _err(src, f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
+    except ValueError:  # an integer of more than sys.get_int_max_str_digits() digits
+        raise _err(src, "invalid JSON: a number has too many digits") from None
     if isinstance(d, list):
         preset = _pick_preset(d, name, src)
         return tf_from_paraview(preset, paraview_units=paraview_units, value_range=value_range, source=src)
@@ -804,6 +925,7 @@ def get_tf(spec: str | os.PathLike | TransferFunction, *, volume=None, **read_kw
     Raises:
         TFFormatError: unknown preset name (the message lists the known ones), or a malformed file.
         FileNotFoundError: a path that does not exist.
+        ValueError: a bad ``value_range`` for a path (see `check_value_range`).
     """
     if isinstance(spec, TransferFunction):
         tf = spec

@@ -151,3 +151,32 @@ def test_failed_write_leaves_nothing(run, data_dir, tmp_path, monkeypatch):
     r = run(*_args(data_dir, "-o", tmp_path / "h.npz", "--plot", tmp_path / "p.png"))
     assert r.exit_code == 1 and "disk full" in one_line_error(r)
     assert listing(tmp_path) == []
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [
+        ('[{"Name": "a", "RGBPoints": [0, 0, 0, 0, 1%s, 1, 1, 1]}]' % ("0" * 400), "RGBPoints: number"),
+        ('{"format": "warpvh-tf", "opacity": {"type": "piecewise", "points": [[0, 0], [1e39, 1]]}}', "float32"),
+        ('{"format": "warpvh-tf", "opacity": {"type": "piecewise", "points": [[0, false], [1, 1]]}}', "numbers only"),
+    ],
+    ids=["huge-int", "beyond-float32", "boolean"],
+)
+def test_bad_numbers_in_tf_file_are_file_problems(run, data_dir, tmp_path, content, words):
+    tf = tmp_path / "bad.json"
+    tf.write_text(content)
+    r = run("histogram", data_dir / "head.npy", "-t", tf, "--rays", "8x8", "-o", tmp_path / "h.npz")
+    assert r.exit_code == 1, r.output
+    msg = one_line_error(r)
+    assert str(tf) in msg and words in msg
+    assert listing(tmp_path) == ["bad.json"]
+
+
+@pytest.mark.parametrize("tf_range", ["0,1e400", "0,1e39"])
+def test_bad_tf_range_with_a_file_is_a_usage_error(run, data_dir, tmp_path, tf_range):
+    r = run("histogram", data_dir / "head.npy", "-t", data_dir / "tf.json", "--tf-range", tf_range,
+            "--rays", "8x8", "-o", tmp_path / "h.npz")  # fmt: skip
+    assert r.exit_code == 2, r.output
+    msg = one_line_error(r)
+    assert "--tf-range" in msg and "value_range override" in msg and "tf.json" not in msg
+    assert listing(tmp_path) == []
