@@ -230,9 +230,9 @@ def load_tf(opts: dict):
     if spec not in PRESETS and not (p.exists() or p.suffix or len(p.parts) > 1):
         raise click.BadParameter(f"unknown preset {spec!r}; use one of {', '.join(PRESETS)} or a file path",
                                  param_hint="'--tf'")  # fmt: skip
-    kwargs = {"paraview_units": opts["paraview_units"], "value_range": opts["tf_range"], "name": opts["tf_name"]}
-    if spec in PRESETS:
-        kwargs = {}
+    kwargs = {"value_range": opts["tf_range"]}
+    if spec not in PRESETS:
+        kwargs |= {"paraview_units": opts["paraview_units"], "name": opts["tf_name"]}
     try:
         with library_errors(param_hint="'--tf'"):
             tf = get_tf(spec, **kwargs)
@@ -240,11 +240,6 @@ def load_tf(opts: dict):
         raise
     except TFFormatError as e:  # pragma: no cover - translated above
         raise OutputError(one_line(e)) from None
-    if spec in PRESETS and opts["tf_range"] is not None:
-        import dataclasses
-
-        with library_errors(param_hint="'--tf-range'"):
-            tf = dataclasses.replace(tf, value_range=tuple(opts["tf_range"]), _digest=[])
     return tf
 
 

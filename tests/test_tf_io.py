@@ -587,3 +587,13 @@ def test_paraview_too_many_curved_segments_refused_fast(tmp_path):
     flat = np.stack([np.linspace(0, 1, n), np.zeros(n), np.full(n, 0.5), np.zeros(n)], axis=1)
     tf = tf_from_paraview({"RGBPoints": [0, 0, 0, 0, 1, 1, 1, 1], "Points": flat.ravel().tolist()})
     assert tf.opacity.xs.size == n
+
+
+def test_get_tf_applies_a_value_range_to_presets_and_refuses_file_options():
+    """A preset's value_range override had been dropped without a word (only files took it)."""
+    tf = get_tf("ct-bone", value_range=(0.0, 1.0))
+    assert tf.value_range == (0.0, 1.0) and get_tf("ct-bone").value_range != (0.0, 1.0)
+    with pytest.raises(TypeError, match="paraview_units: only for TF files"):
+        get_tf("ct-bone", paraview_units="data")
+    with pytest.raises(ValueError, match="value_range override"):
+        get_tf("ct-bone", value_range=(1.0, 0.0))

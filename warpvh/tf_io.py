@@ -35,6 +35,7 @@ All problems with a file raise `TFFormatError` (a ValueError) with a one-line me
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import tempfile
@@ -920,17 +921,22 @@ def get_tf(spec: str | os.PathLike | TransferFunction, *, volume=None, **read_kw
     Args:
         spec: preset name, path, or TransferFunction.
         volume: if given, `check_tf_range` is run against it and its message issued as a `UserWarning`.
-        **read_kwargs: passed to `read_tf` for paths (``paraview_units``, ``value_range``, ``name``).
+        **read_kwargs: passed to `read_tf` for paths (``paraview_units``, ``value_range``, ``name``); a preset or a
+            TransferFunction takes ``value_range`` only (the others are for files).
 
     Raises:
         TFFormatError: unknown preset name (the message lists the known ones), or a malformed file.
         FileNotFoundError: a path that does not exist.
         ValueError: a bad ``value_range`` for a path (see `check_value_range`).
     """
-    if isinstance(spec, TransferFunction):
-        tf = spec
-    elif isinstance(spec, str) and spec in PRESETS:
-        tf = PRESETS[spec]()
+    preset = isinstance(spec, str) and spec in PRESETS
+    if preset or isinstance(spec, TransferFunction):
+        tf = PRESETS[spec]() if preset else spec
+        other = sorted(k for k, v in read_kwargs.items() if v is not None and k != "value_range")
+        if other:
+            raise TypeError(f"{', '.join(other)}: only for TF files, not for {tf.name!r}")
+        if (vr := check_value_range(read_kwargs.get("value_range"))) is not None:
+            tf = dataclasses.replace(tf, value_range=vr, _digest=[])
     elif isinstance(spec, str | os.PathLike):
         p = Path(spec)
         if not (p.exists() or p.suffix or len(p.parts) > 1):
