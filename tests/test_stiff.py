@@ -50,6 +50,17 @@ def test_steps_longer_than_the_volume_match_the_reference(device, step):
     assert h.settings["table_form"] == ("step" if step < 100 else "opacity")
 
 
+def test_tiny_steps_keep_their_absorption(device):
+    """A step table stores a full step's transparency T ~ 1 - 1e-4 in float32, to 3e-8: a bias of 3e-4 of each step's
+    absorption that every step repeats (VH L1 5.4e-5 at step 5e-4). Auto takes the opacity table there."""
+    vol = vh.Volume(make("head_phantom", 16))
+    tf, cam = vh.gaussians([(0.3, 0.5, 0.2)]), vh.Camera(azimuth=30, elevation=20)
+    h = vh.visibility_histogram(vol, tf, cam, rays=3, bins=32, gradient_bins=None, step=5e-4, early_termination=0.0,
+                                device=device)  # fmt: skip
+    ref = reference.march(vol, tf, cam.place(vol, 3, 3), 3, 3, step=5e-4, bins=32, early_termination=0.0)
+    assert h.settings["table_form"] == "opacity" and l1(h.vh, ref["vh"]) < 1e-5
+
+
 def test_thin_opaque_shell_absorbs_everything_behind_it(device):
     tf = vh.piecewise([(0.0, 0.0), (0.8, 0.0), (0.85, 1.0), (1.0, 1.0)])
     h = vh.visibility_histogram(

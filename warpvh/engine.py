@@ -567,15 +567,20 @@ def table_error(tf: TransferFunction, n: int, step: float | None = None) -> floa
         if isinstance(o, PiecewiseLinear):
             x = np.concatenate([x, np.clip(np.concatenate([o.xs, o.xs - 1e-9, o.xs + 1e-9]), 0.0, 1.0)])
         exact, grid, nodes = o(x), np.linspace(0.0, 1.0, n), tf.table(n).astype(np.float64)
+        t_error = 0.0
         if step is None:  # as the kernels
             looked_up = np.minimum(np.interp(x, grid, nodes), 1.0)
         else:
-            if step_opacity(nodes, step)[1].min() <= TRANSPARENCY_FLOOR:  # partial segments' 1 - T^f: far off
+            exact_t = step_opacity(nodes, step)[1]
+            if exact_t.min() <= TRANSPARENCY_FLOOR:  # partial segments' 1 - T^f: far off
                 return np.inf
-            exact, nodes = step_opacity(exact, step)[0], step_table(nodes, step)[:, 0].astype(np.float64)
+            table = step_table(nodes, step).astype(np.float64)
+            # a full step absorbs 1 - T: float32 stores T near 1 to 3e-8, a bias every step repeats (tiny steps)
+            t_error = float(np.abs(table[:, 1] - exact_t).max())
+            exact, nodes = step_opacity(exact, step)[0], table[:, 0]
             looked_up = np.interp(x, grid, nodes)
         peak = max(float(exact.max()), min(float(nodes.max()), 1.0))
-        return float(np.abs(looked_up - exact).max()) / peak if peak > 0 else 0.0
+        return max(float(np.abs(looked_up - exact).max()), t_error) / peak if peak > 0 else 0.0
 
     return cached(_TABLE_ERRORS, (tf.digest, n, step), measure, 64)
 
