@@ -411,8 +411,8 @@ def write_shard(ctx, vol, tf, views, shard, output: Path, overwrite: bool, opts:
             computed = True
         else:
             _, computed = shards.run_shard(vol, tf, views, index, count, output, device=device, **kw)
-    seconds = time.perf_counter() - t0
-    meta = shards.read_shard(output).meta
+        seconds = time.perf_counter() - t0
+        meta = shards.read_shard(output).meta
     summary = {"command": "histogram", "output": str(output), "shard": [index, count], "computed": computed,
                "n_views": meta["n_views"], "views_total": meta["views_total"], "job": meta["job"],
                "seconds": seconds}  # fmt: skip
