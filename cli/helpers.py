@@ -66,6 +66,8 @@ def library_errors(param_hint: str | None = None, hints: dict[str, str] | None =
         raise
     except ImportError as e:  # MissingExtraError names the extra to install
         raise click.ClickException(one_line(e)) from None
+    except MemoryError:
+        raise OutputError("out of memory: the volume (or an array it needs) does not fit this machine") from None
     except (FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError, PermissionError) as e:
         raise OutputError(one_line(e)) from None
     except ValueError as e:
@@ -215,8 +217,21 @@ def read_volume(path: Path, opts: dict):
     from warpvh.io import read_volume as _read
 
     with library_errors(), cli_words():
-        return _read(path, dims=opts["dims"], dtype=opts["dtype"], endian=opts["endian"], spacing=opts["spacing"],
-                     origin=opts["origin"], nan_as=opts["nan_as"], value_range=opts["value_range"])  # fmt: skip
+        vol = _read(path, dims=opts["dims"], dtype=opts["dtype"], endian=opts["endian"], spacing=opts["spacing"],
+                    origin=opts["origin"], nan_as=opts["nan_as"], value_range=opts["value_range"])  # fmt: skip
+    warn_orientation(vol)
+    return vol
+
+
+def warn_orientation(vol) -> None:
+    """A rotated, flipped or skewed grid is marched as if axis aligned (the readers keep its orientation for
+    reports only): say so, since cameras and radial axes then refer to the grid's axes, not the scanner's."""
+    import numpy as np
+
+    rows = getattr(vol, "meta", {}).get("orientation")
+    if rows is not None and not np.allclose(rows, np.eye(3), atol=1e-6):
+        log.warning(f"{Path(vol.meta['path']).name}: its orientation (axis directions {np.round(rows, 4).tolist()}) "
+                    "is not applied: views and centres are in the grid's own axes")  # fmt: skip
 
 
 def load_tf(opts: dict):

@@ -14,7 +14,11 @@ def _summary(volume, bins: int) -> dict:
 
     data = volume.data
     lo, hi = volume.data_range
-    counts, edges = np.histogram(data, bins=bins, range=(lo, hi if hi > lo else lo + 1))
+    # float64 edges, at least float64-resolvable (a constant 1e7 or 2^63 had been "too many bins" in its own dtype)
+    edges = np.linspace(lo, max(hi, lo + max(1.0, abs(lo) * 2.0**-40)), bins + 1)
+    flat, chunk = data.ravel(), 1 << 22
+    counts = sum(np.histogram(flat[i : i + chunk].astype(np.float64), bins=edges)[0]
+                 for i in range(0, flat.size, chunk))  # fmt: skip
     pct = np.percentile(data, [1, 5, 50, 95, 99])
     return {
         "voxels": int(data.size),

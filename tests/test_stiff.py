@@ -162,6 +162,8 @@ def test_value_ranges_and_boxes_beyond_float_precision_are_refused():
         vh.Volume(data, origin=(1e16, 0.0, 0.0))
     with pytest.raises(ValueError, match=r"^spacing .* beyond 1e\+37"):
         vh.Volume(data, spacing=1e37)
+    with pytest.raises(ValueError, match=r"^spacing .* below 1e-35"):
+        vh.Volume(data, spacing=(1.0, 1e-300, 1.0))
     vh.Volume(data, origin=(1e9, 0.0, 0.0), spacing=1e-3)  # 1e12 voxels out: still resolved
 
 

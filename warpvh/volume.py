@@ -10,6 +10,8 @@ import numpy as np
 
 from warpvh.tf import float32_range_problem
 
+#: Smallest voxel spacing in world units (1 / spacing stays a normal float32 number).
+MIN_SPACING = 1e-35
 #: Largest extent of the box in world units (camera.MAX_EXTENT: the kernels hold positions in float32).
 MAX_BOX_EXTENT = 1e37
 #: Largest |box coordinate| in smallest spacings: float64 positions then resolve a voxel to 2^-12 of it.
@@ -91,6 +93,8 @@ class Volume:
         self._device_cache: dict = {}
 
     def _check_geometry(self) -> None:
+        if min(self.spacing) < MIN_SPACING:
+            raise ValueError(f"spacing {self.spacing} is below {MIN_SPACING:g} (the kernels' float32 1 / spacing)")
         lo, hi = self.box
         if not np.all(hi - lo <= MAX_BOX_EXTENT):
             raise ValueError(f"spacing {self.spacing} makes the box {float((hi - lo).max()):.3g} world units wide, "

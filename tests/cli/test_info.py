@@ -25,6 +25,17 @@ def test_info_text_resolves_a_range_far_from_zero(run, tmp_path):
     assert "keeps ~16 distinct values" in r.stderr
 
 
+@pytest.mark.parametrize("value", [1e7, 2.0**63])
+def test_info_of_a_constant_volume_far_from_zero(run, tmp_path, value):
+    """A constant float32 1e7 (or uint64 2^63) had been numpy's "Too many bins for data range" traceback."""
+    import numpy as np
+
+    np.save(tmp_path / "c.npy", np.full((2, 2, 2), value, np.float32 if value < 1e8 else np.uint64))
+    r = run("info", tmp_path / "c.npy", "--json")
+    assert r.exit_code == 0, r.output
+    assert sum(json.loads(r.stdout)["histogram"]["counts"]) == 8
+
+
 def test_info_json(run, data_dir):
     r = run("info", data_dir / f"head_{N}x{N}x{N}_uint8.raw", "--json", "--bins", "4")
     assert r.exit_code == 0, r.output
@@ -68,3 +79,19 @@ def test_bad_volume_inputs(run, data_dir, name, extra, code, words):
     r = run("info", data_dir / name, *extra)
     assert r.exit_code == code, r.output
     assert words in one_line_error(r)
+
+
+def test_an_orientation_that_is_not_applied_is_warned_about(run, tmp_path):
+    """A rotated grid is marched as if axis aligned: the CLI says so (it had been silent)."""
+    import numpy as np
+
+    nrrd = pytest.importorskip("nrrd")
+    data = np.arange(24, dtype=np.float32).reshape(4, 3, 2)  # pynrrd writes [x, y, z]
+    rotated = {"space": "right-anterior-superior", "space directions": np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 2]]),
+               "space origin": np.zeros(3)}  # fmt: skip
+    nrrd.write(str(tmp_path / "rot.nrrd"), data, rotated)
+    r = run("info", tmp_path / "rot.nrrd")
+    assert r.exit_code == 0 and "orientation" in r.stderr and "is not applied" in r.stderr
+    nrrd.write(str(tmp_path / "plain.nrrd"), data, {**rotated, "space directions": np.diag([1.0, 1.0, 2.0])})
+    r = run("info", tmp_path / "plain.nrrd")
+    assert r.exit_code == 0 and "is not applied" not in r.stderr
