@@ -203,10 +203,12 @@ def cli_words():
     """Reword library advice in CLI terms (``nan_as=<value>`` -> ``--nan-as VALUE``, ...)."""
     try:
         yield
-    except ValueError as e:
+    except (ValueError, OSError) as e:
         text = str(e)
         for api, cli in (("pass nan_as=<value>", "pass --nan-as VALUE"), ("pass gaussians=N", "pass --gaussians N"),
-                     ("gradient modulation (global", "--gradient-modulation (global")):  # fmt: skip
+                         ("gradient modulation (global", "--gradient-modulation (global"),
+                         ("pass dims= and dtype=", "pass --dims and --dtype"),
+                         ("pass overwrite=True", "pass --overwrite")):  # fmt: skip
             if api in text:
                 e.args = (text.replace(api, cli),)
         raise

@@ -99,7 +99,7 @@ def cb_device(ctx, param, value):
 
 # --- arguments and options ---------------------------------------------------------------------------------
 
-volume_arg = click.argument("volume", type=click.Path(path_type=Path, dir_okay=False))
+volume_arg = click.argument("volume", type=click.Path(path_type=Path))  # a folder: the reader's file error (exit 1)
 
 device_opt = click.option(
     "--device",

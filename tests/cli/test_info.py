@@ -64,7 +64,8 @@ def test_nan_as_masks(run, data_dir):
         ("garbage.npy", [], 1, "garbage.npy"),
         (f"short_{N}x{N}x{N}_uint8.raw", [], 1, "bytes"),  # truncated
         (f"head_{N}x{N}x{N}_uint8.raw", ["--dims", "8x8x8"], 1, "bytes"),  # dims do not match the size
-        ("plain.raw", [], 1, "plain.raw"),  # raw without a layout
+        ("plain.raw", [], 1, "--dims and --dtype"),  # raw without a layout
+        (".", [], 1, "not a regular file"),  # a folder is a file problem (click had made it a usage error)
         ("volume.xyz", [], 1, "unknown volume format"),
         ("nan.npy", [], 1, "--nan-as"),  # NaN voxels are refused without --nan-as
         (f"head_{N}x{N}x{N}_uint8.raw", ["--dtype", "uint7"], 2, "--dtype"),  # unknown dtype
