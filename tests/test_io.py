@@ -454,8 +454,8 @@ def test_nrrd_multicomponent(tmp_path):
     import nrrd
 
     nrrd.write(str(tmp_path / "rgb.nrrd"), np.zeros((3, 4, 5, 3), np.uint8), index_order="C")
-    with pytest.raises(VolumeFormatError, match=r"only scalar volumes are supported, got 3 components"):
-        read_volume(tmp_path / "rgb.nrrd")
+    with pytest.raises(VolumeFormatError, match=r"only scalar 3D volumes are supported, got .* shape \(3, 4, 5, 3\)"):
+        read_volume(tmp_path / "rgb.nrrd")  # no kinds: the extra axis could be components or time
 
 
 def test_2d_npy(tmp_path):
@@ -477,3 +477,281 @@ def test_missing_extra(tmp_path, monkeypatch):
     with pytest.raises(MissingExtraError) as excinfo:
         read_volume(tmp_path / "n.nii")
     assert "pip install 'warpvh[io]'" in one_line(excinfo)
+
+
+# ------------------------------------------------------------------------------------------------ fuzz findings
+
+ASCII24 = '<DataArray type="Float32" Name="v" format="ascii">' + " ".join(map(str, range(24))) + "</DataArray>"
+
+
+def write_vti(path, whole="0 3 0 2 0 1", piece="0 3 0 2 0 1", array=ASCII24, appended=None, spacing="1 2 3", root=""):
+    """A small VTK XML ImageData file with one point array (and optional AppendedData bytes)."""
+    text = (
+        f'<VTKFile type="ImageData" version="0.1" byte_order="LittleEndian" header_type="UInt32"{root}>'
+        f'<ImageData WholeExtent="{whole}" Origin="0 0 0" Spacing="{spacing}"><Piece Extent="{piece}">'
+        f'<PointData Scalars="v">{array}</PointData></Piece></ImageData>'
+    ).encode()
+    tail = b'<AppendedData encoding="raw">_' + appended if appended is not None else b""
+    path.write_bytes(text + tail + b"</VTKFile>" * (appended is None))
+    return path
+
+
+def _vti_bad_cases():
+    import base64
+    import struct
+
+    raw = struct.pack("<I", 48) + np.arange(24, dtype="<u2").tobytes()
+    appended = '<DataArray type="UInt16" Name="v" format="appended" offset="0"/>'
+    b64 = base64.b64encode(struct.pack("<I", 48)) + base64.b64encode(np.arange(20, dtype="<u2").tobytes())
+    zlib_header = base64.b64encode(struct.pack("<4I", 4000000000, 48, 48, 10)).decode()
+    zlib_array = f'<DataArray type="UInt16" Name="v" format="binary">{zlib_header}</DataArray>'
+    return {
+        "inverted": ({"whole": "3 0 0 2 0 1"}, r"inverted WholeExtent"),
+        "huge": ({"whole": "0 99999 0 99999 0 99999", "piece": "0 99999 0 99999 0 99999"}, r"memory"),
+        "piece_small": ({"piece": "0 1 0 2 0 1", "array": ASCII24.replace(" 12 13", "")}, r"does not cover"),
+        "piece_outside": ({"piece": "2 5 0 2 0 1"}, r"outside WholeExtent"),
+        "app_trunc": ({"array": appended, "appended": raw[:20]}, r"truncated appended data"),
+        "b64_short": ({"array": f'<DataArray type="UInt16" Name="v" format="binary">{b64.decode()}</DataArray>'}, "48"),
+        "zlib_blocks": ({"array": zlib_array, "root": ' compressor="vtkZLibDataCompressor"'}, r"header says"),
+        "spacing_nan": ({"spacing": "nan 2 3"}, r"Spacing must be 3 finite numbers"),
+        "spacing_two": ({"spacing": "1 2"}, r"Spacing must be 3 finite numbers"),
+        "few_ascii": ({"array": ASCII24.replace(" 22 23", "")}, r"has 22 values, the extent needs 24"),
+        "offset_abc": ({"array": appended.replace('"0"', '"abc"'), "appended": raw}, r"bad appended data offset"),
+        "ncomp_x": ({"array": ASCII24.replace('format="ascii"', 'NumberOfComponents="x" format="ascii"')}, "x comp"),
+    }
+
+
+@pytest.mark.parametrize("case", sorted(_vti_bad_cases()))
+@pytest.mark.parametrize("use_vtk", [False, True], ids=["fallback", "vtk"])
+def test_vti_bad_files_refused(tmp_path, case, use_vtk, monkeypatch):
+    # with VTK these crashed (segfault, bad_alloc) or returned uninitialised memory as voxels
+    _pick_vtk_reader(use_vtk, monkeypatch)
+    monkeypatch.setattr(wio, "_memory_bytes", lambda: 1 << 30, raising=False)
+    kwargs, message = _vti_bad_cases()[case]
+    path = write_vti(tmp_path / f"{case}.vti", **kwargs)
+    with pytest.raises(VolumeFormatError, match=message) as excinfo:
+        read_volume(path)
+    assert one_line(excinfo).startswith(f"{case}.vti: ")
+
+
+def test_vti_check_accepts_fixtures():
+    for name in VTK_FIXTURES:
+        if name.endswith(".vti"):
+            wio._vti_check(HERE / name)  # the pre-VTK check passes on good files (no vtk needed)
+
+
+def test_vti_pieces_must_cover_whole_extent(tmp_path, no_vtk):
+    half = " ".join(map(str, range(12)))
+    pieces = (
+        f'<Piece Extent="0 3 0 2 0 0"><PointData Scalars="v"><DataArray type="Float32" Name="v" format="ascii">'
+        f"{half}</DataArray></PointData></Piece>"
+    )
+    whole = '<ImageData WholeExtent="0 3 0 2 0 1" Origin="0 0 0" Spacing="1 1 1">'
+    text = f'<VTKFile type="ImageData" version="0.1">{whole}{pieces}{pieces}</ImageData></VTKFile>'
+    (tmp_path / "two.vti").write_text(text)
+    with pytest.raises(VolumeFormatError, match=r"two\.vti: the Pieces do not cover"):
+        read_volume(tmp_path / "two.vti")
+    second = pieces.replace("0 3 0 2 0 0", "0 3 0 2 1 1").replace(half, " ".join(map(str, range(12, 24))))
+    (tmp_path / "two.vti").write_text(text.replace(pieces + pieces, pieces + second))
+    np.testing.assert_array_equal(read_volume(tmp_path / "two.vti").data.ravel(), np.arange(24))
+
+
+def test_tiff_pages_of_different_shape_refused(tmp_path):
+    tifffile = pytest.importorskip("tifffile")
+    path = tmp_path / "mixed.tif"
+    with tifffile.TiffWriter(path) as tif:  # tifffile's first series joined pages 0 and 2 and dropped page 1
+        for page in (ramp()[0], np.zeros((7, 8), np.uint16), ramp()[1]):
+            tif.write(page, photometric="minisblack", metadata=None)
+    with pytest.raises(VolumeFormatError, match=r"mixed\.tif: the pages differ in shape or type: .*2 of 3 pages"):
+        read_volume(path)
+
+
+def test_tiff_damaged_and_singleton_axis(tmp_path):
+    tifffile = pytest.importorskip("tifffile")
+    tifffile.imwrite(tmp_path / "z.tif", ramp(shape=(2, 50, 60)), compression="zlib", photometric="minisblack")
+    blob = (tmp_path / "z.tif").read_bytes()
+    (tmp_path / "cut.tif").write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(VolumeFormatError) as excinfo:  # was zlib.error
+        read_volume(tmp_path / "cut.tif")
+    assert one_line(excinfo).startswith("cut.tif: ")
+    tifffile.imwrite(tmp_path / "t1.tif", ramp()[None], photometric="minisblack")  # (1, Z, Y, X)
+    np.testing.assert_array_equal(read_volume(tmp_path / "t1.tif").data, ramp())
+
+
+def test_memory_checked_before_allocating(tmp_path, monkeypatch):
+    monkeypatch.setattr(wio, "_memory_bytes", lambda: 1000)
+    (tmp_path / "huge_100000x100000x100000_uint8.raw.gz").write_bytes(gzip.compress(b"x"))
+    (tmp_path / "big_40x10x10_uint8.raw").write_bytes(bytes(4000))
+    (tmp_path / "big.mha").write_bytes(
+        b"NDims = 3\nDimSize = 40 10 10\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n"
+    )
+    (tmp_path / "big.nhdr").write_text("NRRD0004\ntype: uint8\ndimension: 3\nsizes: 40 10 10\ndata file: x.raw\n")
+    for name in ("huge_100000x100000x100000_uint8.raw.gz", "big_40x10x10_uint8.raw", "big.mha", "big.nhdr"):
+        if name.endswith(".mha"):
+            pytest.importorskip("metaimageio")
+        with pytest.raises(VolumeFormatError, match=r"more than this machine's memory") as excinfo:
+            read_volume(tmp_path / name)
+        assert one_line(excinfo).startswith(f"{name}: ")
+
+
+def test_memory_error_is_one_line(tmp_path, monkeypatch):
+    np.save(tmp_path / "v.npy", ramp())
+
+    def no_memory(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(np, "load", no_memory)
+    with pytest.raises(VolumeFormatError, match=r"^v\.npy: not enough memory"):
+        read_volume(tmp_path / "v.npy")
+
+
+def test_nifti_bad_header_and_mixed_transforms(tmp_path):
+    import struct
+
+    nib = pytest.importorskip("nibabel")
+    img = nib.Nifti1Image(ramp(np.int16).transpose(2, 1, 0), np.eye(4))
+    img.set_qform(np.diag([5.0, 5, 5, 1]), code=1)
+    img.set_sform(np.diag([1.0, 2, 3, 1]), code=2)
+    nib.save(img, tmp_path / "qs.nii")
+    vol = read_volume(tmp_path / "qs.nii")  # spacing used to come from pixdim (the qform), origin from the sform
+    assert vol.spacing == (1.0, 2.0, 3.0)
+    blob = bytearray((tmp_path / "qs.nii").read_bytes())
+    blob[112:120] = struct.pack("<2f", 2.0, float("nan"))  # scl_slope 2, scl_inter NaN: HeaderDataError
+    (tmp_path / "inter.nii").write_bytes(bytes(blob))
+    with pytest.raises(VolumeFormatError, match=r"^inter\.nii: unreadable NIfTI"):
+        read_volume(tmp_path / "inter.nii")
+
+
+def test_npy_npz_damaged(tmp_path):
+    import zipfile
+
+    np.save(tmp_path / "h.npy", ramp())
+    blob = (tmp_path / "h.npy").read_bytes()
+    (tmp_path / "h.npy").write_bytes(blob.replace(b"(3, 4, 5)", b"(99999999"))  # tokenize.TokenError
+    with pytest.raises(VolumeFormatError, match=r"^h\.npy: unreadable"):
+        read_volume(tmp_path / "h.npy")
+    with zipfile.ZipFile(tmp_path / "member.npz", "w") as npz:
+        npz.writestr("volume.npy", b"garbage")
+    with pytest.raises(VolumeFormatError, match=r"^member\.npz: member 'volume' is not a \.npy array"):
+        read_volume(tmp_path / "member.npz")
+    np.savez_compressed(tmp_path / "z.npz", volume=np.arange(1000.0).reshape(10, 10, 10))
+    blob = bytearray((tmp_path / "z.npz").read_bytes())
+    blob[60:62] = bytes(b ^ 0xFF for b in blob[60:62])  # zlib.error
+    (tmp_path / "z.npz").write_bytes(bytes(blob))
+    with pytest.raises(VolumeFormatError, match=r"^z\.npz: "):
+        read_volume(tmp_path / "z.npz")
+    np.savez(tmp_path / "s.npz", volume=ramp(), spacing=np.array(["a", "b", "c"]))
+    with pytest.raises(VolumeFormatError, match=r"^s\.npz: 'spacing' must hold numbers"):  # was a plain ValueError
+        read_volume(tmp_path / "s.npz")
+
+
+def test_4d_npy_message_states_shape(tmp_path):
+    np.save(tmp_path / "t.npy", np.zeros((2, 3, 4, 5)))
+    with pytest.raises(VolumeFormatError, match=r"shape \(2, 3, 4, 5\)"):
+        read_volume(tmp_path / "t.npy")
+
+
+@pytest.mark.parametrize(
+    "endianness, ok",
+    [
+        ("big", True),
+        ("BigEndian", True),
+        ("big-endian", True),
+        ("be", True),
+        ("big (checked)", True),
+        ("middle", False),
+        (["big"], False),
+        ("big endian maybe", False),
+    ],
+)
+def test_sidecar_endianness_strict(tmp_path, endianness, ok):
+    ramp().astype(">u2").tofile(tmp_path / "s.raw")
+    (tmp_path / "s.json").write_text(json.dumps({"dims_xyz": [5, 4, 3], "dtype": "uint16", "endianness": endianness}))
+    if ok:
+        np.testing.assert_array_equal(read_volume(tmp_path / "s.raw").data, ramp())
+    else:  # used to be read as little-endian without a word
+        with pytest.raises(VolumeFormatError, match=r"^s\.json: endianness must be one of"):
+            read_volume(tmp_path / "s.raw")
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("dims_xyz", [5.7, 4, 3], "dims_xyz must be"),
+        ("dims_xyz", "543", "dims_xyz must be"),
+        ("dtype", 16, "dtype must be one of"),
+        ("spacing_xyz", "1", "spacing_xyz must be"),
+        ("endianness", "n/a", "endianness 'n/a'"),
+    ],
+)
+def test_sidecar_fields_strict(tmp_path, field, value, message):
+    ramp().tofile(tmp_path / "s.raw")
+    sidecar = {"dims_xyz": [5, 4, 3], "dtype": "uint16", "endianness": "little", field: value}
+    (tmp_path / "s.json").write_text(json.dumps(sidecar))
+    with pytest.raises(VolumeFormatError, match=message):
+        read_volume(tmp_path / "s.raw")
+
+
+def test_metaimage_data_size_and_header_size(tmp_path):
+    pytest.importorskip("metaimageio")
+    head = b"ObjectType = Image\nNDims = 3\nDimSize = 5 4 3\nElementType = MET_USHORT\n"
+    small = head.replace(b"5 4 3", b"4 3 2")
+    (tmp_path / "self.mha").write_bytes(small + b"ElementDataFile = self.mha\n")  # was: the header read as voxels
+    (tmp_path / "long.mha").write_bytes(head + b"ElementDataFile = LOCAL\n" + ramp().tobytes() + b"xx")
+    (tmp_path / "neg.mha").write_bytes(head.replace(b"5 4 3", b"-5 4 3") + b"ElementDataFile = LOCAL\n" + bytes(120))
+    for name, message in [
+        ("self", "data file self.mha holds 97 bytes .* needs 48"),
+        ("long", "the header is followed by 122 bytes"),
+        ("neg", "DimSize must"),
+    ]:
+        with pytest.raises(VolumeFormatError, match=message) as excinfo:
+            read_volume(tmp_path / f"{name}.mha")
+        assert one_line(excinfo).startswith(f"{name}.mha: ")
+    (tmp_path / "j.raw").write_bytes(b"JUNK" + ramp().tobytes())
+    (tmp_path / "hs.mhd").write_bytes(head + b"HeaderSize = -1\nElementSize = 2 3 4\nElementDataFile = j.raw\n")
+    vol = read_volume(tmp_path / "hs.mhd")  # -1: the data are the last bytes of the file
+    np.testing.assert_array_equal(vol.data, ramp())
+    assert vol.spacing == (2.0, 3.0, 4.0)  # ElementSize stands in for a missing ElementSpacing
+
+
+def nrrd_file(path, fields: str, data: bytes = bytes(range(24))):
+    path.write_bytes(b"NRRD0004\ntype: uint8\nencoding: raw\n" + fields.encode() + b"\n" + data)
+    return path
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        ("dimension: 3\nsizes: 4 3 2\nspacings: nan nan 2\n", "spacings must be 3 positive finite"),
+        ("dimension: 3\nsizes: 4 3 2\nspacings: inf 1 1\n", "spacings must be 3 positive finite"),
+        ("dimension: 3\nsizes: 4 3 2\nspace dimension: 3\nspace directions: (nan,0,0) (0,1,0) (0,0,1)\n", "finite"),
+        ("dimension: 3\nsizes: 4 3 2\nspace dimension: 2\nspace directions: (1,0) (0,1) (1,1)\n", "3D vectors"),
+        ("dimension: 4\nsizes: 2 2 3 2\nkinds: vector domain domain domain\n", "got 2 components"),
+        (
+            "dimension: 3\nsizes: 4 3 2\nspace dimension: 3\nspace directions: (1,0,0) (0,1,0) (0,0,1) (0,0,1)\n",
+            "vectors",
+        ),
+    ],
+)
+def test_nrrd_bad_geometry_refused(tmp_path, fields, message):
+    with pytest.raises(VolumeFormatError, match=message) as excinfo:
+        read_volume(nrrd_file(tmp_path / "g.nrrd", fields))
+    assert one_line(excinfo).startswith("g.nrrd: ")
+
+
+def test_nrrd_singleton_extra_axis(tmp_path):
+    fields = "dimension: 4\nsizes: 4 3 2 1\nkinds: domain domain domain time\nspacings: 1 2 3 nan\n"
+    vol = read_volume(nrrd_file(tmp_path / "t.nrrd", fields))  # used to say "4 components per voxel"
+    assert vol.dims == (4, 3, 2) and vol.spacing == (1.0, 2.0, 3.0)
+    np.testing.assert_array_equal(vol.data.ravel(), np.arange(24))
+    fields = "dimension: 4\nsizes: 1 4 3 2\nspace dimension: 3\nspace directions: none (1,0,0) (0,2,0) (0,0,3)\n"
+    assert read_volume(nrrd_file(tmp_path / "c.nrrd", fields)).spacing == (1.0, 2.0, 3.0)  # 'none': not spatial
+    with pytest.raises(VolumeFormatError, match=r"shape \(1, 2, 3, 4\)"):  # no kinds: say what the shape is
+        read_volume(nrrd_file(tmp_path / "u.nrrd", "dimension: 4\nsizes: 4 3 2 1\n"))
+
+
+def test_legacy_vtk_fallback_bad_dimensions(tmp_path, no_vtk):
+    text = "# vtk DataFile Version 3.0\nt\nASCII\nDATASET STRUCTURED_POINTS\nDIMENSIONS -4 -3 2\nPOINT_DATA 24\n"
+    (tmp_path / "neg.vtk").write_text(text + "SCALARS v float 1\nLOOKUP_TABLE default\n" + " 1" * 24 + "\n")
+    with pytest.raises(VolumeFormatError, match=r"^neg\.vtk: DIMENSIONS must be positive"):
+        read_volume(tmp_path / "neg.vtk")

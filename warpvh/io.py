@@ -19,6 +19,7 @@ line and start with the file name.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import tempfile
@@ -68,6 +69,19 @@ RAW_DTYPES = {
 
 _ENDIAN = {"little": "<", "le": "<", "<": "<", "big": ">", "be": ">", ">": ">"}
 
+#: Spellings of a raw JSON sidecar's ``endianness`` (matched case-insensitively, optionally followed by a note
+#: in parentheses, e.g. "big (checked)"); "n/a" is accepted for 1-byte data only; anything else is refused.
+SIDECAR_ENDIANNESS = {
+    "little": "<",
+    "le": "<",
+    "little-endian": "<",
+    "littleendian": "<",
+    "big": ">",
+    "be": ">",
+    "big-endian": ">",
+    "bigendian": ">",
+}
+
 # name_XxYxZ[_dtype][_be|_le]; the dtype token is checked against RAW_DTYPES afterwards.
 _SCIVIS_RE = re.compile(
     r"^(?P<stem>.+?)_(?P<nx>\d+)x(?P<ny>\d+)x(?P<nz>\d+)(?:_(?P<dtype>[a-z]+\d*))?(?:_(?P<endian>be|le))?$",
@@ -108,6 +122,20 @@ def _fail(path: Path, problem: str) -> VolumeFormatError:
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
     return text if len(text) <= 200 else text[:197] + "..."
+
+
+def _memory_bytes() -> int:
+    """This machine's physical memory in bytes (tests replace it)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 1 << 40
+
+
+def _check_memory(path: Path, nbytes: int, what: str) -> None:
+    """Refuse, before allocating, data that cannot fit in memory (numpy and VTK would crash or abort)."""
+    if nbytes > _memory_bytes():
+        raise _fail(path, f"{what} needs {nbytes / 2**30:.3g} GiB, more than this machine's memory")
 
 
 def _need(module: str, extra: str, path: Path):
@@ -191,12 +219,16 @@ def _orientation(directions) -> list[list[float]] | None:
     return (m / norms[:, None]).tolist()
 
 
-def _scalar_grid(path: Path, data: np.ndarray) -> np.ndarray:
-    """Check that ``data`` is a 3D numeric array; squeeze trailing singleton axes (4D NIfTI with t=1)."""
+def _scalar_grid(path: Path, data: np.ndarray, leading: bool = False) -> np.ndarray:
+    """Check that ``data`` is a 3D numeric array [z, y, x]. Squeeze singleton axes beyond three: trailing ones
+    (one component per voxel) and, when the format's axis order says the first axis is the slowest non-spatial
+    one (``leading``), leading ones (one time point)."""
     while data.ndim > 3 and data.shape[-1] == 1:
         data = data[..., 0]
-    if data.ndim == 4:
-        raise _fail(path, f"only scalar volumes are supported, got {data.shape[-1]} components per voxel")
+    while leading and data.ndim > 3 and data.shape[0] == 1:
+        data = data[0]
+    if data.ndim > 3:
+        raise _fail(path, f"only scalar 3D volumes are supported, got an array of shape {data.shape}")
     if data.ndim != 3:
         raise _fail(path, f"expected a 3D volume, got an array of shape {data.shape}")
     if data.dtype.kind not in "biuf":
@@ -204,9 +236,12 @@ def _scalar_grid(path: Path, data: np.ndarray) -> np.ndarray:
     return data
 
 
-def _make_volume(path: Path, fmt: str, data: np.ndarray, geometry: dict, args: dict, name: str, **meta) -> Volume:
-    """Build the Volume: user arguments override the file's geometry; Volume errors name the file."""
-    data = _scalar_grid(path, data)
+def _make_volume(
+    path: Path, fmt: str, data: np.ndarray, geometry: dict, args: dict, name: str, leading: bool = False, **meta
+) -> Volume:
+    """Build the Volume: user arguments override the file's geometry; Volume errors name the file. ``leading``:
+    see `_scalar_grid`."""
+    data = _scalar_grid(path, data, leading)
     spacing = args["spacing"] if args["spacing"] is not None else geometry.get("spacing", 1.0)
     origin = args["origin"] if args["origin"] is not None else geometry.get("origin", (0.0, 0.0, 0.0))
     try:
@@ -269,19 +304,55 @@ def _read_sidecar(path: Path) -> dict:
     out = {"sidecar": str(side)}
     try:
         if "dims_xyz" in info:
-            out["dims"] = _dims_arg(info["dims_xyz"])
-        if "spacing_xyz" in info:
-            out["spacing"] = _user_triple(info["spacing_xyz"], "spacing_xyz")
-        if "origin_xyz" in info:
-            out["origin"] = _user_triple(info["origin_xyz"], "origin_xyz")
+            out["dims"] = _sidecar_dims(info["dims_xyz"])
+        for key in ("spacing", "origin"):
+            if f"{key}_xyz" in info:
+                out[key] = _user_triple(_sidecar_numbers(info[f"{key}_xyz"], f"{key}_xyz"), f"{key}_xyz")
+        if "dtype" in info:
+            out["dtype"] = _sidecar_choice(info["dtype"], "dtype", RAW_DTYPES)
+        if "endianness" in info:
+            out["endian"] = _sidecar_endian(info["endianness"])
     except (TypeError, ValueError) as exc:
         raise VolumeFormatError(f"{side.name}: {_one_line(exc)}") from None
-    if isinstance(info.get("dtype"), str):
-        out["dtype"] = info["dtype"]
-    words = str(info.get("endianness", "")).lower().split()
-    if words and words[0] in ("big", "little"):
-        out["endian"] = _ENDIAN[words[0]]
     return out
+
+
+def _sidecar_endian(value) -> str | None:
+    """'<' or '>' from a sidecar ``endianness`` (see `SIDECAR_ENDIANNESS`), None for "n/a"."""
+    match = re.fullmatch(r"\s*(\S+)\s*(\(.*\))?\s*", value) if isinstance(value, str) else None
+    word = match.group(1).lower() if match else None
+    if word == "n/a":
+        return None
+    if word not in SIDECAR_ENDIANNESS:
+        spellings = ", ".join(repr(c) for c in SIDECAR_ENDIANNESS)
+        raise ValueError(f"endianness must be one of {spellings} (or 'n/a' for 1-byte data), got {value!r}")
+    return SIDECAR_ENDIANNESS[word]
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _sidecar_dims(value) -> tuple[int, int, int]:
+    """``dims_xyz`` must be a list of three positive JSON integers (no floats, strings or booleans)."""
+    if not isinstance(value, list) or len(value) != 3 or not all(_is_int(v) and v >= 1 for v in value):
+        raise ValueError(f"dims_xyz must be a list of three positive integers, got {value!r}")
+    return tuple(value)
+
+
+def _sidecar_numbers(value, name: str):
+    """A JSON number or a list of numbers, unchanged; strings and booleans are refused."""
+    items = value if isinstance(value, list) else [value]
+    if not items or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
+        raise ValueError(f"{name} must be a number or a list of numbers, got {value!r}")
+    return value
+
+
+def _sidecar_choice(value, name: str, choices) -> str:
+    """A string naming one of ``choices`` (case-insensitively), returned in lower case."""
+    if not isinstance(value, str) or value.lower() not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(repr(c) for c in choices)}, got {value!r}")
+    return value.lower()
 
 
 def _read_raw(path: Path, fmt: str, dims, dtype, endian, args: dict) -> Volume:
@@ -312,8 +383,10 @@ def _read_raw(path: Path, fmt: str, dims, dtype, endian, args: dict) -> Volume:
         order = dt.byteorder
     elif parsed and parsed["endian"]:
         order = parsed["endian"]
+    elif side.get("endian", "<") is None and dt.itemsize > 1:
+        raise _fail(path, f"the sidecar gives endianness 'n/a', but {dt.name} data need 'little' or 'big'")
     else:
-        order = side.get("endian", "<")
+        order = side.get("endian") or "<"
     dt = dt.newbyteorder(order)
     nx, ny, nz = dims
     need = nx * ny * nz * dt.itemsize
@@ -323,6 +396,7 @@ def _read_raw(path: Path, fmt: str, dims, dtype, endian, args: dict) -> Volume:
         import gzip
         import zlib
 
+        _check_memory(path, need, what)
         try:
             with gzip.open(path, "rb") as fh:
                 buf = fh.read(need + 1)
@@ -335,6 +409,7 @@ def _read_raw(path: Path, fmt: str, dims, dtype, endian, args: dict) -> Volume:
         size = path.stat().st_size
         if size != need:
             raise _fail(path, f"file has {size} bytes but {what} needs {need}")
+        _check_memory(path, need, what)
         data = np.fromfile(path, dtype=dt, count=nx * ny * nz)
     name = parsed["name"] if parsed else _bare_stem(path)
     geometry = {"spacing": side.get("spacing", 1.0), "origin": side.get("origin", (0.0, 0.0, 0.0))}
@@ -362,28 +437,71 @@ def _read_nrrd(path: Path, args: dict) -> Volume:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # pynrrd warns about odd but readable headers
-            data, header = nrrd.read(str(path), index_order="C")
+            with open(path, "rb") as fh:
+                header = nrrd.read_header(fh)
+                sizes = [int(n) for n in header.get("sizes", [])]
+                _check_memory(path, math.prod(sizes), f"sizes {' '.join(map(str, sizes))}")  # 1 byte a voxel at least
+                data = nrrd.read_data(header, fh, str(path), index_order="C")
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"{path.name}: data file not found: {exc.filename}") from None
+    except VolumeFormatError:
+        raise
     except (nrrd.NRRDError, OSError, EOFError, zlib.error, ValueError, TypeError, KeyError) as exc:
         raise _fail(path, f"malformed NRRD: {_one_line(exc)}") from None
     data = np.asarray(data)
+    ndim = data.ndim
+    spatial = _nrrd_spatial_axes(header, ndim)
+    data = _nrrd_squeeze(path, data, spatial)
+    geometry = _nrrd_geometry(path, header, spatial, ndim) if data.ndim == 3 else {}
+    return _make_volume(path, "nrrd", data, geometry, args, _bare_stem(path), space=header.get("space"))
+
+
+def _nrrd_spatial_axes(header: dict, ndim: int) -> list[int] | None:
+    """The spatial NRRD axes (fastest first), told by ``kinds``, by 'none' space directions or by NaN
+    spacings; None when a 4D+ header does not say."""
+    if ndim == 3:
+        return [0, 1, 2]
+    kinds = header.get("kinds")
+    if kinds is not None and len(kinds) == ndim:
+        return [i for i, kind in enumerate(kinds) if str(kind).lower() in ("domain", "space")]
+    for key in ("space directions", "spacings"):
+        values = np.asarray(header.get(key, []), dtype=np.float64)
+        if len(values) == ndim:
+            return [i for i in range(ndim) if not np.all(np.isnan(values[i]))]
+    return None
+
+
+def _nrrd_squeeze(path: Path, data: np.ndarray, spatial: list[int] | None) -> np.ndarray:
+    """Drop the non-spatial axes of a 4D+ NRRD when they are singletons; refuse them otherwise."""
+    if data.ndim == 3 or spatial is None or len(spatial) != 3:
+        return data  # `_scalar_grid` names the shape it cannot use
+    extra = tuple(data.ndim - 1 - i for i in range(data.ndim) if i not in spatial)  # C order: axes reversed
+    count = math.prod(data.shape[axis] for axis in extra)
+    if count > 1:
+        raise _fail(path, f"only scalar volumes are supported, got {count} components (or time points) per voxel")
+    return data.squeeze(axis=extra)
+
+
+def _nrrd_geometry(path: Path, header: dict, spatial: list[int] | None, ndim: int) -> dict:
+    """Spacing, origin and orientation of the spatial axes (of ``ndim`` axes in the file); non-finite or missing
+    values are file errors."""
     geometry: dict = {}
-    directions = header.get("space directions")
-    if directions is not None:
-        m = np.asarray(directions, dtype=np.float64)
-        m = m[np.all(np.isfinite(m), axis=1)]  # drop 'none' rows of non-spatial axes
-        if m.shape == (3, 3):
-            geometry["spacing"] = tuple(float(v) for v in np.linalg.norm(m, axis=1))
-            geometry["orientation"] = _orientation(m)
+    if header.get("space directions") is not None:
+        m = np.asarray(header["space directions"], dtype=np.float64)
+        m = m[spatial] if ndim > 3 and len(m) == ndim else m
+        if m.shape != (3, 3) or not np.all(np.isfinite(m)):
+            raise _fail(path, f"space directions must be 3 finite 3D vectors, got {' '.join(str(m.tolist()).split())}")
+        geometry["spacing"] = tuple(float(v) for v in np.linalg.norm(m, axis=1))
+        geometry["orientation"] = _orientation(m)
     elif header.get("spacings") is not None:
         sp = np.asarray(header["spacings"], dtype=np.float64)
-        sp = sp[np.isfinite(sp)]
-        if sp.size == 3:
-            geometry["spacing"] = tuple(float(v) for v in sp)
+        sp = sp[spatial] if ndim > 3 and len(sp) == ndim else sp
+        if sp.shape != (3,) or not np.all(np.isfinite(sp)) or np.any(sp <= 0):
+            raise _fail(path, f"spacings must be 3 positive finite numbers, got {sp.tolist()}")
+        geometry["spacing"] = tuple(float(v) for v in sp)
     if header.get("space origin") is not None:
         geometry["origin"] = tuple(float(v) for v in np.asarray(header["space origin"], dtype=np.float64))
-    return _make_volume(path, "nrrd", data, geometry, args, _bare_stem(path), space=header.get("space"))
+    return geometry
 
 
 # ---------------------------------------------------------------------------------------------- NIfTI, MetaImage, TIFF
@@ -393,21 +511,23 @@ def _read_nifti(path: Path, args: dict) -> Volume:
     import zlib
 
     nib = _need("nibabel", "io", path)
+    from nibabel.spatialimages import HeaderDataError
+
     try:
         img = nib.load(str(path))
         data = np.asanyarray(img.dataobj)  # keeps the stored dtype unless a scale slope is set
-        zooms = img.header.get_zooms()
         affine = np.asarray(img.affine, dtype=np.float64)
-    except (OSError, EOFError, zlib.error, ValueError, nib.filebasedimages.ImageFileError) as exc:
+    except (OSError, EOFError, zlib.error, ValueError, nib.filebasedimages.ImageFileError, HeaderDataError) as exc:
         raise _fail(path, f"unreadable NIfTI: {_one_line(exc)}") from None
     while data.ndim > 3 and data.shape[-1] == 1:
         data = data[..., 0]
     if data.ndim == 3:
         data = np.ascontiguousarray(data.transpose(2, 1, 0))  # (x, y, z) -> [z, y, x]
     elif data.ndim == 4:
-        data = data.transpose(2, 1, 0, 3)
+        raise _fail(path, f"a 4D NIfTI with {data.shape[3]} time points (or components); only 3D volumes are supported")
+    # spacing, origin and orientation all come from the affine nibabel picks (sform, else qform, else pixdim)
     geometry = {
-        "spacing": tuple(float(v) for v in zooms[:3]),
+        "spacing": tuple(float(v) for v in np.linalg.norm(affine[:3, :3], axis=0)),
         "origin": tuple(float(v) for v in affine[:3, 3]),
         "orientation": _orientation(affine[:3, :3].T),
     }
@@ -418,17 +538,112 @@ def _read_metaimage(path: Path, args: dict) -> Volume:
     import zlib
 
     mio = _need("metaimageio", "io", path)
+    fields, header_bytes = _mha_header(path)
+    tail = _mha_check_size(path, fields, header_bytes, mio.reader.TYPES)
     try:
-        data, meta = mio.read(str(path))
+        if tail is None:
+            data, meta = mio.read(str(path))
+        else:  # HeaderSize = -1: metaimageio would read from the start of the file
+            data, meta = _mha_read_tail(path, fields, mio, *tail)
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"{path.name}: data file not found: {exc.filename}") from None
     except (OSError, EOFError, zlib.error, ValueError, TypeError, KeyError, IndexError, AttributeError) as exc:
         raise _fail(path, f"malformed MetaImage: {_one_line(exc)}") from None
     if data is None or meta.get("NDims", 3) != 3:
         raise _fail(path, f"expected a 3D MetaImage, got NDims = {meta.get('NDims')}")
+    return _make_volume(path, "metaimage", np.asarray(data), _mha_geometry(meta), args, _bare_stem(path))
+
+
+def _mha_header(path: Path) -> tuple[dict, int]:
+    """The ``key = value`` fields of a MetaImage header (keys in lower case) and the header's length in bytes
+    (where LOCAL data start)."""
+    fields, size = {}, 0
+    with open(path, "rb") as fh:
+        for line in fh:
+            size += len(line)
+            key, sep, value = line.decode("latin-1").partition("=")
+            if sep:
+                fields[key.strip().lower()] = value.strip()
+            if key.strip().lower() == "elementdatafile":
+                break
+    return fields, size
+
+
+def _mha_int(path: Path, fields: dict, key: str, default: str) -> list[int]:
+    text = fields.get(key.lower(), default)
+    try:
+        return [int(v) for v in text.split()]
+    except ValueError:
+        raise _fail(path, f"{key} must be integers, got {text!r}") from None
+
+
+def _mha_check_size(path: Path, fields: dict, header_bytes: int, types: dict) -> tuple[Path, int] | None:
+    """Check DimSize, and that a single uncompressed data file holds exactly DimSize voxels (after HeaderSize).
+    Returns (data file, offset) when HeaderSize = -1 (the data are the last bytes of the file), else None.
+    Cases this cannot check (LIST, compressed, NDims != 3, unknown type) are left to metaimageio."""
+    dims = _mha_int(path, fields, "DimSize", "")
+    if fields.get("ndims") != "3" or not dims:
+        return None
+    if len(dims) != 3 or min(dims) < 1:
+        raise _fail(path, f"DimSize must be 3 positive integers, got {fields['dimsize']!r}")
+    dtype = types.get(fields.get("elementtype", "").upper())
+    if dtype is None:
+        return None
+    channels = (_mha_int(path, fields, "ElementNumberOfChannels", "1") or [1])[0]
+    need = math.prod(dims) * max(channels, 1) * np.dtype(dtype).itemsize
+    _check_memory(path, need, f"DimSize {fields['dimsize']}")
+    skip = (_mha_int(path, fields, "HeaderSize", "0") or [0])[0]
+    datafile = _mha_data_file(path, fields)
+    compressed = fields.get("compresseddata", "false").lower() == "true"
+    if datafile is None or compressed or "headersizeperslice" in fields or "headersizesperdatafile" in fields:
+        if skip == -1:
+            raise _fail(path, "HeaderSize = -1 is supported only for one uncompressed data file")
+        return None
+    local = fields["elementdatafile"].upper() == "LOCAL"
+    start = header_bytes if local else 0
+    size = datafile.stat().st_size - start
+    where = "the header is followed by" if local else f"data file {datafile.name} holds"
+    what = f"DimSize {fields['dimsize']} {fields['elementtype']} needs {need}"
+    if skip == -1:
+        if size < need:
+            raise _fail(path, f"{where} {size} bytes but {what}")
+        return datafile, start + size - need
+    if size != skip + need:
+        raise _fail(path, f"{where} {size - skip} bytes after HeaderSize {skip} but {what}")
+    return None
+
+
+def _mha_data_file(path: Path, fields: dict) -> Path | None:
+    """The one data file (the header itself for LOCAL); None for LIST, patterns or a missing file."""
+    name = fields.get("elementdatafile", "")
+    if name.upper() == "LOCAL":
+        return path
+    if not name or name.upper().startswith("LIST") or "%" in name:
+        return None
+    datafile = path.parent / name
+    return datafile if datafile.is_file() else None
+
+
+def _mha_read_tail(path: Path, fields: dict, mio, datafile: Path, offset: int):
+    """Read the data of a HeaderSize = -1 file: the last DimSize voxels of the data file."""
+    _, meta = mio.read(str(path), slices=())  # the header only
+    msb = any(fields.get(key, "").lower() == "true" for key in ("binarydatabyteordermsb", "elementbyteordermsb"))
+    order = ">" if msb else "<"
+    dims = [int(v) for v in fields["dimsize"].split()]
+    channels = int(fields.get("elementnumberofchannels", "1"))
+    dtype = np.dtype(mio.reader.TYPES[fields["elementtype"].upper()]).newbyteorder(order)
+    data = np.fromfile(datafile, dtype=dtype, count=math.prod(dims) * channels, offset=offset)
+    shape = dims[::-1] + ([channels] if channels > 1 else [])
+    return data.reshape(shape), meta
+
+
+def _mha_geometry(meta: dict) -> dict:
+    """Spacing (ElementSpacing, else ElementSize, as in ITK), origin and orientation of a MetaImage."""
     geometry: dict = {}
-    if meta.get("ElementSpacing") is not None:
-        geometry["spacing"] = tuple(float(v) for v in meta["ElementSpacing"])
+    for key in ("ElementSpacing", "ElementSize"):
+        if meta.get(key) is not None:
+            geometry["spacing"] = tuple(float(v) for v in meta[key])
+            break
     for key in ("Offset", "Position", "Origin"):
         if meta.get(key) is not None:
             geometry["origin"] = tuple(float(v) for v in meta[key])
@@ -437,45 +652,64 @@ def _read_metaimage(path: Path, args: dict) -> Volume:
         if meta.get(key) is not None:  # metaimageio gives axis directions as columns
             geometry["orientation"] = _orientation(np.asarray(meta[key]).T)
             break
-    return _make_volume(path, "metaimage", np.asarray(data), geometry, args, _bare_stem(path))
+    return geometry
 
 
 def _read_tiff(path: Path, args: dict) -> Volume:
+    import logging
+    import zlib
+
     tifffile = _need("tifffile", "io", path)
+    log = logging.getLogger("tifffile")
+    level = log.level
+    log.setLevel(logging.CRITICAL)  # damaged files are reported below in one line, not as logged errors too
     try:
         with tifffile.TiffFile(str(path)) as tif:
             series = tif.series[0]
-            data = np.asarray(series.asarray())
+            pages = (len(tif.series), len(series), len(tif.pages))
+            # a series can count more pages than the file stores (ImageJ's contiguous "virtual" stacks), not fewer
+            data = np.asarray(series.asarray()) if pages[0] == 1 and pages[1] >= pages[2] else None
             axes = series.axes
-    except (OSError, EOFError, ValueError, TypeError, KeyError, IndexError, tifffile.TiffFileError) as exc:
-        raise _fail(path, f"unreadable TIFF: {_one_line(exc)}") from None
+    except (OSError, EOFError, ValueError, TypeError, KeyError, IndexError, ArithmeticError, zlib.error) as exc:
+        raise _fail(path, f"unreadable TIFF: {_one_line(exc)}") from None  # TiffFileError is a ValueError
+    finally:
+        log.setLevel(level)
+    if data is None:  # tifffile's first series joins only the pages that match the first page
+        raise _fail(path, f"the pages differ in shape or type: {pages[0]} kinds, {pages[1]} of {pages[2]} pages alike")
     for axis in "SC":  # samples (RGB, planar or not) or channels
         if axis in axes and data.shape[axes.index(axis)] > 1:
             raise _fail(path, f"only scalar volumes are supported, got {data.shape[axes.index(axis)]} components")
     if data.ndim == 2:
         raise _fail(path, f"a single 2D image {data.shape}, not a stack of z slices")
-    return _make_volume(path, "tiff", data, {}, args, _bare_stem(path))
+    return _make_volume(path, "tiff", data, {}, args, _bare_stem(path), leading=True)
 
 
 # ------------------------------------------------------------------------------------------------ NumPy
 
 
 def _read_npy(path: Path, args: dict) -> Volume:
+    import tokenize
+
     try:
         data = np.load(path, allow_pickle=False)
-    except (OSError, EOFError, ValueError) as exc:
+    except (OSError, EOFError, ValueError, SyntaxError, tokenize.TokenError) as exc:  # the header is Python text
         raise _fail(path, f"unreadable .npy: {_one_line(exc)}") from None
     return _make_volume(path, "npy", data, {}, args, _bare_stem(path))
 
 
 def _read_npz(path: Path, args: dict) -> Volume:
+    import tokenize
     import zipfile
+    import zlib
 
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {key: npz[key] for key in npz.files}
-    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
+    except (OSError, EOFError, ValueError, SyntaxError, tokenize.TokenError, zipfile.BadZipFile, zlib.error) as exc:
         raise _fail(path, f"unreadable .npz: {_one_line(exc)}") from None
+    for key, value in arrays.items():
+        if not isinstance(value, np.ndarray):  # NpzFile gives the raw bytes of a member that is not .npy
+            raise _fail(path, f"member {key!r} is not a .npy array")
     if "volume" in arrays:
         key = "volume"
     else:
@@ -486,7 +720,10 @@ def _read_npz(path: Path, args: dict) -> Volume:
     geometry: dict = {}
     for field in ("spacing", "origin"):
         if field in arrays:
-            value = np.asarray(arrays[field], dtype=np.float64).ravel()
+            try:
+                value = np.asarray(arrays[field], dtype=np.float64).ravel()
+            except (TypeError, ValueError):
+                raise _fail(path, f"'{field}' must hold numbers, got {arrays[field].dtype} values") from None
             if value.size == 1:
                 value = np.repeat(value, 3)
             if value.size != 3:
@@ -556,6 +793,8 @@ def _read_vtk_any(path: Path, fmt: str, args: dict) -> Volume:
 def _read_with_vtk(vtk, path: Path, fmt: str, args: dict) -> Volume:
     from vtk.util.numpy_support import vtk_to_numpy
 
+    if fmt == "vti":
+        _vti_check(path)
     reader = vtk.vtkXMLImageDataReader() if fmt == "vti" else vtk.vtkStructuredPointsReader()
     reader.SetFileName(str(path))
     # VTK reports bad files as messages, not exceptions: collect them (and keep them off stderr)
@@ -647,6 +886,8 @@ def _legacy_vtk_fallback(path: Path) -> tuple[np.ndarray, dict, dict]:
             ncomp = int(scalars[2]) if len(scalars) > 2 else 1
         except (KeyError, IndexError, ValueError) as exc:
             raise _fail(path, f"malformed legacy VTK header ({_one_line(exc)} missing or bad)") from None
+        if min(nx, ny, nz) < 1:
+            raise _fail(path, f"DIMENSIONS must be positive, got {nx} {ny} {nz}")
         if npoints != nx * ny * nz:
             raise _fail(path, f"POINT_DATA {npoints} does not match DIMENSIONS {nx} {ny} {nz}")
         if ncomp != 1:
@@ -654,6 +895,7 @@ def _legacy_vtk_fallback(path: Path) -> tuple[np.ndarray, dict, dict]:
         if vtype not in _VTK_LEGACY_TYPES:
             raise _fail(path, f"unsupported SCALARS type {vtype!r}")
         dt = np.dtype(">" + _VTK_LEGACY_TYPES[vtype])  # legacy binary data are big-endian
+        _check_memory(path, npoints * dt.itemsize, f"DIMENSIONS {nx} {ny} {nz}")
         if mode == b"BINARY":
             buf = fh.read(npoints * dt.itemsize)
             data = np.frombuffer(buf, dtype=dt, count=len(buf) // dt.itemsize)
@@ -669,8 +911,9 @@ def _legacy_vtk_fallback(path: Path) -> tuple[np.ndarray, dict, dict]:
     return data.reshape(nz, ny, nx), geometry, {"array_name": name}
 
 
-def _vti_fallback(path: Path) -> tuple[np.ndarray, dict, dict]:
-    """Read VTK XML ImageData: one scalar point array, ascii/base64/appended (raw or base64), raw or zlib."""
+def _vti_parse(path: Path) -> dict:
+    """Parse and check the XML of a VTK ImageData file without decoding its arrays: a sane, non-empty
+    WholeExtent that fits in memory, finite geometry, Pieces inside it that cover it, one scalar array each."""
     import xml.etree.ElementTree as ET
 
     raw = path.read_bytes()
@@ -697,56 +940,118 @@ def _vti_fallback(path: Path) -> tuple[np.ndarray, dict, dict]:
     header_type = root.get("header_type", "UInt32")
     if header_type not in ("UInt32", "UInt64"):
         raise _fail(path, f"unsupported header_type {header_type!r}")
-    hdt = np.dtype(order + ("u4" if header_type == "UInt32" else "u8"))
-    compressor = root.get("compressor")
-    if compressor not in (None, "", "vtkZLibDataCompressor"):
-        raise _NeedsVTK(f"compressor {compressor} is not handled without VTK")
-
+    info = {
+        "order": order,
+        "hdt": np.dtype(order + ("u4" if header_type == "UInt32" else "u8")),
+        "compressor": root.get("compressor"),
+        "appended": appended,
+        "encoding": encoding,
+    }
     image = root.find("ImageData")
-    try:
-        whole = [int(v) for v in image.get("WholeExtent").split()]
-        spacing = tuple(float(v) for v in image.get("Spacing", "1 1 1").split())
-        origin = np.array([float(v) for v in image.get("Origin", "0 0 0").split()])
-        direction = np.array([float(v) for v in image.get("Direction", "1 0 0 0 1 0 0 0 1").split()]).reshape(3, 3)
-        if len(whole) != 6 or len(spacing) != 3 or origin.shape != (3,):
-            raise ValueError("wrong number of values")
-    except (AttributeError, ValueError) as exc:
-        raise _fail(path, f"malformed ImageData attributes ({_one_line(exc)})") from None
-    lo = np.array(whole[0::2])
-    shape_xyz = np.array(whole[1::2]) - lo + 1
-    if np.any(shape_xyz < 1):
-        raise _fail(path, f"empty WholeExtent {whole}")
-    nx, ny, nz = (int(v) for v in shape_xyz)
+    if image is None:
+        raise _fail(path, "no ImageData element")
+    info.update(_vti_geometry(path, image))
+    info["pieces"] = _vti_pieces(path, image, info["whole"], order)
+    return info
 
-    out = None
-    name = None
+
+def _numbers(path: Path, element, attr: str, default: str, count: int, kind=float) -> list:
+    """``count`` finite numbers from an XML attribute, or a one-line file error."""
+    text = element.get(attr, default)
+    try:
+        values = [kind(v) for v in text.split()]
+    except ValueError:
+        values = []
+    if len(values) != count or not np.all(np.isfinite(values)):
+        raise _fail(path, f"{attr} must be {count} finite numbers, got {text!r}")
+    return values
+
+
+def _vti_geometry(path: Path, image) -> dict:
+    whole = _numbers(path, image, "WholeExtent", "", 6, int)
+    if any(hi < lo for lo, hi in zip(whole[0::2], whole[1::2])):
+        raise _fail(path, f"empty or inverted WholeExtent {whole}")
+    spacing = tuple(_numbers(path, image, "Spacing", "1 1 1", 3))
+    if min(spacing) <= 0:
+        raise _fail(path, f"Spacing must be positive, got {spacing}")
+    lo = np.array(whole[0::2])
+    return {
+        "whole": whole,
+        "dims": tuple(int(v) for v in np.array(whole[1::2]) - lo + 1),
+        "lo": lo,
+        "spacing": spacing,
+        "origin": np.array(_numbers(path, image, "Origin", "0 0 0", 3)),
+        "direction": np.array(_numbers(path, image, "Direction", "1 0 0 0 1 0 0 0 1", 9)).reshape(3, 3),
+    }
+
+
+def _vti_pieces(path: Path, image, whole: list, order: str) -> list:
+    """(extent, DataArray, dtype) of each Piece; the Pieces must lie inside WholeExtent and cover it."""
+    pieces = []
     for piece in image.findall("Piece"):
-        try:
-            ext = [int(v) for v in piece.get("Extent").split()]
-            pdims = [ext[1] - ext[0] + 1, ext[3] - ext[2] + 1, ext[5] - ext[4] + 1]
-        except (AttributeError, ValueError, IndexError):
-            raise _fail(path, f"malformed Piece Extent {piece.get('Extent')!r}") from None
+        ext = _numbers(path, piece, "Extent", "", 6, int)
+        inside = all(whole[2 * i] <= ext[2 * i] <= ext[2 * i + 1] <= whole[2 * i + 1] for i in range(3))
+        if not inside:
+            raise _fail(path, f"Piece Extent {ext} is empty or outside WholeExtent {whole}")
         array = _vti_pick_array(path, piece)
-        name = array.get("Name")
         if array.get("type") not in _VTI_TYPES:
             raise _fail(path, f"unsupported DataArray type {array.get('type')!r}")
-        dt = np.dtype(order + _VTI_TYPES[array.get("type")])
-        count = int(np.prod(pdims))
-        buf = _vti_array_bytes(path, array, appended, encoding, hdt, compressor, count * dt.itemsize, dt)
-        values = np.frombuffer(buf, dtype=dt, count=count).reshape(pdims[::-1])
+        pieces.append((ext, array, np.dtype(order + _VTI_TYPES[array.get("type")])))
+    if not pieces:
+        raise _fail(path, "no Piece in ImageData")
+    nvox = math.prod(hi - lo + 1 for lo, hi in zip(whole[0::2], whole[1::2]))
+    _check_memory(path, nvox * pieces[0][2].itemsize, f"WholeExtent {whole}")
+    if len(pieces) == 1 and pieces[0][0] != whole:
+        raise _fail(path, f"Piece Extent {pieces[0][0]} does not cover WholeExtent {whole}")
+    if len(pieces) > 1:
+        covered = np.zeros([hi - lo + 1 for lo, hi in zip(whole[0::2], whole[1::2])][::-1], dtype=bool)
+        for ext, _, _ in pieces:
+            covered[_piece_slices(ext, whole)] = True
+        if not covered.all():
+            raise _fail(path, f"the Pieces do not cover WholeExtent {whole}")
+    return pieces
+
+
+def _piece_slices(ext: list, whole: list) -> tuple[slice, slice, slice]:
+    """The [z, y, x] slices of a Piece extent inside the WholeExtent grid."""
+    return tuple(slice(ext[2 * i] - whole[2 * i], ext[2 * i + 1] - whole[2 * i] + 1) for i in (2, 1, 0))
+
+
+def _vti_arrays(path: Path, info: dict, decode: bool = True):
+    """Yield (extent, dtype, bytes) of each Piece; with ``decode=False`` only check that each
+    array holds as many values as its extent needs (the bytes are then None)."""
+    for ext, array, dt in info["pieces"]:
+        count = (ext[1] - ext[0] + 1) * (ext[3] - ext[2] + 1) * (ext[5] - ext[4] + 1)
+        buf = _vti_array_bytes(path, array, info, count * dt.itemsize, dt, decode)
+        yield ext, dt, buf
+
+
+def _vti_check(path: Path) -> None:
+    """Check a .vti before VTK reads it: VTK crashes on bad extents and fills short arrays with garbage."""
+    for _ in _vti_arrays(path, _vti_parse(path), decode=False):
+        pass
+
+
+def _vti_fallback(path: Path) -> tuple[np.ndarray, dict, dict]:
+    """Read VTK XML ImageData: one scalar point array, ascii/base64/appended (raw or base64), raw or zlib."""
+    info = _vti_parse(path)
+    if info["compressor"] not in (None, "", "vtkZLibDataCompressor"):
+        raise _NeedsVTK(f"compressor {info['compressor']} is not handled without VTK")
+    nx, ny, nz = info["dims"]
+    out = None
+    for ext, dt, buf in _vti_arrays(path, info):
         if out is None:
             out = np.zeros((nz, ny, nx), dtype=dt.newbyteorder("="))
-        x0, y0, z0 = (ext[0] - whole[0], ext[2] - whole[2], ext[4] - whole[4])
-        out[z0 : z0 + pdims[2], y0 : y0 + pdims[1], x0 : x0 + pdims[0]] = values
-    if out is None:
-        raise _fail(path, "no Piece in ImageData")
-    world_origin = origin + direction @ (lo * np.asarray(spacing))
+        pdims = [ext[2 * i + 1] - ext[2 * i] + 1 for i in (2, 1, 0)]
+        out[_piece_slices(ext, info["whole"])] = np.frombuffer(buf, dtype=dt).reshape(pdims)
+    direction = info["direction"]
+    world_origin = info["origin"] + direction @ (info["lo"] * np.asarray(info["spacing"]))
     geometry = {
-        "spacing": spacing,
+        "spacing": info["spacing"],
         "origin": tuple(float(v) for v in world_origin),
         "orientation": _orientation(direction.T),  # columns of Direction are the axis directions
     }
-    return out, geometry, {"array_name": name}
+    return out, geometry, {"array_name": info["pieces"][0][1].get("Name")}
 
 
 def _vti_pick_array(path: Path, piece):
@@ -765,62 +1070,82 @@ def _vti_pick_array(path: Path, piece):
             raise _fail(path, f"several point arrays {names} and no active Scalars")
         chosen = arrays
     array = chosen[0]
-    ncomp = int(array.get("NumberOfComponents", "1"))
-    if ncomp != 1:
+    ncomp = array.get("NumberOfComponents", "1")
+    if ncomp.strip() != "1":
         raise _fail(path, f"only scalar volumes are supported, array {array.get('Name')!r} has {ncomp} components")
     return array
 
 
-def _vti_array_bytes(path, array, appended, encoding, hdt, compressor, nbytes, dt) -> bytes:
-    """The decoded (and decompressed) bytes of one DataArray."""
+def _vti_array_bytes(path, array, info: dict, nbytes: int, dt, decode: bool = True) -> bytes | None:
+    """The decoded (and decompressed) bytes of one DataArray; with ``decode=False`` only check its length."""
     fmt = array.get("format", "ascii")
     if fmt == "ascii":
-        try:
-            values = np.array([float(t) for t in (array.text or "").split()]).astype(dt)
-        except ValueError as exc:
-            raise _fail(path, f"bad ASCII value ({_one_line(exc)})") from None
-        return values.tobytes()
+        return _vti_ascii(path, array.text or "", nbytes // dt.itemsize, dt, decode)
     if fmt == "binary":
         reader = _Base64Blocks(path, "".join((array.text or "").split()))
     elif fmt == "appended":
-        offset = int(array.get("offset", "0"))
-        if encoding == "base64":
-            reader = _Base64Blocks(path, "".join(appended.decode("ascii", errors="replace").split())[offset:])
-        elif encoding == "raw":
-            reader = _RawBlocks(path, appended, offset)
+        offset = array.get("offset", "0")
+        if not offset.strip().isdigit():
+            raise _fail(path, f"bad appended data offset {offset!r}")
+        offset = int(offset)
+        if info["encoding"] == "base64":
+            text = "".join(info["appended"].decode("ascii", errors="replace").split())
+            reader = _Base64Blocks(path, text[offset:])
+        elif info["encoding"] == "raw":
+            reader = _RawBlocks(path, info["appended"], offset)
         else:
-            raise _fail(path, f"unsupported AppendedData encoding {encoding!r}")
+            raise _fail(path, f"unsupported AppendedData encoding {info['encoding']!r}")
     else:
         raise _fail(path, f"unsupported DataArray format {fmt!r}")
-    return _vti_decode(path, reader, hdt, compressor, nbytes)
+    return _vti_decode(path, reader, info["hdt"], info["compressor"], nbytes, decode)
 
 
-def _vti_decode(path, reader, hdt, compressor, nbytes) -> bytes:
-    import zlib
+def _vti_ascii(path: Path, text: str, count: int, dt, decode: bool) -> bytes | None:
+    tokens = text.split()
+    if len(tokens) != count:
+        raise _fail(path, f"ASCII DataArray has {len(tokens)} values, the extent needs {count}")
+    if not decode:
+        return None
+    try:
+        return np.array([float(t) for t in tokens]).astype(dt).tobytes()
+    except ValueError as exc:
+        raise _fail(path, f"bad ASCII value ({_one_line(exc)})") from None
 
+
+def _vti_decode(path, reader, hdt, compressor, nbytes: int, decode: bool = True) -> bytes | None:
+    """Read one binary array (header, then payload); check the header against ``nbytes`` before reading on."""
     hs = hdt.itemsize
     if not compressor:
         (size,) = np.frombuffer(reader.header(hs), dtype=hdt)
-        data = reader.data(int(size))
-    else:
-        nblocks, block, last = (int(v) for v in np.frombuffer(reader.header(3 * hs), dtype=hdt))
-        sizes = np.frombuffer(reader.header((3 + nblocks) * hs), dtype=hdt)[3:].astype(np.int64)
-        blob = reader.data(int(sizes.sum()))
-        parts, at = [], 0
-        try:
-            for i, csize in enumerate(sizes):
-                part = zlib.decompress(blob[at : at + csize])
-                expect = last if (i == nblocks - 1 and last) else block
-                if len(part) != expect:
-                    raise zlib.error(f"block {i} has {len(part)} bytes, expected {expect}")
-                parts.append(part)
-                at += csize
-        except zlib.error as exc:
-            raise _fail(path, f"corrupt zlib block ({_one_line(exc)})") from None
-        data = b"".join(parts)
-    if len(data) != nbytes:
-        raise _fail(path, f"truncated array: {len(data)} bytes decoded, {nbytes} expected")
-    return data
+        if int(size) != nbytes:
+            raise _fail(path, f"array header says {int(size)} bytes, the extent needs {nbytes}")
+        data = reader.data(nbytes)
+        return data if decode else None
+    nblocks, block, last = (int(v) for v in np.frombuffer(reader.header(3 * hs), dtype=hdt))
+    total = nblocks * block - (block - last if last else 0)
+    if total != nbytes:
+        raise _fail(path, f"compressed array header says {total} bytes, the extent needs {nbytes}")
+    sizes = np.frombuffer(reader.header((3 + nblocks) * hs), dtype=hdt)[3:].astype(np.int64)
+    blob = reader.data(int(sizes.sum()))
+    return _inflate(path, blob, sizes, block, last) if decode else None
+
+
+def _inflate(path: Path, blob: bytes, sizes: np.ndarray, block: int, last: int) -> bytes:
+    """Decompress VTK zlib blocks of ``block`` bytes each (the last one ``last`` bytes when non-zero)."""
+    import zlib
+
+    parts, at = [], 0
+    try:
+        for i, csize in enumerate(sizes):
+            part = zlib.decompress(blob[at : at + csize])
+            expect = last if (i == len(sizes) - 1 and last) else block
+            if len(part) != expect:
+                raise zlib.error(f"block {i} has {len(part)} bytes, expected {expect}")
+            parts.append(part)
+            at += csize
+    except zlib.error as exc:
+        raise _fail(path, f"corrupt zlib block ({_one_line(exc)})") from None
+    return b"".join(parts)
 
 
 class _RawBlocks:
@@ -910,7 +1235,8 @@ def read_volume(
 
     Raw files (``.raw``, ``.raw.gz``) take dims, dtype and byte order from, in this order: the arguments, an
     Open SciVis name ``name_XxYxZ_dtype[_be|_le].raw`` (little-endian by default), a JSON sidecar
-    ``<stem>.json`` (keys ``dims_xyz``, ``dtype``, ``endianness``, ``spacing_xyz``). Other formats take
+    ``<stem>.json`` (keys ``dims_xyz``, ``dtype``, ``endianness``, ``spacing_xyz``, ``origin_xyz``; see
+    `SIDECAR_ENDIANNESS` for the accepted byte-order spellings; a bad value is an error). Other formats take
     geometry from their headers; ``.vti``/``.vtk`` use VTK when it is installed, else a built-in reader for
     STRUCTURED_POINTS and ImageData (raw or zlib, inline or appended).
 
@@ -954,11 +1280,14 @@ def read_volume(
         "nan_as": nan_as,
         "value_range": None if value_range is None else Volume._check_range(value_range),  # errors name the option
     }
-    if ext in (".raw", ".raw.gz"):
-        return _read_raw(path, ext[1:], dims, dtype, endian, args)
-    if ext in (".vti", ".vtk"):
-        return _read_vtk_any(path, ext[1:], args)
-    return _READERS[ext](path, args)
+    try:
+        if ext in (".raw", ".raw.gz"):
+            return _read_raw(path, ext[1:], dims, dtype, endian, args)
+        if ext in (".vti", ".vtk"):
+            return _read_vtk_any(path, ext[1:], args)
+        return _READERS[ext](path, args)
+    except MemoryError:  # what the readers' own size checks cannot foresee
+        raise _fail(path, "not enough memory to read it") from None
 
 
 def write_volume(volume: Volume, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
