@@ -147,7 +147,9 @@ def write_image(
         pixels = to_png_pixels(rgba)
         names = ["R", "G", "B", "A"][: pixels.shape[2]]
         attrs["oiio:ColorSpace"] = "sRGB"
-        attrs = {k: v for k, v in attrs.items() if k in ("Software", "oiio:ColorSpace", "warpvh:settings")}
+        attrs["oiio:UnassociatedAlpha"] = 1  # the pixels are straight already (else OpenImageIO divides again)
+        attrs = {k: v for k, v in attrs.items()
+                 if k in ("Software", "oiio:ColorSpace", "oiio:UnassociatedAlpha", "warpvh:settings")}  # fmt: skip
         kw = {"alpha_channel": 3} if pixels.shape[2] == 4 else {}
         _atomic_write(path, lambda tmp: _write_oiio(tmp, pixels, names, "uint8", attrs, **kw), by_name=True)
     return path
@@ -164,7 +166,9 @@ def read_image(path: str | os.PathLike) -> tuple[np.ndarray, list[str], dict]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
-    inp = oiio.ImageInput.open(str(path))
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)  # PNG pixels as stored (straight alpha), not premultiplied
+    inp = oiio.ImageInput.open(str(path), config)
     if inp is None:
         raise OSError(f"{path.name}: cannot read ({oiio.geterror()})")
     try:

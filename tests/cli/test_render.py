@@ -34,6 +34,21 @@ def test_render_png_and_exr(run, data_dir, tmp_path):
     assert "warpvh:version" in attrs and listing(tmp_path) == ["a.exr", "a.png"]
 
 
+def test_a_transparent_png_holds_the_exr_colours(run, data_dir, tmp_path):
+    """Straight alpha: OpenImageIO had divided the already un-premultiplied colours by alpha a second time (every
+    semi-transparent pixel too bright). The PNG's stored pixels are the EXR's, un-premultiplied and in sRGB."""
+    from warpvh.image_io import to_png_pixels
+
+    common = [data_dir / "head.npy", "-t", data_dir / "tf.json", "--size", SIZE, "--no-jitter"]
+    for out in (tmp_path / "t.png", tmp_path / "t.exr"):
+        assert run("render", *common, "-o", out).exit_code == 0
+    png, exr = read_image(tmp_path / "t.png")[0], read_image(tmp_path / "t.exr")[0]
+    expected = to_png_pixels(exr[..., :4])
+    partial = (expected[..., 3] > 10) & (expected[..., 3] < 245)
+    assert png.shape == expected.shape and partial.sum() > 5
+    assert np.abs(png.astype(int) - expected.astype(int)).max() <= 1
+
+
 def test_render_exr_without_extra_channels(run, data_dir, tmp_path):
     out = tmp_path / "b.exr"
     r = run("render", data_dir / "head.npy", "-t", "gaussians-4", "--size", SIZE, "--no-depth", "--no-transmittance",
