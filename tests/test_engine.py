@@ -338,6 +338,8 @@ BAD_ARGUMENTS = [
     (lambda: vh.gaussians([(0.5, 0.1)]), ValueError, "triples"),
     (lambda: vh.gaussians([]), ValueError, "triples"),
     (lambda: vh.piecewise([(0.0, 0.5, 1.0)]), ValueError, "pairs"),
+    (lambda: vh.visibility_histogram(SHELLS, SHELLS_TF, bins=True), ValueError, "bins"),
+    (lambda: vh.render(SHELLS, SHELLS_TF, shading=None), TypeError, "shading"),
 ]
 
 
@@ -345,6 +347,12 @@ BAD_ARGUMENTS = [
 def test_bad_arguments_raise_errors_naming_them(call, error, name):
     with pytest.raises(error, match=name):
         call()
+
+
+def test_numpy_integers_are_bin_counts(device):
+    """np.int64 bins had passed validation and then failed inside Warp."""
+    h = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=4, bins=np.int64(16), gradient_bins=np.int32(4), device=device)
+    assert h.vh.shape == (16,) and h.vh2d.shape == (16, 4)
 
 
 def test_setting_overrides_apply_to_given_settings(device):

@@ -110,6 +110,22 @@ def test_stiff_weights_stay_finite(head, device):
 
 
 @pytest.mark.parametrize("method", ["cg", "sd", "lbfgs"])
+def test_zero_iterations_change_nothing(head, device, method):
+    """scipy's L-BFGS-B takes a step even at maxiter=0: max_iter=0 had changed the TF."""
+    r = minimize(problem(head, device), method=method, max_iter=0)
+    np.testing.assert_allclose(r.theta, r.theta0, rtol=1e-12, atol=1e-15)  # the scaling round trip
+    assert len(r.iterations) == 1 and "max_iter=0" in r.reason
+
+
+def test_freeze_and_boxes_take_their_natural_forms(head, device):
+    """freeze="mu" had been read letter by letter ("unknown parameter 'm'"); a list of boxes gave an AttributeError."""
+    e = problem(head, device, freeze="mu")
+    assert not e.free[e.layout.group("mu")].any() and e.free[e.layout.group("a")].all()
+    with pytest.raises(TypeError, match="boxes must be a dict"):
+        problem(head, device, boxes=[("a", (0.0, 1.0))])
+
+
+@pytest.mark.parametrize("method", ["cg", "sd", "lbfgs"])
 def test_energy_scale_does_not_change_the_path(head, device, method):
     """Weights of 1e200 or 1e-200 (the gradient's squares over- or underflow float64) give the iterates of weights 1;
     a mixture 1e600 apart stays finite and stops with a reason (it had divided by a zero slope)."""

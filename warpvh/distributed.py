@@ -243,7 +243,9 @@ def dask_histogram(
         raise ValueError(f"views_per_task must be a positive integer, got {views_per_task!r}")
     path = str(volume) if not isinstance(volume, Volume) else None
     here = volume if path is None else (local_volume if local_volume is not None else _read_cached(path))
-    settings, width, height = _common(here, tf, rays, bins, gradient_bins, mode, gradient_range, settings, {})
+    settings, width, height, bins, gradient_bins = _common(
+        here, tf, rays, bins, gradient_bins, mode, gradient_range, settings, {}
+    )
     kw = dict(
         settings=settings,
         bins=bins,

@@ -432,11 +432,13 @@ class VisibilityEnergy:
         self.theta0 = np.clip(theta, self.lower, self.upper)
 
         self.free = np.ones(lay.size, bool)
-        for spec in freeze:
+        for spec in (freeze,) if isinstance(freeze, str) else freeze:
             self.free[lay.select(spec, "freeze")] = False
         if not self.free.any():
             raise ValueError("freeze: every parameter is frozen; nothing to optimise")
         self.box_lo, self.box_hi = np.full(lay.size, -np.inf), np.full(lay.size, np.inf)
+        if boxes is not None and not isinstance(boxes, dict):
+            raise TypeError(f"boxes must be a dict {{parameter spec: (lo, hi)}}, got {type(boxes).__name__}")
         for spec, rng in (boxes or {}).items():
             try:
                 lo, hi = (float(v) for v in rng)

@@ -28,12 +28,16 @@ from warpvh.tf import TransferFunction
 from warpvh.volume import Volume
 
 
-def check_bins(bins: int, gradient_bins: int | None, mode: str, gradient_range) -> None:
-    """Validate histogram options (shared with the view-independent histograms and the CLI)."""
-    if not (isinstance(bins, int | np.integer) and 1 <= bins <= MAX_BINS):
+def check_bins(bins: int, gradient_bins: int | None, mode: str, gradient_range) -> tuple[int, int | None]:
+    """Validate histogram options (shared with the view-independent histograms and the CLI); returns the bin
+    counts as Python ints (numpy integers are accepted, booleans are not)."""
+    if not (isinstance(bins, int | np.integer) and not isinstance(bins, bool) and 1 <= bins <= MAX_BINS):
         raise ValueError(f"bins must be an integer in [1, {MAX_BINS}], got {bins!r}")
     if gradient_bins is not None and not (
-        isinstance(gradient_bins, int | np.integer) and 1 <= gradient_bins and bins * gradient_bins <= MAX_BINS_2D
+        isinstance(gradient_bins, int | np.integer)
+        and not isinstance(gradient_bins, bool)
+        and 1 <= gradient_bins
+        and bins * gradient_bins <= MAX_BINS_2D
     ):
         raise ValueError(
             f"gradient_bins must be a positive integer with bins * gradient_bins <= {MAX_BINS_2D}, "
@@ -48,6 +52,7 @@ def check_bins(bins: int, gradient_bins: int | None, mode: str, gradient_range) 
             g = np.array([np.nan])
         if not (g.size == 2 and np.isfinite(g).all() and g[0] == 0 and g[1] > 0):
             raise ValueError(f"gradient_range must be (0, g_max) with g_max > 0, got {gradient_range!r}")
+    return int(bins), None if gradient_bins is None else int(gradient_bins)
 
 
 def visibility_histogram(
@@ -86,7 +91,7 @@ def visibility_histogram(
     camera = camera if camera is not None else Camera()
     _check_inputs(volume, tf, [camera])
     width, height = _check_size(rays, "rays")
-    check_bins(bins, gradient_bins, mode, gradient_range)
+    bins, gradient_bins = check_bins(bins, gradient_bins, mode, gradient_range)
     view = camera if isinstance(camera, View) else camera.place(volume, width, height)
     out = march(
         volume,

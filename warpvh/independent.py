@@ -190,8 +190,8 @@ def _common(volume, tf, rays, bins, gradient_bins, mode, gradient_range, setting
     settings = resolve_settings(settings, overrides)
     _check_inputs(volume, tf, [])
     width, height = _check_size(rays, "rays")
-    check_bins(bins, gradient_bins, mode, gradient_range)
-    return settings, width, height
+    bins, gradient_bins = check_bins(bins, gradient_bins, mode, gradient_range)
+    return settings, width, height, bins, gradient_bins
 
 
 def resolve_views(views, volume: Volume, width: int, height: int) -> tuple[list[View], dict]:
@@ -249,8 +249,8 @@ def omni_histogram(
         A `VisibilityHistogram` whose bins and bookkeeping are sums over the views (``settings["n_views"]``);
         ``normalized()`` gives the distribution.
     """
-    settings, width, height = _common(volume, tf, rays, bins, gradient_bins, mode, gradient_range, settings,
-                                      setting_overrides)  # fmt: skip
+    settings, width, height, bins, gradient_bins = _common(volume, tf, rays, bins, gradient_bins, mode,
+                                                           gradient_range, settings, setting_overrides)  # fmt: skip
     if not (isinstance(rays_per_launch, int) and rays_per_launch >= 1):
         raise ValueError(f"rays_per_launch must be a positive integer, got {rays_per_launch!r}")
     placed, desc = resolve_views(views, volume, width, height)
@@ -305,8 +305,8 @@ def radial_histogram(
         A `VisibilityHistogram` (``settings["radius"]`` is R, ``settings["half_height"]`` the cylinder's half length).
     """
     _check_kind(kind)
-    settings, width, height = _common(volume, tf, rays, bins, gradient_bins, mode, gradient_range, settings,
-                                      setting_overrides)  # fmt: skip
+    settings, width, height, bins, gradient_bins = _common(volume, tf, rays, bins, gradient_bins, mode,
+                                                           gradient_range, settings, setting_overrides)  # fmt: skip
     frame = radial_frame(volume, kind, center, axis)
     part = march_views(volume, tf, [frame], width, height, settings=settings, bins=bins,
                        gradient_bins=gradient_bins or 0, mode=mode, gradient_range=gradient_range, rays=kind,
@@ -362,8 +362,8 @@ def hybrid_histogram(
         Others: as for `radial_histogram`.
     """
     _check_kind(kind)
-    settings, width, height = _common(volume, tf, rays, bins, gradient_bins, mode, gradient_range, settings,
-                                      setting_overrides)  # fmt: skip
+    settings, width, height, bins, gradient_bins = _common(volume, tf, rays, bins, gradient_bins, mode,
+                                                           gradient_range, settings, setting_overrides)  # fmt: skip
     if centers is None or isinstance(centers, int | np.integer):
         pts = octant_centers(volume, 8 if centers is None else int(centers))
     else:

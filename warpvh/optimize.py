@@ -327,6 +327,8 @@ def _lbfgs(f: _Scaled, max_iter: int, tol: float, callback):
 
     _e0, g0, parts0 = f(f.u0)
     _record(f, its, 0, parts0, f.projected_gradient(f.u0, g0), 0.0, False, callback)
+    if max_iter == 0:  # scipy takes a step even at maxiter=0
+        return f.u0, "stopped: max_iter=0 reached", False, its
     prev = [f.u0]
 
     def cb(uk):

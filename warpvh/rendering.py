@@ -52,6 +52,8 @@ def render(
         An `Image` with ``rgba`` (H, W, 4) float32 premultiplied, ``depth`` and ``transmittance`` (H, W).
     """
     settings = resolve_settings(settings, setting_overrides, jitter=RENDER_JITTER)
+    if not isinstance(shading, bool | np.bool_):
+        raise TypeError(f"shading must be True or False, got {shading!r}")
     camera = camera if camera is not None else Camera()
     _check_inputs(volume, tf, [camera])
     width, height = _check_size(size, "size")

@@ -149,7 +149,9 @@ def _prepare(
     if not isinstance(views, ViewSet):
         raise TypeError(f"views must be a warpvh.viewsets.ViewSet, got {type(views).__name__}")
     settings = dataclasses.replace(settings or MarchSettings(), deterministic=True)
-    settings, width, height = _common(volume, tf, rays, bins, gradient_bins, mode, gradient_range, settings, {})
+    settings, width, height, bins, gradient_bins = _common(
+        volume, tf, rays, bins, gradient_bins, mode, gradient_range, settings, {}
+    )
     job = job_description(volume, tf, views, width, height, bins, gradient_bins, mode, gradient_range, settings)
     return settings, width, height, job
 
