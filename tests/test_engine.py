@@ -349,6 +349,17 @@ def test_bad_arguments_raise_errors_naming_them(call, error, name):
         call()
 
 
+def test_volumes_and_tfs_are_read_only():
+    """Results are cached by a digest made once: editing a TF's or a volume's arrays in place had been ignored
+    (the old histogram came back). The arrays are read-only views; the caller's own array stays writable."""
+    data = make("nested_shells", 8)
+    vol, tf = vh.Volume(data), vh.gaussians([(0.5, 0.5, 0.1)])
+    for arr in (vol.data, tf.opacity.a, tf.opacity.sigma, tf.color.rgb):
+        with pytest.raises(ValueError, match="read-only"):
+            arr[...] = 0
+    data[...] = 0  # the caller's array is not frozen (shared, not copied: a 16-bit CT stays one copy)
+
+
 def test_numpy_integers_are_bin_counts(device):
     """np.int64 bins had passed validation and then failed inside Warp."""
     h = vh.visibility_histogram(SHELLS, SHELLS_TF, rays=4, bins=np.int64(16), gradient_bins=np.int32(4), device=device)

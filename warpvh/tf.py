@@ -47,6 +47,16 @@ def float32_range_problem(lo: float, hi: float) -> str | None:
     return None
 
 
+def _frozen(arr) -> np.ndarray:
+    """A read-only view: TFs are immutable (results are cached by their digest, made once)."""
+    arr = np.asarray(arr)
+    if not arr.flags.writeable:
+        return arr
+    view = arr.view()
+    view.flags.writeable = False
+    return view
+
+
 def _points(xs, ys, name: str, lo: float = 0.0, hi: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     xs = np.asarray(xs, dtype=np.float64).ravel()
     ys = np.asarray(ys, dtype=np.float64)
@@ -70,8 +80,8 @@ class PiecewiseLinear:
 
     def __init__(self, xs: Sequence[float], ys: Sequence[float], name: str = "opacity", hi: float = 1.0):
         xs, ys = _points(xs, ys, name, hi=hi)
-        object.__setattr__(self, "xs", xs)
-        object.__setattr__(self, "ys", ys)
+        object.__setattr__(self, "xs", _frozen(xs))
+        object.__setattr__(self, "ys", _frozen(ys))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         return np.interp(np.asarray(x, dtype=np.float64), self.xs, self.ys)
@@ -119,9 +129,9 @@ class GaussianMixture:
             raise ValueError(f"gaussians: amplitudes must lie in [0, 1], got [{a.min()}, {a.max()}]")
         if sigma.min() < SIGMA_MIN:
             raise ValueError(f"gaussians: sigma must be >= {SIGMA_MIN}, got {sigma.min()}")
-        object.__setattr__(self, "a", a)
-        object.__setattr__(self, "mu", mu)
-        object.__setattr__(self, "sigma", sigma)
+        object.__setattr__(self, "a", _frozen(a))
+        object.__setattr__(self, "mu", _frozen(mu))
+        object.__setattr__(self, "sigma", _frozen(sigma))
 
     def terms(self, x: np.ndarray) -> np.ndarray:
         """Per-Gaussian values, shape ``x.shape + (n,)``."""
@@ -181,7 +191,7 @@ class Widgets2D:
         if min(sx.min(), sg.min()) < SIGMA_MIN:
             raise ValueError(f"widgets: widths must be >= {SIGMA_MIN}, got {min(sx.min(), sg.min())}")
         for name, v in zip(("a", "mx", "mg", "sx", "sg"), vals):
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, _frozen(v))
 
     @property
     def n(self) -> int:
@@ -246,8 +256,8 @@ class ColorMap:
         if rgb.ndim != 2 or rgb.shape[1] != 3:
             raise ValueError(f"color: rgb must have shape (n, 3), got {rgb.shape}")
         xs, rgb = _points(xs, rgb, "color")
-        object.__setattr__(self, "xs", xs)
-        object.__setattr__(self, "rgb", rgb)
+        object.__setattr__(self, "xs", _frozen(xs))
+        object.__setattr__(self, "rgb", _frozen(rgb))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
@@ -298,7 +308,7 @@ class TransferFunction:
             t = np.asarray(self.opacity_2d, dtype=np.float64)
             if t.ndim != 2 or min(t.shape) < 2 or not np.isfinite(t).all() or t.min() < 0 or t.max() > 1:
                 raise ValueError("opacity_2d must be a finite 2D table of shape (>=2, >=2) with values in [0, 1]")
-            object.__setattr__(self, "opacity_2d", t)
+            object.__setattr__(self, "opacity_2d", _frozen(t))
         if self.unit_distance is not None and not (np.isfinite(self.unit_distance) and self.unit_distance > 0):
             raise ValueError(f"unit_distance must be a positive number, got {self.unit_distance!r}")
         if self.value_range is not None:

@@ -47,7 +47,9 @@ class Volume:
             they are; bool, int8 and uint8-like integers that fit int16 become int16, other types float32.
             Byte-swapped (big-endian) input becomes native. Values beyond float32's range raise ValueError;
             a conversion to float32 that leaves fewer than `FLOAT32_MIN_LEVELS` distinct values across the
-            data's range (a range far from 0) warns.
+            data's range (a range far from 0) warns. ``volume.data`` is a read-only view, shared with ``data``
+            where no conversion was needed: results are cached by a digest of the data made once, so do not
+            change ``data`` afterwards (build a new Volume).
         spacing: voxel size ``(sx, sy, sz)`` in world units, or one number.
         origin: world position ``(x, y, z)`` of voxel ``[0, 0, 0]``.
         value_range: ``(lo, hi)`` data values mapped to 0 and 1; default: the data's finite min and max.
@@ -82,6 +84,8 @@ class Volume:
                     raise ValueError(f"nan_as must be finite, got {nan_as}")
                 self.data = self.data.copy()
                 self.data[bad] = nan_as
+        self.data = self.data.view()  # read only: results are cached by the data's digest, made once
+        self.data.flags.writeable = False
         self.spacing = _triple(spacing, "spacing", positive=True)
         self.origin = _triple(origin, "origin", positive=False)
         self._check_geometry()
