@@ -83,6 +83,8 @@ MAX_WEIGHT = 1e300
 WIDGET_SIGMA_MIN = (2.0 / (WIDGET_TABLE[0] - 1), 2.0 / (WIDGET_TABLE[1] - 1))
 #: Resolution of the importance table w(x) (linearly interpolated, as `table_lookup`).
 IMPORTANCE_SIZE = 1024
+#: Largest importance weight (and 1 / it the smallest non-zero one): weighted visibilities stay in float32.
+IMPORTANCE_MAX = 1e30
 #: Value (and gradient) bins of the data histogram that E_S sums over.
 SATISFACTION_BINS = 256
 SATISFACTION_GRADIENT_BINS = 16
@@ -159,6 +161,10 @@ def importance_table(volume: Volume, tf: TransferFunction, importance) -> np.nda
     w = np.asarray(w, dtype=np.float64)
     if not np.isfinite(w).all() or w.min() < 0:
         raise ValueError("importance must be finite and >= 0")
+    positive = w[w > 0]
+    if w.max() > IMPORTANCE_MAX or (positive.size and positive.min() < 1.0 / IMPORTANCE_MAX):
+        raise ValueError(f"importance weights must be 0 or in [{1 / IMPORTANCE_MAX:g}, {IMPORTANCE_MAX:g}] (the "
+                         "device holds them in float32, with the visibility they weigh)")  # fmt: skip
     if not w.max() > 0:
         where = (
             ""

@@ -83,8 +83,9 @@ def test_optimize_plots(run, head, data_dir, tmp_path, views):
      (["--box", "a:1"], "NAME=LO,HI"), (["--freeze", "zz"], "--freeze: freeze: unknown parameter"),
      (["--satisfaction-bins", "1"], "satisfaction-bins"), (["-t", "ramp"], "pass --gaussians N"),
      (["--weights", "1e308,1,1"], "at most 1e+300"), (["--tol", "inf"], "Invalid value for --tol"),
-     (["--importance", "0.2,0.5,-1"], "must be >= 0"), (["--omni", "sphere", "--views", "2", "--zoom", "1e-40"],
-     "Invalid value for --zoom")],
+     (["--importance", "0.2,0.5,-1"], "must be >= 0"), (["--importance", "0,1,1e39"], "importance weights must be"),
+     (["--importance", "0,1,1e-50"], "importance weights must be"),
+     (["--omni", "sphere", "--views", "2", "--zoom", "1e-40"], "Invalid value for --zoom")],
 )  # fmt: skip
 def test_bad_options_exit_2(run, head, data_dir, tmp_path, args, words):
     assert_refused(run, head, data_dir, tmp_path, args, words)
