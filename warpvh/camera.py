@@ -80,7 +80,7 @@ class Camera:
         distance: eye to centre in world units; None fits the bounding sphere (perspective) or puts the eye
             just outside it (orthographic).
         up: world up vector.
-        fov: vertical field of view in degrees (perspective).
+        fov: field of view in degrees across the image's shorter side (vertical for landscape; perspective).
         orthographic: parallel rays covering the bounding sphere uniformly.
         view: named axis view or None.
         center: look-at point (x, y, z) or None for the volume centre.
