@@ -128,6 +128,11 @@ def test_render_matches_reference(device):
     np.testing.assert_allclose(over.rgba, img.rgba + img.transmittance[..., None] * bg, atol=1e-6)
     assert (img.transmittance == 1.0).any() and np.allclose(over.rgba[img.transmittance == 1.0], bg)
     assert over.rgba.dtype == np.float32
+    # the background is a straight colour: half-transparent blue is (0, 0, 0.5, 0.5) premultiplied (it had been taken
+    # as premultiplied already, so colour exceeded alpha)
+    half = vh.render(SHELLS, tf, cam, size=(16, 12), jitter=0, background=(0.0, 0.0, 1.0, 0.5), device=device)
+    assert np.allclose(half.rgba[img.transmittance == 1.0], [0.0, 0.0, 0.5, 0.5])
+    assert np.all(half.rgba[..., :3] <= half.rgba[..., 3:] + 1e-6)
 
 
 @pytest.mark.parametrize("orthographic", [True, False], ids=["ortho", "persp"])

@@ -15,7 +15,8 @@ RENDER_JITTER = 1
 
 
 def check_background(background) -> np.ndarray:
-    """RGBA float32 from 3 or 4 numbers in [0, 1] (RGB gets alpha 1)."""
+    """Premultiplied RGBA float32 (what the kernels composite) from 3 or 4 numbers in [0, 1], a straight colour
+    and alpha (RGB gets alpha 1)."""
     try:
         bg = np.asarray(background, dtype=np.float32).ravel()
     except (TypeError, ValueError):
@@ -24,6 +25,7 @@ def check_background(background) -> np.ndarray:
         bg = np.append(bg, 1.0).astype(np.float32)
     if bg.size != 4 or not np.isfinite(bg).all() or bg.min() < 0 or bg.max() > 1:
         raise ValueError(f"background must be 3 or 4 numbers in [0, 1], got {background!r}")
+    bg[:3] *= bg[3]  # (0, 0, 1, 0.5) is half-transparent blue: premultiplied (0, 0, 0.5, 0.5)
     return bg
 
 
@@ -44,7 +46,8 @@ def render(
     Args:
         size: image size, an int (square) or (width, height).
         shading: Blinn-Phong shading from gradient normals (headlight).
-        background: RGBA composited behind the volume (premultiplied result: rgb + T * bg).
+        background: straight (not premultiplied) RGBA behind the volume; the result is premultiplied,
+            ``rgb + T * a_bg * rgb_bg``.
         settings, device, setting_overrides: as for `visibility_histogram`; unless ``settings`` is given, rays
             start at a seeded random offset (``jitter=1``) against wood-grain banding; ``jitter=0`` turns it off.
 
@@ -65,7 +68,7 @@ def render(
         **out.settings,
         "size": [width, height],
         "shading": shading,
-        "background": bg.tolist(),
+        "background": bg.tolist(),  # premultiplied
         "camera": _describe(camera, view),
         "tf": tf.digest,
         "volume": volume.digest,
