@@ -1273,7 +1273,8 @@ def read_volume(
         raise _fail(path, "the file is empty")
     dims = _dims_arg(dims)
     if ext not in (".raw", ".raw.gz") and (dims is not None or dtype is not None or endian is not None):
-        raise ValueError(f"dims, dtype and endian apply to raw files only, not to {path.name}")
+        given = [n for n, v in (("dims", dims), ("dtype", dtype), ("endian", endian)) if v is not None]
+        raise ValueError(f"{' and '.join(given)}: for raw files only (dims, dtype, endian), not for {path.name}")
     args = {
         "spacing": _user_triple(spacing, "spacing"),
         "origin": _user_triple(origin, "origin"),

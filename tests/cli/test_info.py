@@ -70,6 +70,7 @@ def test_nan_as_masks(run, data_dir):
         ("nan.npy", [], 1, "--nan-as"),  # NaN voxels are refused without --nan-as
         (f"head_{N}x{N}x{N}_uint8.raw", ["--dtype", "uint7"], 2, "--dtype"),  # unknown dtype
         ("head.npy", ["--dims", "4x4x4"], 2, "--dims"),  # raw-only option
+        ("head.npy", ["--endian", "big"], 2, "--endian"),  # it had been blamed on --dims
         ("head.npy", ["--spacing", "0"], 2, "--spacing"),
         ("head.npy", ["--value-range", "1"], 2, "--value-range"),
         ("head.npy", ["--value-range", "0.5,0.5"], 2, "--value-range"),  # zero width
