@@ -621,7 +621,8 @@ def paraview_preset(tf: TransferFunction) -> dict:
         if present
     ]
     if dropped:
-        warnings.warn(f"ParaView presets cannot hold {', '.join(dropped)}; not written", stacklevel=3)
+        warnings.warn(f"ParaView presets cannot hold {', '.join(dropped)}: the preset has the rest only and renders "
+                      "differently (the warpvh-tf JSON keeps everything)", stacklevel=3)  # fmt: skip
     lo, width = (tf.value_range[0], tf.value_range[1] - tf.value_range[0]) if tf.value_range else (0.0, 1.0)
     cx = tf.color.xs
     crgb = tf.color.rgb

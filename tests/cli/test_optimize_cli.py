@@ -302,7 +302,7 @@ def test_2d_tf_keeps_its_table(run, head, data_dir, tmp_path):
             "--visibility", "contribution", "--json")  # fmt: skip
     assert r.exit_code == 0, r.output
     assert json.loads(out.read_text())["opacity_2d"] == table.tolist()
-    assert "warpvh: ParaView presets cannot hold opacity_2d; not written" in r.stderr.splitlines()
+    assert any(line.startswith("warpvh: ParaView presets cannot hold opacity_2d: ") for line in r.stderr.splitlines())
     assert json.loads(r.stdout)["energy_final"] <= json.loads(r.stdout)["energy_initial"]
 
 
@@ -324,7 +324,7 @@ def test_widgets_are_optimised(run, head, data_dir, tmp_path):
     assert got != widgets
     s = json.loads(r.stdout)
     assert s["energy_final"] < s["energy_initial"] and s["problem"]["widgets_2d"] == 2
-    assert "warpvh: ParaView presets cannot hold widgets_2d; not written" in r.stderr.splitlines()
+    assert any(line.startswith("warpvh: ParaView presets cannot hold widgets_2d: ") for line in r.stderr.splitlines())
     r = run("optimize", head, "-t", src, "-o", tmp_path / "p.json", "--rays", RAYS, "--freeze", "wq1")
     assert r.exit_code == 2 and "--freeze: freeze: unknown parameter 'wq1'" in r.output
     r = run("optimize", head, "-t", src, "-o", tmp_path / "p.json", "--rays", RAYS, "--gradient-modulation",
