@@ -755,3 +755,16 @@ def test_legacy_vtk_fallback_bad_dimensions(tmp_path, no_vtk):
     (tmp_path / "neg.vtk").write_text(text + "SCALARS v float 1\nLOOKUP_TABLE default\n" + " 1" * 24 + "\n")
     with pytest.raises(VolumeFormatError, match=r"^neg\.vtk: DIMENSIONS must be positive"):
         read_volume(tmp_path / "neg.vtk")
+
+
+def test_imagej_stacks_keep_their_voxel_size(tmp_path):
+    """An ImageJ stack's spacing (z) and X/YResolution (pixels per unit) had been read as 1, 1, 1; a plain TIFF's
+    resolution is a print density and stays ignored."""
+    tifffile = pytest.importorskip("tifffile")
+    data = np.arange(7 * 5 * 6, dtype=np.uint16).reshape(7, 5, 6)
+    tifffile.imwrite(tmp_path / "ij.tif", data, imagej=True, resolution=(1 / 0.5, 1 / 0.25),
+                     metadata={"spacing": 2.0, "unit": "um", "axes": "ZYX"})  # fmt: skip
+    vol = read_volume(tmp_path / "ij.tif")
+    assert vol.spacing == (0.5, 0.25, 2.0) and vol.dims == (6, 5, 7)
+    tifffile.imwrite(tmp_path / "plain.tif", data, resolution=(72, 72))
+    assert read_volume(tmp_path / "plain.tif").spacing == (1.0, 1.0, 1.0)

@@ -670,6 +670,7 @@ def _read_tiff(path: Path, args: dict) -> Volume:
             # a series can count more pages than the file stores (ImageJ's contiguous "virtual" stacks), not fewer
             data = np.asarray(series.asarray()) if pages[0] == 1 and pages[1] >= pages[2] else None
             axes = series.axes
+            geometry = _imagej_geometry(tif)
     except (OSError, EOFError, ValueError, TypeError, KeyError, IndexError, ArithmeticError, zlib.error) as exc:
         raise _fail(path, f"unreadable TIFF: {_one_line(exc)}") from None  # TiffFileError is a ValueError
     finally:
@@ -681,7 +682,22 @@ def _read_tiff(path: Path, args: dict) -> Volume:
             raise _fail(path, f"only scalar volumes are supported, got {data.shape[axes.index(axis)]} components")
     if data.ndim == 2:
         raise _fail(path, f"a single 2D image {data.shape}, not a stack of z slices")
-    return _make_volume(path, "tiff", data, {}, args, _bare_stem(path), leading=True)
+    return _make_volume(path, "tiff", data, geometry, args, _bare_stem(path), leading=True)
+
+
+def _imagej_geometry(tif) -> dict:
+    """The voxel size an ImageJ stack stores (``spacing``: z; X/YResolution: pixels per unit); {} for other TIFFs,
+    whose resolution is a print density (72 dpi), not a voxel size."""
+    meta = tif.imagej_metadata
+    if not meta:
+        return {}
+    tags = tif.pages[0].tags
+
+    def size(tag: str) -> float:
+        num, den = tags[tag].value if tag in tags else (1, 1)
+        return den / num if num > 0 else float("nan")  # Volume refuses a non-finite spacing, naming the file
+
+    return {"spacing": (size("XResolution"), size("YResolution"), float(meta.get("spacing", 1.0)))}
 
 
 # ------------------------------------------------------------------------------------------------ NumPy
