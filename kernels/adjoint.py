@@ -70,6 +70,10 @@ from .march import (
 from .numerics import ALPHA_MAX, GAUSS_CUTOFF, log_transparency, segment_opacity, value_bin
 from .sampling import trilinear
 
+#: A log-transparency below which T is 0 in float32 (exp(-104) < 2^-149): a sample's lt is clamped to it, and pass 2
+#: starts where the ray's sum first falls below it. Sums of lt ~ -1e7 (opacity near 1 over r ~ 1e5 unit distances)
+#: had made exp(L - Lsuf) wrong by factors of e in float32.
+LT_DEAD = wp.constant(-104.0)
 VIS_TRANSMITTANCE, VIS_CONTRIBUTION = 0, 1
 K_NONE, K_GLOBAL, K_PER_GAUSSIAN = 0, 1, 2
 #: `AdjointParams.passes`: pass 1 (energy), both passes (energy and gradient), pass 2 from the stored ray state.
@@ -217,6 +221,8 @@ def adjoint_kernel(flags: AdjointFlags):
         e = float(0.0)
         norm = float(0.0)
         n_end = n
+        n_live = n  # samples up to the one where L falls below LT_DEAD (T = 0 beyond) and L there
+        L_live = float(0.0)
         i = int(0)
         if wp.static(BINNED):
             if q.passes == PASS_2:  # L and the stopping index from the PASS_1 launch: skip pass 1
@@ -264,7 +270,7 @@ def adjoint_kernel(flags: AdjointFlags):
                 e -= w * r * T
             if a <= 0.0:
                 continue
-            lt = log_transparency(a) * r
+            lt = wp.max(log_transparency(a) * r, LT_DEAD)  # below it alpha is 1 and T 0 in float32 anyway
             at = segment_opacity(lt)
             if wp.static(VIS == VIS_CONTRIBUTION):
                 e -= w * T * at[0]
@@ -277,6 +283,9 @@ def adjoint_kernel(flags: AdjointFlags):
                 run_val += T * at[0] * jw
             T = T * at[1]
             L += lt
+            if L < LT_DEAD and n_live == n:  # T is 0 from here: pass 2 starts here, where L is still small
+                n_live = i
+                L_live = L
             if T < p.ert:
                 n_end = i
                 break
@@ -285,7 +294,7 @@ def adjoint_kernel(flags: AdjointFlags):
             if run_bin >= 0:
                 wp.atomic_add(out_acc, row, vh_col + run_bin, wp.float64(run_val))
             if q.passes == PASS_1:
-                ray_state[ray] = wp.vec2(L, float(n_end))
+                ray_state[ray] = wp.vec2(L, float(n_end)) if n_live >= n_end else wp.vec2(L_live, float(n_live))
         wp.atomic_add(out_acc, row, 0, wp.float64(e))
         wp.atomic_add(out_acc, row, 1, wp.float64(norm))
         if norm > 0.0:
@@ -313,6 +322,9 @@ def adjoint_kernel(flags: AdjointFlags):
             row2 = row % node2d_acc.shape[0]
             run_cell = int(-1)
             run_quad = wp.vec4()
+        if n_live < n_end:  # the dead tail (T = 0) adds nothing; |L| stays small, so exp(L - lsuf) stays accurate
+            n_end = n_live
+            L = L_live
         i = n_end - 1
         while i >= 0:
             ta = t[0] + float(i) * ds
@@ -371,7 +383,7 @@ def adjoint_kernel(flags: AdjointFlags):
             tr = float(1.0)
             alpha = float(0.0)
             if a > 0.0:
-                lt = log_transparency(a) * r
+                lt = wp.max(log_transparency(a) * r, LT_DEAD)
                 at = segment_opacity(lt)
                 alpha = at[0]
                 tr = at[1]
@@ -380,7 +392,7 @@ def adjoint_kernel(flags: AdjointFlags):
                 de_dlt = -t_next * R
             else:
                 de_dlt = t_next * (w - R)
-            if a < ALPHA_MAX and de_dlt != 0.0:
+            if a < ALPHA_MAX and lt > LT_DEAD and de_dlt != 0.0:
                 gj = -de_dlt * r / (1.0 - a)  # dE/da at this sample
                 if wp.static(TABLE):  # dE/dS_k: the lookup's weights (none where the lookup clips)
                     if s < 1.0:

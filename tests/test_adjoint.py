@@ -113,6 +113,18 @@ def test_near_one_opacity(device, gap, tf_eval):
     assert gradient_error(e, e.theta0, rel=min(1e-5, 0.1 * gap)) < 1e-4
 
 
+@pytest.mark.parametrize("visibility", ["transmittance", "target"])
+def test_opaque_rays_over_many_unit_distances(device, visibility):
+    """A unit distance of 1e-6 makes an opaque sample's lt ~ -1e7: pass 2's exp(L - Lsuf), a difference of two such
+    float32 sums, had been off by factors of e (gradient error 1.9). Samples clamp lt at LT_DEAD and pass 2 starts
+    where T has underflowed."""
+    tf = warpvh.gaussians([(0.3, 0.25, 0.05), (1.0, 0.85, 0.06)], unit_distance=1e-6)
+    kw = dict(target="uniform", target_bins=16) if visibility == "target" else dict(importance=[(0.0, 1.0)])
+    e = energy_for("nested_shells", tf, device, "analytic", visibility=visibility, **kw)
+    assert e(e.theta0)[2].visibility == pytest.approx(reference_energy(e, e.theta0).visibility, rel=1e-5)
+    assert gradient_error(e, e.theta0) < 1e-4
+
+
 def test_delta_like_gaussian(device):
     """sigma = 1e-3: derivatives of order 1 / sigma^2; float32 sample values (~1e-7) bound the accuracy. The table
     does not resolve the peak, so "auto" takes the analytic model, as the forward march does."""
