@@ -768,3 +768,18 @@ def test_imagej_stacks_keep_their_voxel_size(tmp_path):
     assert vol.spacing == (0.5, 0.25, 2.0) and vol.dims == (6, 5, 7)
     tifffile.imwrite(tmp_path / "plain.tif", data, resolution=(72, 72))
     assert read_volume(tmp_path / "plain.tif").spacing == (1.0, 1.0, 1.0)
+
+
+@pytest.mark.parametrize(
+    "stem, side", [("v_4x3x2_uint16", {"dims_xyz": [4, 3, 3]}), ("v_4x3x2_uint16", {"dtype": "int16"}),
+                   ("v_4x3x2_uint16_le", {"endianness": "big"})],
+)  # fmt: skip
+def test_a_raw_name_and_its_sidecar_must_agree(tmp_path, stem, side):
+    """The file name had won over a disagreeing sidecar without a word."""
+    path = tmp_path / f"{stem}.raw"
+    np.arange(24, dtype="<u2").tofile(path)
+    (tmp_path / f"{stem}.json").write_text(json.dumps({"dims_xyz": [4, 3, 2], "dtype": "uint16", **side}))
+    with pytest.raises(VolumeFormatError, match=r"its name says .* its sidecar"):
+        read_volume(path)
+    (tmp_path / f"{stem}.json").write_text(json.dumps({"dims_xyz": [4, 3, 2], "dtype": "uint16"}))
+    assert read_volume(path).dims == (4, 3, 2)

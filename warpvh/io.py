@@ -355,9 +355,24 @@ def _sidecar_choice(value, name: str, choices) -> str:
     return value.lower()
 
 
+def _check_name_and_sidecar(path: Path, parsed: dict | None, side: dict) -> None:
+    """A raw file's name and its sidecar must not disagree on the layout (the name had won without a word)."""
+    if not parsed:
+        return
+    for key in ("dims", "dtype", "endian"):
+        named, given = parsed.get(key), side.get(key)
+        if key == "dims" and given is not None:
+            named, given = tuple(named), tuple(given)
+        elif key == "dtype":
+            named, given = (v.lower() if v else None for v in (named, given))
+        if named is not None and given is not None and named != given:
+            raise _fail(path, f"its name says {key} {named}, its sidecar {given}: fix one (or pass --{key})")
+
+
 def _read_raw(path: Path, fmt: str, dims, dtype, endian, args: dict) -> Volume:
     parsed = parse_scivis_name(path)
     side = _read_sidecar(path)
+    _check_name_and_sidecar(path, parsed, side)
     # precedence: explicit arguments, then the file name, then the sidecar
     if dims is None:
         dims = parsed["dims"] if parsed else side.get("dims")
