@@ -14,8 +14,10 @@ def _summary(volume, bins: int) -> dict:
 
     data = volume.data
     lo, hi = volume.data_range
-    # float64 edges, at least float64-resolvable (a constant 1e7 or 2^63 had been "too many bins" in its own dtype)
-    edges = np.linspace(lo, max(hi, lo + max(1.0, abs(lo) * 2.0**-40)), bins + 1)
+    # float64 edges over the data range; a constant (or unresolvable) range gets width 1 or more (a constant 1e7 or
+    # 2^63 had been numpy's "too many bins" in the data's own dtype)
+    tiny = abs(lo) * 2.0**-40
+    edges = np.linspace(lo, hi if hi - lo > tiny else lo + max(1.0, tiny), bins + 1)
     flat, chunk = data.ravel(), 1 << 22
     counts = sum(np.histogram(flat[i : i + chunk].astype(np.float64), bins=edges)[0]
                  for i in range(0, flat.size, chunk))  # fmt: skip

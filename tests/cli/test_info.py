@@ -34,6 +34,9 @@ def test_info_of_a_constant_volume_far_from_zero(run, tmp_path, value):
     r = run("info", tmp_path / "c.npy", "--json")
     assert r.exit_code == 0, r.output
     assert sum(json.loads(r.stdout)["histogram"]["counts"]) == 8
+    np.save(tmp_path / "half.npy", np.linspace(0.0, 0.5, 8, dtype=np.float32).reshape(2, 2, 2))
+    r = run("info", tmp_path / "half.npy", "--json")  # a range narrower than 1 keeps its own edges
+    assert r.exit_code == 0 and json.loads(r.stdout)["histogram"]["edges"][-1] == 0.5
 
 
 def test_info_json(run, data_dir):
