@@ -280,7 +280,7 @@ def worker_params(p: mk.MarchParams, n_rays: int, workers: int, is_cuda: bool) -
 def steps_capped(volume: Volume, settings: MarchSettings) -> bool:
     """Whether the longest chord through the box (its diagonal) needs more than `MAX_STEPS` samples at
     ``settings.step``: such rays are marched with longer steps than asked for."""
-    return 2.0 * volume.radius > MAX_STEPS * settings.step * float(np.min(volume.spacing))
+    return step_world(volume, settings) > settings.step * float(np.min(volume.spacing))
 
 
 def step_world(volume: Volume, settings: MarchSettings) -> float:

@@ -41,7 +41,7 @@ from warpvh import __version__
 from warpvh.engine import MarchSettings, VisibilityHistogram
 from warpvh.histogram_io import to_jsonable
 from warpvh.independent import Partial, _common, finish, march_views
-from warpvh.io import _atomic_write
+from warpvh.io import _atomic_write, _is_int
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import MAX_VIEWS, ViewSet
 from warpvh.volume import Volume
@@ -95,10 +95,6 @@ def check_shard(index: int, count: int) -> None:
     if not (_is_int(count) and 1 <= count <= MAX_SHARDS and _is_int(index) and 0 <= index < count):
         raise ValueError(f"shard index must be in [0, count) with 1 <= count <= {MAX_SHARDS}, "
                          f"got {index!r}/{count!r}")  # fmt: skip
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def shard_indices(n_views: int, index: int, count: int) -> list[int]:

@@ -47,8 +47,9 @@ def float32_range_problem(lo: float, hi: float) -> str | None:
     return None
 
 
-def _frozen(arr) -> np.ndarray:
-    """A read-only view: TFs are immutable (results are cached by their digest, made once)."""
+def read_only(arr) -> np.ndarray:
+    """A read-only view (the array itself if it is one): TFs and volumes are immutable, since results are cached
+    by their digest, made once."""
     arr = np.asarray(arr)
     if not arr.flags.writeable:
         return arr
@@ -80,8 +81,8 @@ class PiecewiseLinear:
 
     def __init__(self, xs: Sequence[float], ys: Sequence[float], name: str = "opacity", hi: float = 1.0):
         xs, ys = _points(xs, ys, name, hi=hi)
-        object.__setattr__(self, "xs", _frozen(xs))
-        object.__setattr__(self, "ys", _frozen(ys))
+        object.__setattr__(self, "xs", read_only(xs))
+        object.__setattr__(self, "ys", read_only(ys))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         return np.interp(np.asarray(x, dtype=np.float64), self.xs, self.ys)
@@ -129,9 +130,9 @@ class GaussianMixture:
             raise ValueError(f"gaussians: amplitudes must lie in [0, 1], got [{a.min()}, {a.max()}]")
         if sigma.min() < SIGMA_MIN:
             raise ValueError(f"gaussians: sigma must be >= {SIGMA_MIN}, got {sigma.min()}")
-        object.__setattr__(self, "a", _frozen(a))
-        object.__setattr__(self, "mu", _frozen(mu))
-        object.__setattr__(self, "sigma", _frozen(sigma))
+        object.__setattr__(self, "a", read_only(a))
+        object.__setattr__(self, "mu", read_only(mu))
+        object.__setattr__(self, "sigma", read_only(sigma))
 
     def terms(self, x: np.ndarray) -> np.ndarray:
         """Per-Gaussian values, shape ``x.shape + (n,)``."""
@@ -191,7 +192,7 @@ class Widgets2D:
         if min(sx.min(), sg.min()) < SIGMA_MIN:
             raise ValueError(f"widgets: widths must be >= {SIGMA_MIN}, got {min(sx.min(), sg.min())}")
         for name, v in zip(("a", "mx", "mg", "sx", "sg"), vals):
-            object.__setattr__(self, name, _frozen(v))
+            object.__setattr__(self, name, read_only(v))
 
     @property
     def n(self) -> int:
@@ -256,8 +257,8 @@ class ColorMap:
         if rgb.ndim != 2 or rgb.shape[1] != 3:
             raise ValueError(f"color: rgb must have shape (n, 3), got {rgb.shape}")
         xs, rgb = _points(xs, rgb, "color")
-        object.__setattr__(self, "xs", _frozen(xs))
-        object.__setattr__(self, "rgb", _frozen(rgb))
+        object.__setattr__(self, "xs", read_only(xs))
+        object.__setattr__(self, "rgb", read_only(rgb))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
@@ -308,7 +309,7 @@ class TransferFunction:
             t = np.asarray(self.opacity_2d, dtype=np.float64)
             if t.ndim != 2 or min(t.shape) < 2 or not np.isfinite(t).all() or t.min() < 0 or t.max() > 1:
                 raise ValueError("opacity_2d must be a finite 2D table of shape (>=2, >=2) with values in [0, 1]")
-            object.__setattr__(self, "opacity_2d", _frozen(t))
+            object.__setattr__(self, "opacity_2d", read_only(t))
         if self.unit_distance is not None and not (np.isfinite(self.unit_distance) and self.unit_distance > 0):
             raise ValueError(f"unit_distance must be a positive number, got {self.unit_distance!r}")
         if self.value_range is not None:

@@ -8,12 +8,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from warpvh.tf import float32_range_problem
+from warpvh.camera import MAX_EXTENT
+from warpvh.tf import float32_range_problem, read_only
 
 #: Smallest voxel spacing in world units (1 / spacing stays a normal float32 number).
 MIN_SPACING = 1e-35
-#: Largest extent of the box in world units (camera.MAX_EXTENT: the kernels hold positions in float32).
-MAX_BOX_EXTENT = 1e37
 #: Largest |box coordinate| in smallest spacings: float64 positions then resolve a voxel to 2^-12 of it.
 MAX_OFFSET_VOXELS = 2.0**40
 
@@ -84,8 +83,7 @@ class Volume:
                     raise ValueError(f"nan_as must be finite, got {nan_as}")
                 self.data = self.data.copy()
                 self.data[bad] = nan_as
-        self.data = self.data.view()  # read only: results are cached by the data's digest, made once
-        self.data.flags.writeable = False
+        self.data = read_only(self.data)  # results are cached by the data's digest, made once
         self.spacing = _triple(spacing, "spacing", positive=True)
         self.origin = _triple(origin, "origin", positive=False)
         self._check_geometry()
@@ -100,9 +98,9 @@ class Volume:
         if min(self.spacing) < MIN_SPACING:
             raise ValueError(f"spacing {self.spacing} is below {MIN_SPACING:g} (the kernels' float32 1 / spacing)")
         lo, hi = self.box
-        if not np.all(hi - lo <= MAX_BOX_EXTENT):
+        if not np.all(hi - lo <= MAX_EXTENT):  # the kernels hold positions in float32, as cameras'
             raise ValueError(f"spacing {self.spacing} makes the box {float((hi - lo).max()):.3g} world units wide, "
-                             f"beyond {MAX_BOX_EXTENT:g} (the kernels' float32)")  # fmt: skip
+                             f"beyond {MAX_EXTENT:g} (the kernels' float32)")  # fmt: skip
         offset = float(np.maximum(np.abs(lo), np.abs(hi)).max()) / min(self.spacing)
         if not offset <= MAX_OFFSET_VOXELS:
             raise ValueError(f"origin {self.origin} puts the box {offset:.3g} voxels from 0, beyond "
