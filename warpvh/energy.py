@@ -129,7 +129,8 @@ def importance_table(volume: Volume, tf: TransferFunction, importance) -> np.nda
     Args:
         importance: None (the TF's opacity A0(x), as the paper; for a TF with a 2D term its largest value over the
             gradient magnitude), an array of table values over x in [0, 1], or a sequence of ``(lo, hi[, weight])``
-            intervals in data units (weight 1 by default).
+            intervals in data units (weight 1 by default): the nodes enclosing each interval get its weight, so
+            every value in it has the full weight (and the table falls to 0 within one node spacing outside it).
     """
     x = np.linspace(0.0, 1.0, IMPORTANCE_SIZE)
     intervals = None  # the data range x in [0, 1] stands for, where importance is given as intervals
@@ -157,7 +158,13 @@ def importance_table(volume: Volume, tf: TransferFunction, importance) -> np.nda
             if wt < 0:
                 raise ValueError(f"importance weight of [{lo:g}, {hi:g}] must be >= 0, got {wt:g}")
             xl, xh = (lo - lo_v) * scale, (hi - lo_v) * scale
-            w = np.where((x >= xl) & (x <= xh), np.maximum(w, wt), w)
+            if xh < 0.0 or xl > 1.0:
+                continue  # outside the TF's range
+            # the nodes enclosing [xl, xh]: every value of the interval gets its full weight (a table of only the
+            # nodes inside it gave less at its ends, and nothing to an interval narrower than a cell)
+            m = IMPORTANCE_SIZE - 1
+            i_lo, i_hi = int(np.clip(np.floor(xl * m), 0, m)), int(np.clip(np.ceil(xh * m), 0, m))
+            w[i_lo : i_hi + 1] = np.maximum(w[i_lo : i_hi + 1], wt)
     w = np.asarray(w, dtype=np.float64)
     if not np.isfinite(w).all() or w.min() < 0:
         raise ValueError("importance must be finite and >= 0")
@@ -204,6 +211,9 @@ class Layout:
 
     def select(self, spec: str, arg: str) -> np.ndarray:
         """Indices named by ``"a"`` (a group), ``"a3"`` (one parameter) or ``"k"``; errors name the argument ``arg``."""
+        if not isinstance(spec, str):
+            raise TypeError(f"{arg}: parameters are named by strings (a group such as 'a' or one parameter such as "
+                            f"'a2'), got {spec!r}")  # fmt: skip
         spec = spec.strip()
         if spec in GROUPS:
             sl = self.group(spec)
@@ -405,7 +415,10 @@ class VisibilityEnergy:
             raise ValueError(f"satisfaction_bins must be an integer in [2, 65536], got {satisfaction_bins!r}")
         self.satisfaction_bins = int(satisfaction_bins)
         _check_choice(modulation, MODULATION, "modulation")
-        w = np.asarray(weights, dtype=np.float64).ravel()
+        try:
+            w = np.asarray(weights, dtype=np.float64).ravel()
+        except (TypeError, ValueError):
+            raise TypeError(f"weights must be three numbers b1, b2, b3, got {weights!r}") from None
         if w.size != 3 or not np.isfinite(w).all() or w.min() < 0 or not w.max() > 0:
             raise ValueError(f"weights must be three finite numbers b1, b2, b3 >= 0, not all 0, got {weights!r}")
         if w.max() > MAX_WEIGHT:  # the optimisers see only the weights' ratios
@@ -413,6 +426,13 @@ class VisibilityEnergy:
                              f"only their ratios matter, got {weights!r}")  # fmt: skip
         if not views:
             raise ValueError("views must hold at least one View")
+        for name, v in (("width", width), ("height", height)):
+            if not (isinstance(v, int | np.integer) and not isinstance(v, bool) and 1 <= v <= 1 << 15):
+                raise ValueError(f"{name} (rays per view) must be an integer in [1, 32768], got {v!r}")
+        if gaussians is not None and not (
+            isinstance(gaussians, int | np.integer) and not isinstance(gaussians, bool) and 1 <= gaussians <= 256
+        ):
+            raise ValueError(f"gaussians must be an integer in [1, 256], got {gaussians!r}")
         self.volume, self.tf0, self.views = volume, tf, list(views)
         self.width, self.height = int(width), int(height)
         self.weights = tuple(float(v) for v in w)
@@ -438,7 +458,13 @@ class VisibilityEnergy:
         self.theta0 = np.clip(theta, self.lower, self.upper)
 
         self.free = np.ones(lay.size, bool)
-        for spec in (freeze,) if isinstance(freeze, str) else freeze:
+        if freeze is None:
+            freeze = ()
+        elif isinstance(freeze, str):
+            freeze = (freeze,)
+        elif not hasattr(freeze, "__iter__"):
+            raise TypeError(f"freeze must be a parameter spec or a sequence of them, got {type(freeze).__name__}")
+        for spec in freeze:
             self.free[lay.select(spec, "freeze")] = False
         if not self.free.any():
             raise ValueError("freeze: every parameter is frozen; nothing to optimise")

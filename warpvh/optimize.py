@@ -146,11 +146,14 @@ class _Scaled:
         self.lo = energy.lower[self.free] / self.scale
         self.hi = energy.upper[self.free] / self.scale
         self.u0 = self.project(self.theta0[self.free] / self.scale)
+        #: the free modulation exponents (k or K_i): the energy jumps at their bound 0 (see `_descent`)
+        self.exponent = np.isin(np.flatnonzero(self.free), np.arange(lay.size)[lay.group("k")])
         self.t_start = time.perf_counter()
 
     def theta(self, u: np.ndarray) -> np.ndarray:
+        """The full parameters of u, exactly inside the bounds (``(lo / s) * s`` may round an ulp past lo)."""
         th = self.theta0.copy()
-        th[self.free] = u * self.scale
+        th[self.free] = np.clip(u * self.scale, self.e.lower[self.free], self.e.upper[self.free])
         return th
 
     def project(self, u: np.ndarray) -> np.ndarray:
@@ -212,19 +215,12 @@ def minimize(
         max_iter: iterations at most.
         tol: stop when the relative decrease of the energy stays below ``tol`` for `STALL_ITERATIONS`
             iterations in a row (or the projected gradient vanishes).
-        theta0: starting parameters (full layout).
+        theta0: starting parameters (full layout; projected onto the bounds).
         callback: called with every logged `Iteration`.
         scaling: the optimisers' coordinates, one of `SCALINGS`.
     """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if scaling not in SCALINGS:
-        raise ValueError(f"scaling must be one of {SCALINGS}, got {scaling!r}")
-    if not (isinstance(max_iter, int | np.integer) and max_iter >= 0):
-        raise ValueError(f"max_iter must be an integer >= 0, got {max_iter!r}")
-    if not (np.isfinite(tol) and tol >= 0):
-        raise ValueError(f"tol must be a number >= 0, got {tol!r}")
-    th0 = energy.theta0 if theta0 is None else np.asarray(theta0, np.float64)
+    _check_options(method, scaling, max_iter, tol, callback)
+    th0 = _start(energy, theta0)
     f = _Scaled(energy, th0, scaling)
     ev0, gev0 = energy.evaluations, energy.grad_evaluations
     if method == "lbfgs":
@@ -240,6 +236,39 @@ def minimize(
                               opacity_kept=_opacity_kept(energy, f.theta0, theta))  # fmt: skip
 
 
+def _check_options(method, scaling, max_iter, tol, callback) -> None:
+    if not (isinstance(method, str) and method in METHODS):
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if not (isinstance(scaling, str) and scaling in SCALINGS):
+        raise ValueError(f"scaling must be one of {SCALINGS}, got {scaling!r}")
+    if not (isinstance(max_iter, int | np.integer) and not isinstance(max_iter, bool) and max_iter >= 0):
+        raise ValueError(f"max_iter must be an integer >= 0, got {max_iter!r}")
+    if not (_is_number(tol) and np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"tol must be a number >= 0, got {tol!r}")
+    if callback is not None and not callable(callback):
+        raise TypeError(f"callback must be callable, got {type(callback).__name__}")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+
+
+def _start(energy: VisibilityEnergy, theta0) -> np.ndarray:
+    """The starting parameters: ``theta0`` (default: the user's TF), a finite vector of the energy's layout,
+    projected onto the bounds."""
+    if theta0 is None:
+        return energy.theta0.copy()
+    size = energy.layout.size
+    try:
+        th = np.array(theta0, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"theta0 must be a vector of {size} numbers, got {type(theta0).__name__}") from None
+    if th.shape != (size,) or not np.isfinite(th).all():
+        raise ValueError(f"theta0 must be a finite vector of the {size} parameters "
+                         f"({', '.join(energy.layout.names())}), got shape {th.shape}")  # fmt: skip
+    return np.clip(th, energy.lower, energy.upper)
+
+
 def _record(f: _Scaled, its: list, k: int, parts: Parts, pg, step: float, restart: bool, callback) -> Iteration:
     it = Iteration(k, parts.total, parts.satisfaction, parts.visibility, parts.context,
                    float(np.abs(pg).max()) if pg.size else 0.0, step, time.perf_counter() - f.t_start,
@@ -250,12 +279,31 @@ def _record(f: _Scaled, its: list, k: int, parts: Parts, pg, step: float, restar
     return it
 
 
+#: The reason of a stall (`STALL_ITERATIONS` iterations below tol).
+STALLED = f"converged: relative decrease below tol={{tol:g}} for {STALL_ITERATIONS} iterations"
+#: Appended to the reason where `_descent` held exponents at 0.
+HELD_NOTE = " (k held at 0, where the energy jumps: 0^0 = 1 keeps zero-gradient samples opaque only at k = 0)"
+
+
 def _descent(f: _Scaled, method: str, max_iter: int, tol: float, callback):
+    """Projected SD / CG. Where a line search fails with a modulation exponent at its bound 0 that the direction
+    raises, the energy's jump at k = 0 is to blame (0^0 = 1: samples of zero gradient magnitude are opaque at k = 0
+    and transparent for any k > 0, so no step off 0 is small enough), not a flat energy: those exponents are held
+    at 0 (as active bounds) from then on and the search is repeated along the other parameters."""
     u = f.u0
     e, g, parts = f(u)
     its: list[Iteration] = []
-    pg = f.projected_gradient(u, g)
-    _record(f, its, 0, parts, pg, 0.0, False, callback)
+    held = np.zeros(u.size, bool)
+
+    def gradient(u, g):  # the projected gradient the directions see (held exponents as active bounds)
+        pg = f.projected_gradient(u, g)
+        return pg, np.where(held, 0.0, pg)
+
+    def why(reason):
+        return reason + (HELD_NOTE if held.any() else "")
+
+    pg_log, pg = gradient(u, g)
+    _record(f, its, 0, parts, pg_log, 0.0, False, callback)
     if not np.isfinite(e):
         return u, "stopped: the starting energy is not finite", False, its
     # Steps and slopes are taken along directions of unit inf-norm and dot products of gradients over their largest
@@ -268,8 +316,10 @@ def _descent(f: _Scaled, method: str, max_iter: int, tol: float, callback):
     slope_prev = 0.0
     for k in range(1, max_iter + 1):
         gmax = float(np.abs(pg).max()) if pg.size else 0.0
+        if not np.isfinite(gmax):
+            return u, "stopped: the gradient is not finite", False, its
         if not gmax > 0:
-            return u, "converged: the projected gradient is zero", True, its
+            return u, why("converged: the projected gradient is zero"), True, its
         d = np.where(pg == 0, 0.0, d)  # keep active bounds
         if not float((pg / gmax) @ d) < 0:
             d, restart = -pg, True
@@ -283,17 +333,27 @@ def _descent(f: _Scaled, method: str, max_iter: int, tol: float, callback):
         if ls is None and not restart:  # a CG direction that does not work: fall back to steepest descent
             d, restart = -pg, True
             ls = _line_search(f, u, e, g, d / gmax, MAX_STEP)
+        jump = f.exponent & (u <= f.lo) & (pg < 0)  # exponents at 0 that the direction raises
+        if ls is None and jump.any():
+            held |= jump
+            pg = np.where(held, 0.0, pg)
+            gmax = float(np.abs(pg).max())
+            if not gmax > 0:
+                return u, why("converged: the projected gradient is zero"), True, its
+            d, restart = -pg, True
+            ls = _line_search(f, u, e, g, d / gmax, MAX_STEP)
         if ls is None:
-            return u, "stopped: the line search found no decrease (flat to float precision)", False, its
+            return u, why("stopped: the line search found no decrease (flat to float precision)"), False, its
         t_prev, un, en, gn, parts = ls
         step = float(np.abs(un - u).max())
         decrease = e - en
         u, e, g = un, en, gn
-        pg_old, pg = pg, f.projected_gradient(u, g)
-        _record(f, its, k, parts, pg, step, restart, callback)
+        pg_old = pg
+        pg_log, pg = gradient(u, g)
+        _record(f, its, k, parts, pg_log, step, restart, callback)
         stalls = stalls + 1 if decrease <= tol * max(abs(e), 1e-300) else 0
         if stalls >= STALL_ITERATIONS:
-            return u, f"converged: relative decrease below tol={tol:g} for {STALL_ITERATIONS} iterations", True, its
+            return u, why(STALLED.format(tol=tol)), True, its
         restart = False
         if method == "sd":
             d = -pg
@@ -307,10 +367,16 @@ def _descent(f: _Scaled, method: str, max_iter: int, tol: float, callback):
             d, restart = -pg, True
         else:
             d = -pg + beta * d
-    return u, f"stopped: max_iter={max_iter} reached", False, its
+    return u, why(f"stopped: max_iter={max_iter} reached"), False, its
 
 
 def _lbfgs(f: _Scaled, max_iter: int, tol: float, callback):
+    """scipy's L-BFGS-B, stopped by the test of `_descent` (the relative decrease below ``tol`` for
+    `STALL_ITERATIONS` iterations in a row, checked in its callback): scipy's own ``ftol`` test divides by
+    ``max(|E|, 1)``, an absolute test wherever |E| < 1 (and |E| / max(b) is, with weights 1e6 apart, or at E = 0).
+    Where scipy stops without progress before that (an iteration without decrease, or its line search failing:
+    a curvature memory spoilt by a jump of the energy, as the target objective's at a transparent TF), it is
+    restarted from there with an empty memory while the previous run decreased the energy."""
     try:
         from scipy.optimize import minimize as sp_minimize
     except ImportError:
@@ -318,7 +384,7 @@ def _lbfgs(f: _Scaled, max_iter: int, tol: float, callback):
     its: list[Iteration] = []
     last: dict = {}
 
-    c = 1.0 / max(f.e.weights)  # scipy sees E / max(b): its ftol test floors |E| at 1, and 1e300 would overflow
+    c = 1.0 / max(f.e.weights)  # scipy sees E / max(b): 1e300 would overflow its sums
 
     def fun(u):
         e, g, parts = f(u)
@@ -329,20 +395,44 @@ def _lbfgs(f: _Scaled, max_iter: int, tol: float, callback):
     _record(f, its, 0, parts0, f.projected_gradient(f.u0, g0), 0.0, False, callback)
     if max_iter == 0:  # scipy takes a step even at maxiter=0
         return f.u0, "stopped: max_iter=0 reached", False, its
+    if not np.isfinite(parts0.total):
+        return f.u0, "stopped: the starting energy is not finite", False, its
     prev = [f.u0]
+    stalls = [0]
+    restart = [False]
 
     def cb(uk):
-        parts = last["parts"] if np.array_equal(last.get("u"), uk) else f(uk)[2]
-        g = last["g"] if np.array_equal(last.get("u"), uk) else f(uk)[1]
-        _record(f, its, len(its), parts, f.projected_gradient(uk, g), float(np.abs(uk - prev[0]).max()), False,
-                callback)  # fmt: skip
+        if np.array_equal(last.get("u"), uk):
+            parts, g = last["parts"], last["g"]
+        else:
+            _, g, parts = f(uk)
+        e_prev = its[-1].energy
+        _record(f, its, len(its), parts, f.projected_gradient(uk, g), float(np.abs(uk - prev[0]).max()),
+                restart[0], callback)  # fmt: skip
         prev[0] = uk.copy()
+        restart[0] = False
+        stalls[0] = stalls[0] + 1 if e_prev - parts.total <= tol * max(abs(parts.total), 1e-300) else 0
+        if stalls[0] >= STALL_ITERATIONS:
+            raise StopIteration
 
-    res = sp_minimize(fun, f.u0, jac=True, method="L-BFGS-B", bounds=list(zip(f.lo, f.hi)), callback=cb,
-                      options={"maxiter": max_iter, "ftol": tol, "gtol": 0.0})  # fmt: skip
-    u = f.project(res.x)
-    ok = bool(res.success)
-    return u, ("converged: " if ok else "stopped: ") + f"L-BFGS-B: {res.message}", ok, its
+    u = f.u0
+    while True:  # u is prev[0], the last iterate logged
+        done, e_start = len(its) - 1, its[-1].energy
+        try:  # scipy >= 1.11 halts on the callback's StopIteration, older ones let it through
+            res = sp_minimize(fun, u, jac=True, method="L-BFGS-B", bounds=list(zip(f.lo, f.hi)), callback=cb,
+                              options={"maxiter": max_iter - done, "ftol": 0.0, "gtol": 0.0})  # fmt: skip
+        except StopIteration:
+            res = None
+        u = f.project(prev[0])  # the last iterate logged (scipy's x, unless its line search failed)
+        if stalls[0] >= STALL_ITERATIONS:
+            return u, STALLED.format(tol=tol), True, its
+        if len(its) - 1 >= max_iter:
+            return u, f"stopped: max_iter={max_iter} reached", False, its
+        if res.status == 0 and "GRADIENT" in str(res.message).upper():  # gtol = 0: the projected gradient is 0
+            return u, f"converged: L-BFGS-B: {res.message}", True, its
+        if not its[-1].energy < e_start:  # no progress since the last (re)start
+            return u, f"stopped: L-BFGS-B made no progress: {res.message}", False, its
+        restart[0] = True
 
 
 def refine(
@@ -368,14 +458,16 @@ def refine(
         bisections: refinements of the bracketed minimum on the exact directional derivative.
         callback: called with every logged `Iteration` (the start, each scan point, the result).
     """
-    if not (isinstance(steps, int | np.integer) and steps >= 1):
+    if not (isinstance(steps, int | np.integer) and not isinstance(steps, bool) and steps >= 1):
         raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    if not (isinstance(bisections, int | np.integer) and bisections >= 0):
+    if not (isinstance(bisections, int | np.integer) and not isinstance(bisections, bool) and bisections >= 0):
         raise ValueError(f"bisections must be an integer >= 0, got {bisections!r}")
-    if t_max is not None and not (np.isfinite(t_max) and t_max > 0):
+    if t_max is not None and not (_is_number(t_max) and np.isfinite(t_max) and t_max > 0):
         raise ValueError(f"t_max must be a number > 0, got {t_max!r}")
+    if callback is not None and not callable(callback):
+        raise TypeError(f"callback must be callable, got {type(callback).__name__}")
     lay = energy.layout
-    th0 = (energy.theta0 if theta0 is None else np.asarray(theta0, np.float64)).copy()
+    th0 = _start(energy, theta0)
     t_start = time.perf_counter()
     ev0, gev0 = energy.evaluations, energy.grad_evaluations
     e0, g0, p0 = energy(th0)
@@ -386,7 +478,7 @@ def refine(
     elif isinstance(direction, dict):
         d = np.zeros(lay.size)
         for spec, v in direction.items():
-            if not np.isfinite(v):
+            if not (_is_number(v) and np.isfinite(v)):
                 raise ValueError(f"direction: component of {spec!r} must be finite, got {v!r}")
             d[lay.select(spec, "direction")] = float(v)
     else:
@@ -526,6 +618,10 @@ def optimize(
         An `OptimizationResult` (``.tf`` is the optimised TF).
     """
     settings = resolve_settings(settings, setting_overrides)
+    if refine_along is None:  # before the energy's set-up
+        _check_options(method, scaling, max_iter, tol, callback)
+    elif not (isinstance(refine_steps, int | np.integer) and not isinstance(refine_steps, bool) and refine_steps >= 1):
+        raise ValueError(f"refine_steps must be an integer >= 1, got {refine_steps!r}")
     if radial is not None and radial not in ("spherical", "cylindrical"):
         raise ValueError(f"radial must be 'spherical', 'cylindrical' or None, got {radial!r}")
     if radial is not None and camera is not None:
