@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from contextlib import contextmanager
 from pathlib import Path
 
 import click
@@ -26,17 +25,6 @@ IMAGE_SIZE, RAYS, BINS, GRADIENT_BINS = (256, 256), (128, 128), 128, 64
 BACKGROUND = (0.02, 0.02, 0.03, 1.0)
 #: CT value intervals reported in the summary (the phantom's tissues, `warpvh.data_gen.STRUCTURE`).
 TISSUES = {"skin and muscle": (1000.0, 1250.0), "vessels": (1250.0, 1650.0), "bone": (1650.0, 4096.0)}
-
-
-@contextmanager
-def _removed_if_empty_on_error(directory: Path, created: bool):
-    """Remove `directory` again if the block fails and it was created for it and is still empty."""
-    try:
-        yield
-    except BaseException:
-        if created and directory.is_dir() and not any(directory.iterdir()):
-            directory.rmdir()
-        raise
 
 
 def _shares(h) -> dict[str, float]:
@@ -70,25 +58,17 @@ def demo(ctx, output, size, device, overwrite, as_json):
     """
     import time
 
-    from warpvh.cli.helpers import (
-        OutputError,
-        Progress,
-        check_device,
-        check_output,
-        emit,
-        library_errors,
-        setup_warp,
-        staged_outputs,
-    )
+    from warpvh.cli.helpers import Progress, check_device, emit, library_errors, setup_warp
+    from warpvh.cli.outputs import OutputError, check_folder, check_output, staged_outputs
 
     if output.exists() and not output.is_dir():
         raise OutputError(f"{output}: exists and is not a directory")
-    if not output.parent.is_dir():
-        raise OutputError(f"{output.parent}: output directory does not exist")
     paths = {k: output / v for k, v in FILES.items()}
     if output.is_dir():
         for p in paths.values():
             check_output(p, overwrite)
+    else:  # made when the results are written
+        check_folder(output.parent)
     with library_errors(param_hint="'--output'"):
         from warpvh.plot import require
 
@@ -132,9 +112,12 @@ def demo(ctx, output, size, device, overwrite, as_json):
 
         from warpvh.histogram_io import to_jsonable
 
-        created = not output.exists()
-        with library_errors(), _removed_if_empty_on_error(output, created), staged_outputs() as stage:
-            output.mkdir(exist_ok=True)
+        # every file is staged first, then all are renamed into place, or (on a failure, even during the renames,
+        # or Ctrl-C) none: an --overwrite run leaves the old set or the new one, never a mix (`staged_outputs`
+        # tells the residual window: a kill that cannot be caught during the renames themselves). DIR, if made
+        # for this run, is removed again on failure.
+        with library_errors(), staged_outputs() as stage:
+            stage.mkdir(output)
             write_volume(vol, stage(paths["volume"]), overwrite=True)
             write_tf(tf, stage(paths["tf"]), overwrite=True)
             write_image(image, stage(paths["png"]), overwrite=True)

@@ -35,19 +35,28 @@ def gen(ctx, scene, output, size, seed, dtype, spacing, overwrite, as_json):
       warpvh gen head_phantom --size 128 --dtype uint16 -o head.nrrd
       warpvh gen vortex --size 64x64x32 -o vortex_64x64x32_float32.raw
     """
-    from warpvh.cli.helpers import check_output, emit, library_errors, volume_summary
+    from warpvh.cli.helpers import cli_words, emit, library_errors, volume_summary
+    from warpvh.cli.outputs import check_output, staged_outputs
 
     check_output(output, overwrite, VOLUME_EXTENSIONS)
     from warpvh.data_gen import make
 
     import warpvh
-    from warpvh.io import write_volume
+    from warpvh.io import _bare_stem, _ext, write_volume
 
+    outputs = [output]
+    if _ext(output) == ".raw":  # and its JSON sidecar (spacing, origin)
+        outputs.append(output.with_name(_bare_stem(output) + ".json"))
+        check_output(outputs[1], overwrite)
     with library_errors():
         data = make(scene, size, seed=seed, dtype=dtype)
         vol = warpvh.Volume(data, spacing=spacing if spacing is not None else 1.0, name=scene)
-    with library_errors(param_hint="'--output'"):  # a .raw name that does not describe the volume is refused
-        write_volume(vol, output, overwrite=overwrite)
+    # a .raw name that does not describe the volume is refused (a usage error); the raw file and its sidecar are
+    # written under their own names into a hidden folder, then renamed into place together (or neither is)
+    with library_errors(param_hint="'--output'"), cli_words(), staged_outputs() as stage:
+        for sidecar in outputs[1:]:
+            stage(sidecar, keep_name=True)
+        write_volume(vol, stage(output, keep_name=True), overwrite=True)
     summary = {"command": "gen", "scene": scene, "seed": seed, "output": str(output), "volume": volume_summary(vol)}
     nx, ny, nz = vol.dims
     emit(ctx, summary, as_json, f"wrote {output} ({scene}, {nx}x{ny}x{nz} {vol.data.dtype})")

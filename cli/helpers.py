@@ -1,4 +1,4 @@
-"""Helpers shared by the commands: error translation, output checks, staged writes, progress, summaries.
+"""Helpers shared by the commands: error translation, inputs, progress, summaries (outputs: `outputs.py`).
 
 Exit codes: 2 for usage errors (bad option values, unknown presets, parameters the library rejects), 1 for
 I/O errors (missing, unreadable or malformed files, outputs that exist or cannot be written). Messages are one
@@ -10,13 +10,12 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import re
 import sys
-import tempfile
 from pathlib import Path
 
 import click
+from warpvh.cli.outputs import OutputError, check_folder, one_line
 
 log = logging.getLogger("warpvh")
 
@@ -30,21 +29,6 @@ PARAM_HINTS = {
     "center": "--center", "tf": "--tf", "table_form": "--table-form", "tf_eval": "--tf-eval", "sampling": "--sampling",
     "hybrid": "--hybrid", "scheduler": "--scheduler",
 }  # fmt: skip
-
-
-class OutputError(click.FileError):
-    """An I/O problem (exit 1) whose message is printed as it is."""
-
-    def __init__(self, message: str):
-        super().__init__("", hint=message)
-
-    def format_message(self) -> str:
-        return self.message
-
-
-def one_line(exc: BaseException | str) -> str:
-    text = " ".join(str(exc).split()) or type(exc).__name__
-    return text if len(text) <= 300 else text[:297] + "..."
 
 
 def _hint(msg: str, hints: dict[str, str] | None = None) -> str | None:
@@ -84,56 +68,6 @@ def library_errors(param_hint: str | None = None, hints: dict[str, str] | None =
         raise click.BadParameter(msg, param_hint=param_hint or _hint(msg, hints)) from None
     except OSError as e:
         raise OutputError(one_line(e)) from None
-
-
-def check_output(path: Path, overwrite: bool, extensions: tuple[str, ...] | None = None, option: str = "--output"):
-    """Refuse an output we cannot or may not write, before any work is done."""
-    if path.is_dir():
-        raise OutputError(f"{path}: is a directory")
-    if extensions is not None:
-        ext = "".join(path.suffixes[-1:]).lower()
-        if ext not in extensions:
-            raise click.BadParameter(f"{path.name}: unknown output format {ext or '(no extension)'!r}; use one of "
-                                     f"{', '.join(extensions)}", param_hint=f"'{option}'")  # fmt: skip
-    if path.exists() and not overwrite:
-        raise OutputError(f"{path}: already exists; pass --overwrite to replace it")
-    parent = path.parent
-    if not parent.exists():
-        raise OutputError(f"{parent}: output directory does not exist")
-    if not parent.is_dir():
-        raise OutputError(f"{parent}: not a directory")
-    try:  # a real probe: os.access says yes to root even on read-only mounts
-        fd, probe = tempfile.mkstemp(dir=parent, prefix=".warpvh-probe-")
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as e:
-        raise OutputError(f"{parent}: output directory is not writable ({e.strerror or e})") from None
-
-
-@contextlib.contextmanager
-def staged_outputs():
-    """Collect outputs as temporary files next to their destinations; rename them all only on success.
-
-    Yields ``stage(path) -> temp_path``: write to the temporary path (same folder and ending). If the block
-    raises, every temporary file is removed and no destination is touched.
-    """
-    staged: list[tuple[Path, Path]] = []
-
-    def stage(path: Path) -> Path:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + path.suffix)
-        os.close(fd)
-        staged.append((Path(tmp), path))
-        return Path(tmp)
-
-    try:
-        yield stage
-        for tmp, final in staged:
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, final)
-    finally:
-        for tmp, _ in staged:
-            if tmp.exists():
-                tmp.unlink()
 
 
 def setup_warp(ctx):
@@ -449,10 +383,11 @@ def render_sweep(ctx, volume: Path, output: Path, views: int, hemisphere: bool, 
     if output.suffix.lower() != ".cdb":
         raise click.BadParameter(f"{output}: with --views, -o names the Cinema database folder (NAME.cdb)",
                                  param_hint="--output")  # fmt: skip
+    if output.exists() and not output.is_dir():
+        raise OutputError(f"{output}: exists and is not a directory")
     if output.exists() and not overwrite:
         raise OutputError(f"{output}: already exists; pass --overwrite to replace it")
-    if not output.parent.is_dir():
-        raise OutputError(f"{output.parent}: output directory does not exist")
+    check_folder(output.parent)
     setup_warp(ctx)
     settings, dev = make_settings(step, jitter, opts), check_device(device)
     with library_errors():

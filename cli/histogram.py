@@ -94,7 +94,6 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
         Progress,
         check_device,
         check_independent,
-        check_output,
         emit,
         independent_histogram,
         library_errors,
@@ -103,9 +102,9 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
         make_viewset,
         read_inputs,
         setup_warp,
-        staged_outputs,
         volume_summary,
     )
+    from warpvh.cli.outputs import check_distinct, check_not_inputs, check_output, input_files, staged_outputs
 
     if output.suffix.lower() == ".csv" and not no_2d and plot2d_path is None:
         if ctx.get_parameter_source("gradient_bins").name == "COMMANDLINE":
@@ -119,13 +118,14 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
         raise click.UsageError("--shard writes a partial result; plot the merged histogram instead")
     # a shard that is already there for the same job is kept (reruns resume), so it is not an overwrite
     check_output(output, overwrite or bool(shard), (".npz",) if shard else HISTOGRAM_EXTENSIONS)
-    outputs = [output]
+    outputs, options = [output], ["'-o' / '--output'"]
     for path, opt in ((plot_path, "--plot"), (plot2d_path, "--plot-2d")):
         if path is not None:
             check_output(path, overwrite, FIGURE_EXTENSIONS, option=opt)
             outputs.append(path)
-    if len({p.resolve() for p in outputs}) < len(outputs):
-        raise click.UsageError("-o, --plot and --plot-2d must be different files")
+            options.append(f"'{opt}'")
+    check_distinct(outputs, "-o, --plot and --plot-2d must be different files")
+    check_not_inputs(list(zip(outputs, options, strict=True)), input_files(volume, opts))
     setup_warp(ctx)
     gbins = None if no_2d else gradient_bins
     with library_errors():

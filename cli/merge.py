@@ -27,7 +27,8 @@ def merge(ctx, parts, output, allow_missing, overwrite, as_json):
     Example:
       warpvh merge parts/tooth.*.npz -o tooth-ovh.npz
     """
-    from warpvh.cli.helpers import check_output, emit, library_errors, shard_errors, staged_outputs
+    from warpvh.cli.helpers import emit, library_errors, shard_errors
+    from warpvh.cli.outputs import check_output, staged_outputs
 
     check_not_an_input(output, parts)
     check_output(output, overwrite, HISTOGRAM_EXTENSIONS)
@@ -49,15 +50,9 @@ def merge(ctx, parts, output, allow_missing, overwrite, as_json):
 
 def check_not_an_input(output: Path, parts) -> None:
     """Refuse an -o that is one of the shards (it would be replaced by the merge, even with --overwrite)."""
+    from warpvh.cli.outputs import same_file
+
     for part in parts:
-        if _same_file(output, part):
+        if same_file(output, part):
             raise click.BadParameter(f"{output} is also one of the shards to merge; write the merged histogram "
                                      "elsewhere", param_hint="'-o' / '--output'")  # fmt: skip
-
-
-def _same_file(a: Path, b: Path) -> bool:
-    """The same file (links followed; hard links too where both exist)."""
-    try:
-        return a.samefile(b)
-    except OSError:
-        return a.resolve() == b.resolve()

@@ -271,7 +271,6 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
         _given,
         check_device,
         check_independent,
-        check_output,
         cli_words,
         emit,
         library_errors,
@@ -281,8 +280,15 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
         make_viewset,
         read_inputs,
         setup_warp,
-        staged_outputs,
         volume_summary,
+    )
+    from warpvh.cli.outputs import (
+        check_distinct,
+        check_folder,
+        check_not_inputs,
+        check_output,
+        input_files,
+        staged_outputs,
     )
 
     kind = check_independent(ctx, {**opts, "hybrid": None, "shard": None, "scheduler": None})
@@ -308,12 +314,16 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
         with library_errors():
             require()
         plots = [plot_dir / n for n in PLOT_FILES]
-        if plot_dir.is_dir():  # else made only when the plots are written, so a refused run leaves nothing behind
+        if plot_dir.is_dir():
             for p in plots:
                 check_output(p, overwrite, (".png",), option="--plot")
+        else:  # made only when the plots are written (in an existing folder), so a refused run leaves nothing
+            check_folder(plot_dir.parent)
         outputs += plots
-    if len({p.resolve() for p in outputs}) < len(outputs):
-        raise click.UsageError("-o, its ParaView preset, --log and --plot files must be different")
+    check_distinct(outputs, "-o, its ParaView preset, --log and --plot files must be different")
+    options = ["'-o' / '--output'"] * 2 + ["'--log'"] * (log_path is not None) + ["'--plot'"] * len(plots)
+    target_file = Path(target_spec) if target_spec not in (None, "uniform") else None
+    check_not_inputs(list(zip(outputs, options, strict=True)), input_files(volume, opts, target_file))
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step, opts=opts), check_device(device)
     vol, tf = read_inputs(volume, opts, settings)
@@ -349,9 +359,9 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
             text = r.log_csv() if log_path.suffix.lower() == ".csv" else r.log_json()
             stage(log_path).write_text(text)
         if plots:
-            plot_dir.mkdir(parents=True, exist_ok=True)
+            stage.mkdir(plot_dir)  # removed again if the run fails while it is empty
             seen = ("radial", radial, opts["center"]) if radial else camera if viewset is None else viewset
-            _plots(vol, tf, r, seen, camera, rays, settings, dev, [stage(p) for p in plots])
+            _plots(vol, tf, r, seen, camera, rays, settings, dev, plots, stage)
     if r.opacity_kept is not None and r.opacity_kept < OPACITY_KEPT_WARNING:
         transmittance = r.problem.get("visibility") == "transmittance"
         log.warning(
@@ -395,9 +405,10 @@ def _target(ctx, spec: str | None, bins: int | None):
     return weights
 
 
-def _plots(vol, tf0, r, camera, render_camera, rays, settings, dev, paths):
+def _plots(vol, tf0, r, camera, render_camera, rays, settings, dev, paths, stage):
     """Energy vs iteration (paper fig. 11), the VH over the TF before and after (omni-directional for a set,
-    radial for ``("radial", kind, center)``) and renders before and after from ``render_camera``."""
+    radial for ``("radial", kind, center)``) and renders before and after from ``render_camera``, each written to
+    ``stage(path)`` (staged as it is written, so that a write error names its file)."""
     import warpvh
     from warpvh.image_io import write_image
     from warpvh.plot import _matplotlib, plot_vh, save_figure
@@ -410,7 +421,7 @@ def _plots(vol, tf0, r, camera, render_camera, rays, settings, dev, paths):
     ax.set_xlabel("iteration")
     ax.set_ylabel("energy")
     ax.set_title(f"{r.method}: {r.reason}", fontsize=8)
-    save_figure(fig, paths[0], overwrite=True)
+    save_figure(fig, stage(paths[0]), overwrite=True)
     for tf, path, label in ((tf0, paths[1], "before"), (r.tf, paths[2], "after")):
         if isinstance(camera, tuple):
             h = warpvh.radial_histogram(vol, tf, camera[1], camera[2], rays=rays, gradient_bins=None,
@@ -420,7 +431,7 @@ def _plots(vol, tf0, r, camera, render_camera, rays, settings, dev, paths):
         else:
             h = warpvh.visibility_histogram(vol, tf, camera, rays=rays, gradient_bins=None, settings=settings,
                                             device=dev)  # fmt: skip
-        save_figure(plot_vh(h, tf, title=f"Visibility histogram, {label}"), path, overwrite=True)
+        save_figure(plot_vh(h, tf, title=f"Visibility histogram, {label}"), stage(path), overwrite=True)
     for tf, path in ((tf0, paths[3]), (r.tf, paths[4])):
         image = warpvh.render(vol, tf, render_camera, size=PLOT_RENDER_SIZE, step=settings.step, device=dev)
-        write_image(image, path, overwrite=True)
+        write_image(image, stage(path), overwrite=True)

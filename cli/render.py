@@ -85,16 +85,15 @@ def render(ctx, volume, output, size, step, shading, jitter, background, depth, 
         Progress,
         _given,
         check_device,
-        check_output,
         emit,
         library_errors,
         make_camera,
         make_settings,
         read_inputs,
         setup_warp,
-        staged_outputs,
         volume_summary,
     )
+    from warpvh.cli.outputs import check_output, staged_outputs
 
     if views is not None:
         from warpvh.cli.helpers import render_sweep

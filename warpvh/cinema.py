@@ -3,8 +3,9 @@
 The database is a folder holding ``data.csv`` (a header ``phi,theta,FILE``, then one row per view: azimuth and
 elevation in degrees, as in `warpvh.viewsets`, and the image path relative to the folder) and the images
 ``image/NNNNNN.png`` (or ``.exr``). Views are rendered in batches (one launch marches many views). The whole
-folder is built next to its destination under a hidden temporary name and renamed into place at the end, so
-an interrupted sweep never leaves a half-written database.
+folder is built next to its destination under a hidden temporary name and renamed into place at the end (an
+old database is renamed aside first and deleted only once the new one is in place), so an interrupted sweep
+never leaves a half-written database, nor none where there was one.
 """
 
 from __future__ import annotations
@@ -106,10 +107,45 @@ def render_sweep(
         w.writerows(rows)
         (stage / "data.csv").write_text(buf.getvalue())
         os.chmod(stage, 0o755)  # mkdtemp makes 0700 folders
-        if target.exists():
-            shutil.rmtree(target) if target.is_dir() else target.unlink()
-        os.replace(stage, target)
+        # the old database is renamed aside (not deleted) before the new one is renamed into place, and put back
+        # if that fails or is interrupted: either the old database or the new one is at ``target``. Residual
+        # window: between the two renames (microseconds) ``target`` is missing, and a kill that cannot be caught
+        # (SIGKILL, a power cut) there leaves the old database under its hidden ``.NAME.*.old`` name.
+        old = _set_aside(target) if os.path.lexists(target) else None
+        try:
+            os.replace(stage, target)
+        except BaseException:
+            if old is not None:
+                os.replace(old, target)
+            raise
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
+    if old is not None:
+        _remove(old)
     return target / "data.csv"
+
+
+def _set_aside(target: Path) -> Path:
+    """Rename ``target`` to a hidden name next to it (``.NAME.XXXXXXXX.old``) and return that name."""
+    import secrets
+
+    while True:
+        old = target.with_name(f".{target.name}.{secrets.token_hex(4)}.old")
+        if not os.path.lexists(old):
+            os.rename(target, old)
+            return old
+
+
+def _remove(old: Path) -> None:
+    """Delete a replaced database; one that cannot be (fully) deleted is named in a warning, not an error: the new
+    database is in place."""
+    import warnings
+
+    try:
+        if old.is_dir() and not old.is_symlink():
+            shutil.rmtree(old)
+        else:
+            old.unlink()
+    except OSError as e:
+        warnings.warn(f"the replaced database is left as {old} (delete it by hand): {e}", stacklevel=3)

@@ -77,7 +77,9 @@ def _oiio():
     return oiio
 
 
-def _write_oiio(path: str, pixels: np.ndarray, channels: list[str], fmt: str, attrs: dict[str, str], **spec_kw):
+def _write_oiio(path: str, pixels: np.ndarray, channels: list[str], fmt: str, attrs: dict[str, str], *, shown: str,
+                **spec_kw):  # fmt: skip
+    """Write ``pixels`` to ``path`` (a temporary file); errors name ``shown``, the destination."""
     oiio = _oiio()
     h, w, n = pixels.shape
     spec = oiio.ImageSpec(w, h, n, fmt)
@@ -88,12 +90,12 @@ def _write_oiio(path: str, pixels: np.ndarray, channels: list[str], fmt: str, at
         spec.attribute(key, value)
     out = oiio.ImageOutput.create(path)
     if out is None:
-        raise OSError(f"{Path(path).name}: OpenImageIO cannot write this format ({oiio.geterror()})")
+        raise OSError(f"{shown}: OpenImageIO cannot write this format ({oiio.geterror()})")
     try:
         if not out.open(path, spec):
-            raise OSError(f"{Path(path).name}: cannot open for writing ({out.geterror()})")
+            raise OSError(f"{shown}: cannot open for writing ({out.geterror()})")
         if not out.write_image(np.ascontiguousarray(pixels)):
-            raise OSError(f"{Path(path).name}: write failed ({out.geterror()})")
+            raise OSError(f"{shown}: write failed ({out.geterror()})")
     finally:
         out.close()
 
@@ -142,7 +144,8 @@ def write_image(
             names.append("transmittance")
         pixels = np.concatenate(planes, axis=2)
         attrs["compression"] = "zip"
-        _atomic_write(path, lambda tmp: _write_oiio(tmp, pixels, names, "float", attrs, **spec_kw), by_name=True)
+        _atomic_write(path, lambda tmp: _write_oiio(tmp, pixels, names, "float", attrs, shown=path.name, **spec_kw),
+                      by_name=True)  # fmt: skip
     else:
         pixels = to_png_pixels(rgba)
         names = ["R", "G", "B", "A"][: pixels.shape[2]]
@@ -151,7 +154,8 @@ def write_image(
         attrs = {k: v for k, v in attrs.items()
                  if k in ("Software", "oiio:ColorSpace", "oiio:UnassociatedAlpha", "warpvh:settings")}  # fmt: skip
         kw = {"alpha_channel": 3} if pixels.shape[2] == 4 else {}
-        _atomic_write(path, lambda tmp: _write_oiio(tmp, pixels, names, "uint8", attrs, **kw), by_name=True)
+        _atomic_write(path, lambda tmp: _write_oiio(tmp, pixels, names, "uint8", attrs, shown=path.name, **kw),
+                      by_name=True)  # fmt: skip
     return path
 
 
