@@ -783,3 +783,105 @@ def test_a_raw_name_and_its_sidecar_must_agree(tmp_path, stem, side):
         read_volume(path)
     (tmp_path / f"{stem}.json").write_text(json.dumps({"dims_xyz": [4, 3, 2], "dtype": "uint16"}))
     assert read_volume(path).dims == (4, 3, 2)
+
+
+# ------------------------------------------------------------------------------------------------ integer fields, gz
+
+
+@pytest.mark.parametrize(
+    "name, fields, message",
+    [
+        ("sizes.nrrd", "dimension: 3\nsizes: 4.5 3 2\n", r"sizes must be 3 positive integers, got '4\.5 3 2'"),
+        ("exp.nrrd", "dimension: 3\nsizes: 4e0 3 2\n", r"sizes must be 3 positive integers"),
+        ("dim.nrrd", "dimension: 3.0\nsizes: 4 3 2\n", r"dimension must be a positive integer, got '3\.0'"),
+        ("skip.nrrd", "dimension: 3\nsizes: 4 3 2\nbyte skip: 0.5\n", r"byte skip must be an integer >= -1"),
+        ("lines.nrrd", "dimension: 3\nsizes: 4 3 2\nline skip: 1e0\n", r"line skip must be a non-negative integer"),
+    ],
+)
+def test_nrrd_integer_fields_must_be_integers(tmp_path, name, fields, message):
+    """pynrrd truncated 'sizes: 4.5 3 2' to 4 3 2 (and read 4e0 as 4): a 4x3x2 volume without a word."""
+    with pytest.raises(VolumeFormatError, match=message) as excinfo:
+        read_volume(nrrd_file(tmp_path / name, fields))
+    assert one_line(excinfo).startswith(f"{name}: malformed NRRD: ")
+
+
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ("NDims = 3.0", r"NDims must be a positive integer, got '3\.0'"),
+        ("DimSize = 4.5 3 2", r"DimSize must be 3 positive integers, got '4\.5 3 2'"),
+        ("ElementNumberOfChannels = 0", r"ElementNumberOfChannels must be a positive integer"),  # was read as 1
+        ("HeaderSize = -2", r"HeaderSize must be an integer >= -1"),
+    ],
+)
+def test_metaimage_integer_fields_must_be_integers(tmp_path, line, message):
+    pytest.importorskip("metaimageio")
+    fields = {"NDims": "3", "DimSize": "4 3 2", "ElementType": "MET_UCHAR"}
+    key, _, value = line.partition(" = ")
+    head = "".join(f"{k} = {v}\n" for k, v in {**fields, key: value}.items())
+    (tmp_path / "i.mha").write_bytes(head.encode() + b"ElementDataFile = LOCAL\n" + bytes(24))
+    with pytest.raises(VolumeFormatError, match=message) as excinfo:
+        read_volume(tmp_path / "i.mha")
+    assert one_line(excinfo).startswith("i.mha: ")
+
+
+def test_raw_dims_argument_must_be_integers(tmp_path):
+    """dims=(4.5, 3, 2) had been truncated to (4, 3, 2) by int() and the file read as such."""
+    path = tmp_path / "plain.raw"
+    path.write_bytes(bytes(24))
+    for bad in [(4.5, 3, 2), (True, 3, 2), ("4", 3, 2)]:
+        with pytest.raises(TypeError, match=r"dims must be three integers"):
+            read_volume(path, dims=bad, dtype="uint8")
+    assert read_volume(path, dims=np.array([4, 3, 2]), dtype="uint8").dims == (4, 3, 2)  # numpy integers pass
+
+
+@pytest.mark.parametrize(
+    "payload, message",
+    [
+        (bytes(24 + 1000), r"decompressed data too long: 1024 bytes, but 4x3x2 uint8 needs 24"),
+        (bytes(23), r"decompressed data too short: 23 bytes, but 4x3x2 uint8 needs 24"),
+    ],
+    ids=["long", "short"],
+)
+def test_raw_gz_length_errors_say_too_long_or_short(tmp_path, payload, message):
+    """A stream longer than the sidecar's size had been reported as 'has 25 bytes' (need + 1), however long."""
+    path = tmp_path / "g.raw.gz"
+    path.write_bytes(gzip.compress(payload))
+    (tmp_path / "g.json").write_text(json.dumps({"dims_xyz": [4, 3, 2], "dtype": "uint8"}))
+    with pytest.raises(VolumeFormatError, match=message) as excinfo:
+        read_volume(path)
+    assert one_line(excinfo).startswith("g.raw.gz: ")
+
+
+LEGACY_HEAD = (
+    "# vtk DataFile Version 3.0\nt\n{mode}\nDATASET STRUCTURED_POINTS\nDIMENSIONS 4 3 2\nSPACING 1 1 1\n"
+    "ORIGIN 0 0 0\nPOINT_DATA 24\nSCALARS v float 1\nLOOKUP_TABLE default\n"
+)
+ASCII_VALUES = " ".join(str(i) for i in range(24)) + "\n"
+BINARY_VALUES = np.arange(24, dtype=">f4").tobytes()
+
+
+@pytest.mark.parametrize(
+    "mode, tail, message",
+    [
+        ("ASCII", "24 25\n", r"more float values than POINT_DATA 24: '24' follows the last"),
+        ("ASCII", "nan\n", r"more float values than POINT_DATA 24"),
+        ("ASCII", "junk\n", r"'junk' follows the 24 float values"),
+        ("BINARY", b"\x00", r"bytes that are no VTK section follow the 24 float values"),
+        ("BINARY", np.arange(1, dtype=">f4").tobytes(), r"bytes that are no VTK section follow"),
+        ("ASCII", "LOOKUP_TABLE t 1\n0 0 0 1\n", None),  # another section follows: fine
+        ("BINARY", b"\nSCALARS w float 1\nLOOKUP_TABLE default\n" + BINARY_VALUES, None),
+    ],
+)
+def test_legacy_vtk_fallback_refuses_extra_values(tmp_path, no_vtk, mode, tail, message):
+    """Values beyond POINT_DATA's count had been dropped without a word (too few were an error already, and VTK
+    refuses both); what follows the values must be another section."""
+    values = ASCII_VALUES.encode() if mode == "ASCII" else BINARY_VALUES
+    path = tmp_path / "x.vtk"
+    path.write_bytes(LEGACY_HEAD.format(mode=mode).encode() + values + (tail.encode() if mode == "ASCII" else tail))
+    if message is None:
+        np.testing.assert_array_equal(read_volume(path).data.ravel(), np.arange(24))
+        return
+    with pytest.raises(VolumeFormatError, match=message) as excinfo:
+        read_volume(path)
+    assert one_line(excinfo).startswith("x.vtk: ")

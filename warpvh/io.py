@@ -18,6 +18,7 @@ line and start with the file name.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -175,11 +176,16 @@ def _user_triple(value, name: str) -> tuple[float, float, float] | None:
 
 
 def _dims_arg(dims) -> tuple[int, int, int] | None:
+    """Three positive integers; 4.5 or "4" are refused (``int()`` had truncated dims=(4.5, 3, 2) to 4)."""
+    import operator
+
     if dims is None:
         return None
     try:
-        out = tuple(int(d) for d in dims)
-    except (TypeError, ValueError):
+        if isinstance(dims, (str, bytes)) or any(isinstance(d, (bool, np.bool_)) for d in dims):
+            raise TypeError
+        out = tuple(operator.index(d) for d in dims)
+    except TypeError:
         raise TypeError(f"dims must be three integers (nx, ny, nz), got {dims!r}") from None
     if len(out) != 3 or min(out) < 1:
         raise ValueError(f"dims must be three positive integers (nx, ny, nz), got {dims!r}")
@@ -204,6 +210,37 @@ def _endian_arg(endian, where: str) -> str:
     if key not in _ENDIAN:
         raise ValueError(f"endian must be 'little' or 'big', got {endian!r} {where}")
     return _ENDIAN[key]
+
+
+_INT_RE = re.compile(r"[+-]?[0-9]+")
+
+
+def _int_words(
+    path: Path, field: str, text: str, count: int | None = None, minimum: int = 1, prefix: str = ""
+) -> list[int]:
+    """The whitespace-separated integers of a header field, each at least ``minimum`` (``count`` of them when
+    given); errors start with ``prefix``. Only integer spellings pass: pynrrd had read 'sizes: 4.5 4 4' as 4, 4, 4
+    (and '4e0' or '0_4' as 4)."""
+    words = text.split()
+    good = bool(words) and count in (None, len(words)) and all(_INT_RE.fullmatch(w) for w in words)
+    if good and min(int(w) for w in words) >= minimum:
+        return [int(w) for w in words]
+    what = {1: "positive integer", 0: "non-negative integer"}.get(minimum, f"integer >= {minimum}")
+    if count == 1:
+        noun = ("an " if what[0] in "aeiou" else "a ") + what
+    else:
+        noun = f"{count} {what}s" if count else f"{what}s"
+    raise _fail(path, f"{prefix}{field} must be {noun}, got {text!r}")
+
+
+def _ascii_values(path: Path, tokens: list, dt: np.dtype, what: str) -> np.ndarray:
+    """ASCII voxel values as ``dt`` (native order). numpy's string-to-integer conversion refuses '5.5' and, for
+    uint8, '300' or '-1', which parsing as float and casting had truncated or wrapped without a word."""
+    try:
+        return np.array(tokens).astype(dt.newbyteorder("="))
+    except (ValueError, OverflowError) as exc:
+        text = re.sub(r"np\.(?:str|bytes)_\(b?('[^']*')\)", r"\1", _one_line(exc))  # np.bytes_(b'x') -> 'x'
+        raise _fail(path, f"bad {what} value ({text})") from None
 
 
 def _orientation(directions) -> list[list[float]] | None:
@@ -295,8 +332,16 @@ def _read_sidecar(path: Path) -> dict:
     side = path.with_name(_bare_stem(path) + ".json")
     if not side.is_file():
         return {}
+
+    def unique(pairs):  # json keeps the last of duplicated keys without a word
+        keys = [key for key, _ in pairs]
+        for key in keys:
+            if keys.count(key) > 1:
+                raise VolumeFormatError(f"{side.name}: key {key!r} appears more than once in the JSON sidecar")
+        return dict(pairs)
+
     try:
-        info = json.loads(side.read_text())
+        info = json.loads(side.read_text(), object_pairs_hook=unique)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise VolumeFormatError(f"{side.name}: unreadable JSON sidecar: {_one_line(exc)}") from None
     if not isinstance(info, dict):
@@ -408,18 +453,8 @@ def _read_raw(path: Path, fmt: str, dims, dtype, endian, args: dict) -> Volume:
     what = f"{nx}x{ny}x{nz} {dt.newbyteorder('=').name}"
 
     if fmt == "raw.gz":
-        import gzip
-        import zlib
-
         _check_memory(path, need, what)
-        try:
-            with gzip.open(path, "rb") as fh:
-                buf = fh.read(need + 1)
-        except (OSError, EOFError, zlib.error) as exc:
-            raise _fail(path, f"truncated or corrupt gzip data ({_one_line(exc)})") from None
-        if len(buf) != need:
-            raise _fail(path, f"decompressed data has {len(buf)} bytes but {what} needs {need}")
-        data = np.frombuffer(buf, dtype=dt)
+        data = np.frombuffer(_read_gz(path, need, what), dtype=dt)
     else:
         size = path.stat().st_size
         if size != need:
@@ -440,6 +475,25 @@ def _read_raw(path: Path, fmt: str, dims, dtype, endian, args: dict) -> Volume:
     )
 
 
+def _read_gz(path: Path, need: int, what: str) -> bytes:
+    """The ``need`` bytes of a gzip file; a shorter or longer stream is an error that says which, and how long
+    (a longer one had been reported as ``need + 1`` bytes, however long it was)."""
+    import gzip
+    import zlib
+
+    try:
+        with gzip.open(path, "rb") as fh:
+            buf = fh.read(need)
+            extra = sum(len(chunk) for chunk in iter(lambda: fh.read(1 << 24), b""))
+    except (OSError, EOFError, zlib.error) as exc:
+        raise _fail(path, f"truncated or corrupt gzip data ({_one_line(exc)})") from None
+    if len(buf) < need:
+        raise _fail(path, f"decompressed data too short: {len(buf)} bytes, but {what} needs {need}")
+    if extra:
+        raise _fail(path, f"decompressed data too long: {need + extra} bytes, but {what} needs {need}")
+    return buf
+
+
 # ------------------------------------------------------------------------------------------------ NRRD
 
 
@@ -449,6 +503,7 @@ def _read_nrrd(path: Path, args: dict) -> Volume:
 
     import nrrd
 
+    _nrrd_check_fields(path, _nrrd_fields(path))
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # pynrrd warns about odd but readable headers
@@ -456,19 +511,163 @@ def _read_nrrd(path: Path, args: dict) -> Volume:
                 header = nrrd.read_header(fh)
                 sizes = [int(n) for n in header.get("sizes", [])]
                 _check_memory(path, math.prod(sizes), f"sizes {' '.join(map(str, sizes))}")  # 1 byte a voxel at least
-                data = nrrd.read_data(header, fh, str(path), index_order="C")
+                data = _nrrd_data(path, header, fh)
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"{path.name}: data file not found: {exc.filename}") from None
     except VolumeFormatError:
         raise
     except (nrrd.NRRDError, OSError, EOFError, zlib.error, ValueError, TypeError, KeyError) as exc:
-        raise _fail(path, f"malformed NRRD: {_one_line(exc)}") from None
+        raise _fail(path, f"malformed NRRD: {_nrrd_message(exc)}") from None
     data = np.asarray(data)
     ndim = data.ndim
     spatial = _nrrd_spatial_axes(header, ndim)
     data = _nrrd_squeeze(path, data, spatial)
     geometry = _nrrd_geometry(path, header, spatial, ndim) if data.ndim == 3 else {}
     return _make_volume(path, "nrrd", data, geometry, args, _bare_stem(path), space=header.get("space"))
+
+
+_NRRD_INT_FIELDS = {  # field: (count, minimum); the count of sizes is the dimension
+    "dimension": (1, 1),
+    "sizes": (None, 1),
+    "space dimension": (1, 1),
+    "byte skip": (1, -1),
+    "byteskip": (1, -1),
+    "line skip": (1, 0),
+    "lineskip": (1, 0),
+}
+_NRRD_COMPRESSED = ("gzip", "gz", "bzip2", "bz2")
+_NRRD_ASCII = ("ASCII", "ascii", "text", "txt")
+
+
+def _nrrd_fields(path: Path) -> dict[str, str]:
+    """The header's fields as written (pynrrd parses some loosely), or {} when the magic line is not NRRD's
+    (pynrrd says so). A line that is not ``field: value`` is an error here, named."""
+    fields: dict[str, str] = {}
+    with open(path, "rb") as fh:
+        if not fh.readline().startswith(b"NRRD"):
+            return fields
+        for number, line in enumerate(fh, start=2):
+            text = line.decode("ascii", errors="ignore").rstrip()
+            if not text:
+                break
+            if text.startswith("#"):
+                continue
+            parts = re.split(r":=?", text, maxsplit=1)
+            if len(parts) != 2:
+                raise _fail(path, f"malformed NRRD: header line {number} is not 'field: value': {text[:40]!r}")
+            fields[parts[0].strip()] = parts[1].strip()
+            if parts[0].strip() in ("data file", "datafile"):
+                _nrrd_check_data_file(path, fields[parts[0].strip()])
+    return fields
+
+
+def _nrrd_message(exc: BaseException) -> str:
+    """pynrrd's message, reworded where it is a riddle ("...product of all the dimensions: 24-25=-1")."""
+    text = _one_line(exc)
+    m = re.match(r"Size of the data does not equal the product of all the dimensions: (\d+)-(\d+)=", text)
+    return f"the data hold {m[2]} values, the sizes need {m[1]}" if m else text
+
+
+def _nrrd_check_data_file(path: Path, value: str) -> None:
+    if value.upper().startswith("LIST") or "%" in value:
+        raise _fail(path, f"data file {value[:40]!r}: lists and patterns of data files are not supported")
+
+
+def _nrrd_check_fields(path: Path, fields: dict[str, str]) -> None:
+    """Integer fields must be integers in range (pynrrd read 'sizes: 4.5 4 4' as 4, 4, 4), as many sizes as the
+    dimension says; type block (opaque records) is refused."""
+    if fields.get("type") == "block":
+        raise _fail(path, "type block (opaque records, not numbers) is not supported")
+    bad = "malformed NRRD: "
+    dimension = _int_words(path, "dimension", fields["dimension"], 1, prefix=bad)[0] if "dimension" in fields else None
+    for field, (count, minimum) in _NRRD_INT_FIELDS.items():
+        if field in fields:
+            _int_words(path, field, fields[field], dimension if field == "sizes" else count, minimum, prefix=bad)
+
+
+def _nrrd_data(path: Path, header: dict, fh) -> np.ndarray:
+    """pynrrd's data, checked for what pynrrd lets pass: compressed streams that end early or go on, raw data
+    with a partial value after the last, ASCII integers out of the type's range (wrapped)."""
+    import nrrd
+
+    if header.get("encoding") in _NRRD_COMPRESSED:
+        return _nrrd_compressed(path, header, fh)
+    start = fh.tell()
+    data = nrrd.read_data(header, fh, str(path), index_order="C")
+    if header.get("encoding") in _NRRD_ASCII and data.dtype.kind in "iu":
+        fh.seek(start)
+        exact = nrrd.read_data({**header, "type": "double"}, fh, str(path), index_order="C")
+        bad = np.flatnonzero(exact.ravel() != data.ravel())
+        if bad.size:
+            raise _fail(path, f"ASCII value {exact.flat[bad[0]]:g} does not fit type {header['type']}")
+    elif header.get("encoding") == "raw":
+        _nrrd_check_raw_size(path, header, start, data.nbytes)
+    return data
+
+
+def _nrrd_skips(header: dict) -> tuple[int, int]:
+    """(line skip, byte skip), either spelling."""
+    return header.get("lineskip", header.get("line skip", 0)), header.get("byteskip", header.get("byte skip", 0))
+
+
+def _nrrd_data_path(path: Path, header: dict) -> Path | None:
+    """The detached data file, None for attached data."""
+    name = header.get("datafile", header.get("data file"))
+    return None if name is None else Path(name) if os.path.isabs(name) else path.parent / name
+
+
+def _nrrd_check_raw_size(path: Path, header: dict, start: int, nbytes: int) -> None:
+    """Raw data must fill their file exactly (pynrrd ignored a partial value at the end)."""
+    lines, skip = _nrrd_skips(header)
+    if lines or skip == -1:
+        return  # where the data start is not known here
+    datafile = _nrrd_data_path(path, header)
+    size = (datafile or path).stat().st_size - (0 if datafile else start) - skip
+    if size != nbytes:
+        where = f"data file {datafile.name} holds" if datafile else "the header is followed by"
+        what = f"sizes {' '.join(str(n) for n in header['sizes'])} {header['type']} needs {nbytes}"
+        raise _fail(path, f"{where} {size} bytes after byte skip {skip} but {what}")
+
+
+def _nrrd_compressed(path: Path, header: dict, fh) -> np.ndarray:
+    """Inflate gzip or bzip2 data here, whole streams only (pynrrd took a stream cut short, or followed by more
+    bytes, without a word), then let pynrrd decode the raw bytes (byte skip applies after decompression)."""
+    import io
+
+    import nrrd
+
+    lines, skip = _nrrd_skips(header)
+    datafile = _nrrd_data_path(path, header)
+    with open(datafile, "rb") if datafile else contextlib.nullcontext(fh) as src:
+        for _ in range(lines):
+            src.readline()
+        blob = _nrrd_inflate(path, src.read(), header["encoding"])
+    plain = {k: v for k, v in header.items() if k not in ("datafile", "data file", "lineskip", "line skip")}
+    data = nrrd.read_data({**plain, "encoding": "raw"}, io.BytesIO(blob), None, index_order="C")
+    if skip != -1 and len(blob) - skip != data.nbytes:
+        what = f"sizes {' '.join(str(n) for n in header['sizes'])} {header['type']} needs {data.nbytes}"
+        raise _fail(path, f"decompressed data have {len(blob) - skip} bytes after byte skip {skip} but {what}")
+    return data
+
+
+def _nrrd_inflate(path: Path, blob: bytes, encoding: str) -> bytes:
+    """Decompress whole streams, one after another as gzip and bzip2 tools do (trailing zero bytes are padding);
+    one cut short, or bytes after one that start no other, are errors."""
+    import bz2
+    import zlib
+
+    parts = []
+    while blob.strip(b"\0") or not parts:
+        stream = zlib.decompressobj(zlib.MAX_WBITS | 16) if encoding in ("gzip", "gz") else bz2.BZ2Decompressor()
+        try:
+            parts.append(stream.decompress(blob))
+        except (zlib.error, OSError, ValueError, EOFError) as exc:
+            after = f" after {len(parts)} whole stream(s)" if parts else ""
+            raise _fail(path, f"corrupt {encoding} data{after} ({_one_line(exc)})") from None
+        if not stream.eof:
+            raise _fail(path, f"truncated {encoding} data: the stream ends before its end marker")
+        blob = stream.unused_data
+    return b"".join(parts)
 
 
 def _nrrd_spatial_axes(header: dict, ndim: int) -> list[int] | None:
@@ -523,17 +722,26 @@ def _nrrd_geometry(path: Path, header: dict, spatial: list[int] | None, ndim: in
 
 
 def _read_nifti(path: Path, args: dict) -> Volume:
+    import logging
     import zlib
 
     nib = _need("nibabel", "io", path)
     from nibabel.spatialimages import HeaderDataError
 
+    log = logging.getLogger("nibabel.global")  # it prints the header problems it fixes on stderr
+    level = log.level
+    log.setLevel(logging.CRITICAL)
     try:
         img = nib.load(str(path))
+        _nifti_check_header(path, nib, img)
         data = np.asanyarray(img.dataobj)  # keeps the stored dtype unless a scale slope is set
         affine = np.asarray(img.affine, dtype=np.float64)
+    except VolumeFormatError:
+        raise
     except (OSError, EOFError, zlib.error, ValueError, nib.filebasedimages.ImageFileError, HeaderDataError) as exc:
         raise _fail(path, f"unreadable NIfTI: {_one_line(exc)}") from None
+    finally:
+        log.setLevel(level)
     while data.ndim > 3 and data.shape[-1] == 1:
         data = data[..., 0]
     if data.ndim == 3:
@@ -549,17 +757,51 @@ def _read_nifti(path: Path, args: dict) -> Volume:
     return _make_volume(path, "nifti", data, geometry, args, _bare_stem(path))
 
 
+def _nifti_check_header(path: Path, nib, img) -> None:
+    """Refuse what nibabel would fix or misread without a word: a pair header (.hdr) or a vox_offset inside the
+    header (its bytes read as voxels), a wrong sizeof_hdr, unknown transform codes (dropped, changing the
+    geometry), zero or non-finite pixdim voxel sizes where the affine uses them (0 becomes 1), and a .nii whose
+    size is not vox_offset plus the data (cut or padded)."""
+    from nibabel.openers import ImageOpener
+
+    with ImageOpener(str(path)) as fh:
+        raw = type(img.header).from_fileobj(fh, check=False)  # as stored: img.header is fixed
+    magic, offset = raw["magic"].item(), float(raw["vox_offset"])
+    if magic != raw.single_magic:
+        raise _fail(path, f"magic {magic!r} is not a single-file NIfTI's {raw.single_magic!r} (a .hdr of a pair?)")
+    if int(raw["sizeof_hdr"]) != raw.sizeof_hdr:
+        raise _fail(path, f"sizeof_hdr is {int(raw['sizeof_hdr'])}, not {raw.sizeof_hdr}")
+    if not offset >= raw.single_vox_offset:
+        raise _fail(path, f"vox_offset {offset:g} lies inside the header (below {raw.single_vox_offset})")
+    for key in ("qform_code", "sform_code"):
+        if int(raw[key]) not in nib.nifti1.xform_codes.value_set():
+            raise _fail(path, f"{key} {int(raw[key])} is not a NIfTI transform code (0 to 5)")
+    pixdim = np.asarray(raw["pixdim"][1:4], dtype=np.float64)
+    if int(raw["sform_code"]) == 0 and not (np.all(np.isfinite(pixdim)) and np.all(pixdim > 0)):
+        raise _fail(path, f"pixdim voxel sizes must be positive, got {pixdim.tolist()}")
+    shape, dtype = raw.get_data_shape(), raw.get_data_dtype()
+    if min(shape, default=0) < 1:
+        raise _fail(path, f"dim must be positive sizes, got {list(shape)}")
+    if _ext(path) == ".nii":
+        need = raw.get_data_offset() + math.prod(shape) * dtype.itemsize
+        size = path.stat().st_size
+        if size != need:
+            what = f"vox_offset {offset:g} + {'x'.join(map(str, shape))} {dtype.name}"
+            raise _fail(path, f"file has {size} bytes but {what} needs {need}")
+
+
 def _read_metaimage(path: Path, args: dict) -> Volume:
     import zlib
 
     mio = _need("metaimageio", "io", path)
     fields, header_bytes = _mha_header(path)
-    tail = _mha_check_size(path, fields, header_bytes, mio.reader.TYPES)
+    _mha_check_fields(path, fields)
+    parts = _mha_parts(path, fields, header_bytes, mio.reader.TYPES)
     try:
-        if tail is None:
+        if parts is None:
             data, meta = mio.read(str(path))
-        else:  # HeaderSize = -1: metaimageio would read from the start of the file
-            data, meta = _mha_read_tail(path, fields, mio, *tail)
+        else:
+            data, meta = _mha_read_parts(path, fields, mio.reader.TYPES, parts)
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"{path.name}: data file not found: {exc.filename}") from None
     except (OSError, EOFError, zlib.error, ValueError, TypeError, KeyError, IndexError, AttributeError) as exc:
@@ -571,85 +813,187 @@ def _read_metaimage(path: Path, args: dict) -> Volume:
 
 def _mha_header(path: Path) -> tuple[dict, int]:
     """The ``key = value`` fields of a MetaImage header (keys in lower case) and the header's length in bytes
-    (where LOCAL data start)."""
+    (where LOCAL data start). A key given twice is an error (metaimageio kept the last one)."""
     fields, size = {}, 0
     with open(path, "rb") as fh:
         for line in fh:
             size += len(line)
             key, sep, value = line.decode("latin-1").partition("=")
             if sep:
+                if key.strip().lower() in fields:
+                    raise _fail(path, f"{key.strip()} appears more than once in the header")
                 fields[key.strip().lower()] = value.strip()
             if key.strip().lower() == "elementdatafile":
                 break
     return fields, size
 
 
-def _mha_int(path: Path, fields: dict, key: str, default: str) -> list[int]:
-    text = fields.get(key.lower(), default)
+#: MetaImage fields of numbers and how many a 3D image has.
+_MHA_NUMBERS = {
+    "ElementSpacing": 3,
+    "ElementSize": 3,
+    "Offset": 3,
+    "Position": 3,
+    "Origin": 3,
+    "CenterOfRotation": 3,
+    "TransformMatrix": 9,
+    "Rotation": 9,
+    "Orientation": 9,
+}
+_MHA_FLAGS = ("CompressedData", "BinaryData", "BinaryDataByteOrderMSB", "ElementByteOrderMSB")
+
+
+def _mha_check_fields(path: Path, fields: dict) -> None:
+    """Required fields present; integers, booleans and numbers well formed (metaimageio read a missing
+    ElementType as float64, 'BinaryDataByteOrderMSB = Yes' as little-endian, 'ElementNumberOfChannels = 0' as 1)."""
+    if not fields:
+        raise _fail(path, "not a MetaImage header (no 'Key = Value' lines)")
+    for key in ("NDims", "DimSize", "ElementType", "ElementDataFile"):
+        if key.lower() not in fields:
+            raise _fail(path, f"the header has no {key}")
+    ndims = _int_words(path, "NDims", fields["ndims"], 1)[0]
+    if ndims != 3:
+        raise _fail(path, f"expected a 3D MetaImage, got NDims = {ndims}")
+    _int_words(path, "DimSize", fields["dimsize"], 3)
+    for key, minimum in (("ElementNumberOfChannels", 1), ("HeaderSize", -1), ("CompressedDataSize", 1)):
+        if key.lower() in fields:
+            _int_words(path, key, fields[key.lower()], 1, minimum)
+    flags = {key: _mha_flag(path, fields, key) for key in _MHA_FLAGS}
+    if flags["BinaryData"] is False:
+        raise _fail(path, "BinaryData = False (ASCII voxels) is not supported")
+    msb = {flags["BinaryDataByteOrderMSB"], flags["ElementByteOrderMSB"]} - {None}
+    if len(msb) > 1:
+        raise _fail(path, "BinaryDataByteOrderMSB and ElementByteOrderMSB disagree")
+    for key, count in _MHA_NUMBERS.items():
+        text = fields.get(key.lower())
+        if text is not None and not _is_numbers(text, count):
+            raise _fail(path, f"{key} must be {count} numbers, got {text!r}")
+
+
+def _mha_flag(path: Path, fields: dict, key: str) -> bool | None:
+    text = fields.get(key.lower())
+    if text is None:
+        return None
+    if text.lower() not in ("true", "false"):
+        raise _fail(path, f"{key} must be True or False, got {text!r}")
+    return text.lower() == "true"
+
+
+def _is_numbers(text: str, count: int) -> bool:
     try:
-        return [int(v) for v in text.split()]
+        return len([float(v) for v in text.split()]) == count
     except ValueError:
-        raise _fail(path, f"{key} must be integers, got {text!r}") from None
+        return False
 
 
-def _mha_check_size(path: Path, fields: dict, header_bytes: int, types: dict) -> tuple[Path, int] | None:
-    """Check DimSize, and that a single uncompressed data file holds exactly DimSize voxels (after HeaderSize).
-    Returns (data file, offset) when HeaderSize = -1 (the data are the last bytes of the file), else None.
-    Cases this cannot check (LIST, compressed, NDims != 3, unknown type) are left to metaimageio."""
-    dims = _mha_int(path, fields, "DimSize", "")
-    if fields.get("ndims") != "3" or not dims:
-        return None
-    if len(dims) != 3 or min(dims) < 1:
-        raise _fail(path, f"DimSize must be 3 positive integers, got {fields['dimsize']!r}")
-    dtype = types.get(fields.get("elementtype", "").upper())
+def _mha_parts(path: Path, fields: dict, header_bytes: int, types: dict) -> list[tuple[Path, int]] | None:
+    """Where the voxels of uncompressed data lie: (file, offset) of each data file (the header itself for LOCAL;
+    one file per z slice for LIST and patterns), each checked to hold exactly its share of DimSize voxels after
+    HeaderSize. None for compressed data and slice headers, left to metaimageio. Fields are checked first
+    (`_mha_check_fields`)."""
+    dims = [int(v) for v in fields["dimsize"].split()]
+    dtype = types.get(fields["elementtype"].upper())
     if dtype is None:
-        return None
-    channels = (_mha_int(path, fields, "ElementNumberOfChannels", "1") or [1])[0]
-    need = math.prod(dims) * max(channels, 1) * np.dtype(dtype).itemsize
+        raise _fail(path, f"unsupported ElementType {fields['elementtype']!r}; use one of {', '.join(types)}")
+    channels = int(fields.get("elementnumberofchannels", "1"))
+    need = math.prod(dims) * channels * np.dtype(dtype).itemsize
     _check_memory(path, need, f"DimSize {fields['dimsize']}")
-    skip = (_mha_int(path, fields, "HeaderSize", "0") or [0])[0]
-    datafile = _mha_data_file(path, fields)
+    skip = int(fields.get("headersize", "0"))
     compressed = fields.get("compresseddata", "false").lower() == "true"
-    if datafile is None or compressed or "headersizeperslice" in fields or "headersizesperdatafile" in fields:
+    if compressed or "headersizeperslice" in fields or "headersizesperdatafile" in fields:
         if skip == -1:
-            raise _fail(path, "HeaderSize = -1 is supported only for one uncompressed data file")
+            raise _fail(path, "HeaderSize = -1 is supported only for uncompressed data files")
         return None
-    local = fields["elementdatafile"].upper() == "LOCAL"
-    start = header_bytes if local else 0
+    files = _mha_data_files(path, fields)
+    if len(files) not in (1, dims[2]):
+        raise _fail(path, f"{len(files)} data files for the {dims[2]} slices of DimSize {fields['dimsize']}")
+    share = need // len(files)
+    what = f"DimSize {fields['dimsize']} {fields['elementtype']} needs {share}"
+    start = header_bytes if fields["elementdatafile"].upper() == "LOCAL" else 0
+    return [_mha_part(path, datafile, start, skip, share, what) for datafile in files]
+
+
+def _mha_part(path: Path, datafile: Path, start: int, skip: int, need: int, what: str) -> tuple[Path, int]:
+    """(file, offset) of the ``need`` voxel bytes a data file must hold after ``start + HeaderSize`` (HeaderSize
+    -1: the last bytes of the file)."""
     size = datafile.stat().st_size - start
-    where = "the header is followed by" if local else f"data file {datafile.name} holds"
-    what = f"DimSize {fields['dimsize']} {fields['elementtype']} needs {need}"
+    where = "the header is followed by" if start else f"data file {datafile.name} holds"  # start: LOCAL data
     if skip == -1:
         if size < need:
             raise _fail(path, f"{where} {size} bytes but {what}")
         return datafile, start + size - need
     if size != skip + need:
         raise _fail(path, f"{where} {size - skip} bytes after HeaderSize {skip} but {what}")
-    return None
+    return datafile, start + skip
 
 
-def _mha_data_file(path: Path, fields: dict) -> Path | None:
-    """The one data file (the header itself for LOCAL); None for LIST, patterns or a missing file."""
-    name = fields.get("elementdatafile", "")
+def _mha_data_files(path: Path, fields: dict) -> list[Path]:
+    """The data files: the header itself (LOCAL), one file, or one per slice (LIST, or a pattern 'name%03d.raw
+    first last step')."""
+    name = fields["elementdatafile"]
+    words = name.split()
     if name.upper() == "LOCAL":
-        return path
-    if not name or name.upper().startswith("LIST") or "%" in name:
-        return None
-    datafile = path.parent / name
-    return datafile if datafile.is_file() else None
+        return [path]
+    if words and words[0].upper() == "LIST":
+        if name.upper() not in ("LIST", "LIST 2D"):
+            raise _fail(path, f"ElementDataFile = {name}: only lists of 2D slice files are supported")
+        names = _mha_list(path)
+    elif "%" in name:
+        names = _mha_pattern(path, name)
+    else:
+        names = [name]
+    files = [Path(n) if os.path.isabs(n) else path.parent / n for n in names]
+    for datafile in files:
+        if datafile.is_dir():
+            raise _fail(path, f"data file {datafile.name or str(datafile)!r} is a folder")
+        if not datafile.is_file():
+            raise FileNotFoundError(f"{path.name}: data file not found: {datafile}")
+    return files
 
 
-def _mha_read_tail(path: Path, fields: dict, mio, datafile: Path, offset: int):
-    """Read the data of a HeaderSize = -1 file: the last DimSize voxels of the data file."""
-    _, meta = mio.read(str(path), slices=())  # the header only
+def _mha_list(path: Path) -> list[str]:
+    """The file names that follow 'ElementDataFile = LIST', one a line."""
+    with open(path, "rb") as fh:
+        lines = fh.read().decode("latin-1").splitlines()
+    after = next(i for i, line in enumerate(lines) if line.partition("=")[0].strip().lower() == "elementdatafile")
+    return [line.strip() for line in lines[after + 1 :] if line.strip()]
+
+
+def _mha_pattern(path: Path, name: str) -> list[str]:
+    """'name%03d.raw first last step' (an optional fifth word, the slice dimension, must be 2)."""
+    words = name.split()
+    if len(words) not in (4, 5) or (len(words) == 5 and words[4] != "2"):
+        raise _fail(path, f"ElementDataFile {name!r} must be 'pattern first last step'")
+    first, last = (_int_words(path, "ElementDataFile first/last", w, 1, 0)[0] for w in words[1:3])
+    step = _int_words(path, "ElementDataFile step", words[3], 1)[0]
+    try:
+        return [words[0] % i for i in range(first, last + 1, step)]
+    except (TypeError, ValueError) as exc:
+        raise _fail(path, f"bad ElementDataFile pattern {words[0]!r} ({_one_line(exc)})") from None
+
+
+def _mha_read_parts(path: Path, fields: dict, types: dict, parts: list[tuple[Path, int]]):
+    """Read uncompressed voxels here (metaimageio counted a LOCAL header in characters, not bytes, so one non-ASCII
+    character shifted every voxel by a byte; read a HeaderSize = -1 file from its start; and took any number of
+    LIST files of any size); the geometry comes from the checked fields."""
     msb = any(fields.get(key, "").lower() == "true" for key in ("binarydatabyteordermsb", "elementbyteordermsb"))
-    order = ">" if msb else "<"
     dims = [int(v) for v in fields["dimsize"].split()]
     channels = int(fields.get("elementnumberofchannels", "1"))
-    dtype = np.dtype(mio.reader.TYPES[fields["elementtype"].upper()]).newbyteorder(order)
-    data = np.fromfile(datafile, dtype=dtype, count=math.prod(dims) * channels, offset=offset)
+    dtype = np.dtype(types[fields["elementtype"].upper()]).newbyteorder(">" if msb else "<")
+    count = math.prod(dims) * channels // len(parts)
+    data = np.concatenate([np.fromfile(f, dtype=dtype, count=count, offset=offset) for f, offset in parts])
     shape = dims[::-1] + ([channels] if channels > 1 else [])
-    return data.reshape(shape), meta
+    return data.reshape(shape), _mha_meta(fields)
+
+
+def _mha_meta(fields: dict) -> dict:
+    """The geometry fields as metaimageio gives them (arrays; matrices transposed)."""
+    meta = {}
+    for key, count in _MHA_NUMBERS.items():
+        if key.lower() in fields:
+            values = np.array(fields[key.lower()].split(), dtype=np.float64)
+            meta[key] = values.reshape(3, 3).T if count == 9 else values
+    return meta
 
 
 def _mha_geometry(meta: dict) -> dict:
@@ -721,6 +1065,11 @@ def _imagej_geometry(tif) -> dict:
 def _read_npy(path: Path, args: dict) -> Volume:
     import tokenize
 
+    with open(path, "rb") as fh:
+        if fh.read(4) == b"PK\x03\x04":  # np.load would return an NpzFile
+            raise _fail(path, "this is a .npz (zip) archive, not a .npy array: rename it .npz")
+        fh.seek(0)
+        _npy_check_size(path, fh, path.stat().st_size, "the file")
     try:
         data = np.load(path, allow_pickle=False)
     except (OSError, EOFError, ValueError, SyntaxError, tokenize.TokenError) as exc:  # the header is Python text
@@ -728,15 +1077,45 @@ def _read_npy(path: Path, args: dict) -> Volume:
     return _make_volume(path, "npy", data, {}, args, _bare_stem(path))
 
 
+def _npy_check_size(path: Path, fh, size: int, what: str) -> None:
+    """A .npy header's shape and dtype must account for every byte after it (np.load read the first values of a
+    longer file, dropping the rest without a word). Headers numpy cannot parse are left to np.load's message."""
+    import tokenize
+
+    from numpy.lib import format as npy_format
+
+    try:
+        version = npy_format.read_magic(fh)
+        header = npy_format.read_array_header_1_0 if version == (1, 0) else npy_format.read_array_header_2_0
+        shape, _, dtype = header(fh)
+    except (OSError, EOFError, ValueError, SyntaxError, TypeError, tokenize.TokenError):
+        return
+    if dtype.hasobject or min(shape, default=1) < 0:
+        return
+    need, have = math.prod(shape) * dtype.itemsize, size - fh.tell()
+    if have != need:
+        raise _fail(path, f"{what} holds {have} bytes after its .npy header but shape {shape} {dtype} needs {need}")
+
+
 def _read_npz(path: Path, args: dict) -> Volume:
     import tokenize
     import zipfile
     import zlib
 
+    errors = (OSError, EOFError, ValueError, SyntaxError, tokenize.TokenError, zipfile.BadZipFile, zlib.error)
     try:
-        with np.load(path, allow_pickle=False) as npz:
+        loaded = np.load(path, allow_pickle=False)
+    except errors as exc:
+        raise _fail(path, f"unreadable .npz: {_one_line(exc)}") from None
+    if isinstance(loaded, np.ndarray):
+        raise _fail(path, "this is a .npy array, not a .npz (zip) archive: rename it .npy")
+    try:
+        with loaded as npz:
+            _npz_check_members(path, npz.zip)
             arrays = {key: npz[key] for key in npz.files}
-    except (OSError, EOFError, ValueError, SyntaxError, tokenize.TokenError, zipfile.BadZipFile, zlib.error) as exc:
+    except VolumeFormatError:
+        raise
+    except errors as exc:
         raise _fail(path, f"unreadable .npz: {_one_line(exc)}") from None
     for key, value in arrays.items():
         if not isinstance(value, np.ndarray):  # NpzFile gives the raw bytes of a member that is not .npy
@@ -751,6 +1130,8 @@ def _read_npz(path: Path, args: dict) -> Volume:
     geometry: dict = {}
     for field in ("spacing", "origin"):
         if field in arrays:
+            if arrays[field].dtype.kind not in "iuf":  # complex had lost its imaginary part, bool became 0 or 1
+                raise _fail(path, f"'{field}' must hold numbers, got {arrays[field].dtype} values")
             try:
                 value = np.asarray(arrays[field], dtype=np.float64).ravel()
             except (TypeError, ValueError):
@@ -761,6 +1142,17 @@ def _read_npz(path: Path, args: dict) -> Volume:
                 raise _fail(path, f"'{field}' must hold 1 or 3 numbers (x, y, z), got {value.size}")
             geometry[field] = tuple(float(v) for v in value)
     return _make_volume(path, "npz", arrays[key], geometry, args, _bare_stem(path), key=key)
+
+
+def _npz_check_members(path: Path, archive) -> None:
+    """No member name twice (np.load picked one), and every .npy member's header accounts for all its bytes."""
+    names = archive.namelist()
+    for name in names:
+        if names.count(name) > 1:
+            raise _fail(path, f"member {name!r} appears more than once in the archive")
+    for info in archive.infolist():
+        with archive.open(info) as fh:
+            _npy_check_size(path, fh, info.file_size, f"member {info.filename!r}")
 
 
 # ------------------------------------------------------------------------------------------------ VTK
@@ -826,6 +1218,8 @@ def _read_with_vtk(vtk, path: Path, fmt: str, args: dict) -> Volume:
 
     if fmt == "vti":
         _vti_check(path)
+    else:
+        _legacy_vtk_check(path)
     reader = vtk.vtkXMLImageDataReader() if fmt == "vti" else vtk.vtkStructuredPointsReader()
     reader.SetFileName(str(path))
     # VTK reports bad files as messages, not exceptions: collect them (and keep them off stderr)
@@ -840,14 +1234,16 @@ def _read_with_vtk(vtk, path: Path, fmt: str, args: dict) -> Volume:
     finally:
         vtk.vtkOutputWindow.SetInstance(previous)
         vtk.vtkLogger.SetStderrVerbosity(verbosity)
-    messages = _VTK_MESSAGE_RE.findall(" ".join(window.GetOutput().split()))
+    output = window.GetOutput()  # bytes when a message quotes binary data that is not UTF-8
+    output = output.decode("utf-8", errors="replace") if isinstance(output, bytes) else output
+    messages = _VTK_MESSAGE_RE.findall(" ".join(output.split()))
     image = reader.GetOutput()
     points = image.GetPointData() if image is not None else None
     array = points.GetScalars() if points is not None else None
     if array is None and points is not None and points.GetNumberOfArrays() == 1:
         array = points.GetArray(0)
     if messages:
-        raise _fail(path, f"VTK could not read it: {messages[0][:160]}")
+        raise _fail(path, f"VTK could not read it: {'; '.join(messages)[:160]}")
     if array is None:
         raise _fail(path, "VTK found no point-data scalar array")
     if array.GetNumberOfComponents() != 1:
@@ -869,48 +1265,37 @@ def _read_with_vtk(vtk, path: Path, fmt: str, args: dict) -> Volume:
     return _make_volume(path, fmt, data, geometry, args, _bare_stem(path), reader="vtk", array_name=array.GetName())
 
 
-def _legacy_vtk_fallback(path: Path) -> tuple[np.ndarray, dict, dict]:
-    """Read a legacy VTK STRUCTURED_POINTS file with one SCALARS point array (ASCII or big-endian BINARY)."""
+#: Point data other than scalars, in a legacy VTK file.
+_VTK_NOT_SCALARS = ("VECTORS", "NORMALS", "TENSORS", "TENSORS6", "COLOR_SCALARS", "TEXTURE_COORDINATES")
+
+#: Keywords that may follow the SCALARS values of a legacy VTK file (another section; matched in upper case).
+_VTK_SECTIONS = {
+    *_VTK_NOT_SCALARS,
+    "LOOKUP_TABLE",
+    "SCALARS",
+    "GLOBAL_IDS",
+    "PEDIGREE_IDS",
+    "EDGE_FLAGS",
+    "FIELD",
+    "CELL_DATA",
+    "POINT_DATA",
+    "METADATA",
+}
+
+
+def _legacy_vtk_fallback(path: Path, for_vtk: bool = False) -> tuple[np.ndarray, dict, dict]:
+    """Read a legacy VTK STRUCTURED_POINTS file with one SCALARS point array (ASCII or big-endian BINARY).
+    ``for_vtk``: a check before VTK reads the file; what VTK reads and this reader does not (other point data
+    before the scalars, other types) raises `_NeedsVTK`."""
     with open(path, "rb") as fh:
-        first = fh.readline()
-        if not first.startswith(b"# vtk DataFile"):
-            raise _fail(path, "not a legacy VTK file (no '# vtk DataFile' first line)")
-        fh.readline()  # title
-        mode = b""
-        while not mode:  # VTK skips blank lines (ironProt.vtk has them)
-            line = fh.readline()
-            if not line:
-                break
-            mode = line.strip().upper()
-        if mode not in (b"ASCII", b"BINARY"):
-            raise _fail(path, f"malformed legacy VTK header: expected ASCII or BINARY, got {mode[:20]!r}")
-        fields: dict[str, list[str]] = {}
-        scalars = None
-        while scalars is None:
-            line = fh.readline()
-            if not line:
-                raise _fail(path, "legacy VTK header ends before any SCALARS point data")
-            words = line.decode("ascii", errors="replace").split()
-            if not words:
-                continue
-            key = words[0].upper()
-            if key == "DATASET" and (len(words) < 2 or words[1].upper() != "STRUCTURED_POINTS"):
-                raise _fail(path, f"dataset {' '.join(words[1:2])} is not a regular grid (STRUCTURED_POINTS)")
-            if key in ("VECTORS", "NORMALS", "TENSORS", "COLOR_SCALARS", "TEXTURE_COORDINATES"):
-                raise _fail(path, f"only scalar volumes are supported, the point data are {key}")
-            if key in ("CELL_DATA", "FIELD") and "POINT_DATA" not in fields:
-                raise _NeedsVTK(f"{key} before POINT_DATA is not handled without VTK")
-            if key == "SCALARS":
-                scalars = words[1:]
-            else:
-                fields[key] = words[1:]
+        mode, fields, scalars = _legacy_vtk_header(path, fh, for_vtk)
         pos = fh.tell()
-        if fh.readline(4096).split()[:1] == [b"LOOKUP_TABLE"]:
+        if fh.readline(4096).upper().split()[:1] == [b"LOOKUP_TABLE"]:
             pos = fh.tell()
         fh.seek(pos)
         try:
             nx, ny, nz = (int(v) for v in fields["DIMENSIONS"])
-            spacing = tuple(float(v) for v in fields.get("SPACING", fields.get("ASPECT_RATIO", ["1", "1", "1"])))
+            spacing = tuple(float(v) for v in fields.get("SPACING", ["1", "1", "1"]))
             origin = tuple(float(v) for v in fields.get("ORIGIN", ["0", "0", "0"]))
             npoints = int(fields["POINT_DATA"][0])
             name, vtype = scalars[0], scalars[1].lower()
@@ -924,22 +1309,88 @@ def _legacy_vtk_fallback(path: Path) -> tuple[np.ndarray, dict, dict]:
         if ncomp != 1:
             raise _fail(path, f"only scalar volumes are supported, SCALARS {name} has {ncomp} components")
         if vtype not in _VTK_LEGACY_TYPES:
+            if for_vtk:
+                raise _NeedsVTK(f"SCALARS type {vtype!r}")
             raise _fail(path, f"unsupported SCALARS type {vtype!r}")
         dt = np.dtype(">" + _VTK_LEGACY_TYPES[vtype])  # legacy binary data are big-endian
         _check_memory(path, npoints * dt.itemsize, f"DIMENSIONS {nx} {ny} {nz}")
         if mode == b"BINARY":
             buf = fh.read(npoints * dt.itemsize)
             data = np.frombuffer(buf, dtype=dt, count=len(buf) // dt.itemsize)
+            after = fh.read(4096).split()[:1]
         else:
-            tokens = fh.read().split()[:npoints]
-            try:
-                data = np.array([float(t) for t in tokens]).astype(dt.newbyteorder("="))
-            except ValueError as exc:
-                raise _fail(path, f"bad ASCII value ({_one_line(exc)})") from None
+            tokens = fh.read().split()
+            data = _ascii_values(path, tokens[:npoints], dt, f"ASCII {vtype}")
+            after = tokens[npoints : npoints + 1]
     if data.size != npoints:
         raise _fail(path, f"truncated: {data.size} of {npoints} {vtype} values present")
+    _legacy_vtk_check_after(path, after, npoints, vtype, mode == b"BINARY")
     geometry = {"spacing": spacing, "origin": origin, "orientation": None}
     return data.reshape(nz, ny, nx), geometry, {"array_name": name}
+
+
+def _legacy_vtk_check(path: Path) -> None:
+    """Read a legacy .vtk with the built-in reader before VTK does, where it can: VTK fills ASCII values missing at
+    the end of a file with uninitialised memory and wraps out-of-range integers, without a message."""
+    try:
+        _legacy_vtk_fallback(path, for_vtk=True)
+    except _NeedsVTK:
+        pass
+
+
+def _legacy_vtk_header(path: Path, fh, for_vtk: bool = False) -> tuple[bytes, dict[str, list[str]], list[str]]:
+    """(ASCII or BINARY, the fields before SCALARS, the SCALARS words); ``fh`` is left after the SCALARS line.
+    A field given twice (SPACING and ASPECT_RATIO are one) is an error: VTK refuses it, the last one had won."""
+    first = fh.readline()
+    if not first.startswith(b"# vtk DataFile"):
+        raise _fail(path, "not a legacy VTK file (no '# vtk DataFile' first line)")
+    fh.readline()  # title
+    mode = b""
+    while not mode:  # VTK skips blank lines (ironProt.vtk has them)
+        line = fh.readline()
+        if not line:
+            break
+        mode = line.strip().upper()
+    if mode not in (b"ASCII", b"BINARY"):
+        raise _fail(path, f"malformed legacy VTK header: expected ASCII or BINARY, got {mode[:20]!r}")
+    fields: dict[str, list[str]] = {}
+    while True:
+        line = fh.readline()
+        if not line:
+            raise _fail(path, "legacy VTK header ends before any SCALARS point data")
+        words = line.decode("ascii", errors="replace").split()
+        if not words:
+            continue
+        key = "SPACING" if words[0].upper() == "ASPECT_RATIO" else words[0].upper()
+        if key == "DATASET" and (len(words) < 2 or words[1].upper() != "STRUCTURED_POINTS"):
+            raise _fail(path, f"dataset {' '.join(words[1:2])} is not a regular grid (STRUCTURED_POINTS)")
+        if key in _VTK_NOT_SCALARS:
+            if for_vtk:  # VTK may find SCALARS after them
+                raise _NeedsVTK(f"{key} before the point SCALARS")
+            raise _fail(path, f"only scalar volumes are supported, the point data are {key}")
+        if key in ("CELL_DATA", "FIELD"):  # the SCALARS that follow may be cell data, or there are none
+            raise _NeedsVTK(f"{key} before the point SCALARS is not handled without VTK")
+        if key == "SCALARS":
+            return mode, fields, words[1:]
+        if key in fields:
+            twice = "SPACING (or ASPECT_RATIO)" if key == "SPACING" else key
+            raise _fail(path, f"malformed legacy VTK header: {twice} given twice")
+        fields[key] = words[1:]
+
+
+def _legacy_vtk_check_after(path: Path, after: list[bytes], npoints: int, vtype: str, binary: bool) -> None:
+    """What follows the values must be another section (or nothing): more values than POINT_DATA say, or bytes
+    that are no section, had been dropped without a word."""
+    word = after[0].decode("ascii", errors="replace") if after else None
+    if word is None or word.upper() in _VTK_SECTIONS:
+        return
+    if binary:
+        raise _fail(path, f"bytes that are no VTK section follow the {npoints} {vtype} values (more than POINT_DATA?)")
+    try:
+        float(word)
+    except ValueError:
+        raise _fail(path, f"{word[:20]!r} follows the {npoints} {vtype} values (no VTK section keyword)") from None
+    raise _fail(path, f"more {vtype} values than POINT_DATA {npoints}: {word[:20]!r} follows the last")
 
 
 def _vti_parse(path: Path) -> dict:
@@ -1135,12 +1586,8 @@ def _vti_ascii(path: Path, text: str, count: int, dt, decode: bool) -> bytes | N
     tokens = text.split()
     if len(tokens) != count:
         raise _fail(path, f"ASCII DataArray has {len(tokens)} values, the extent needs {count}")
-    if not decode:
-        return None
-    try:
-        return np.array([float(t) for t in tokens]).astype(dt).tobytes()
-    except ValueError as exc:
-        raise _fail(path, f"bad ASCII value ({_one_line(exc)})") from None
+    values = _ascii_values(path, tokens, dt, f"ASCII {dt.name}")  # checked for VTK too: it wraps 300 to 44 in UInt8
+    return values.astype(dt).tobytes() if decode else None
 
 
 def _vti_decode(path, reader, hdt, compressor, nbytes: int, decode: bool = True) -> bytes | None:
