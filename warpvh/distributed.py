@@ -11,9 +11,11 @@ as a single-process run whatever the split, the order of completion or the numbe
   per GPU, each advertising the resource ``GPU=1``; the view set is cut into tasks of ``views_per_task``
   views that the scheduler hands to whichever worker is free; each task needs ``GPU=1``. The volume is
   loaded once per worker (a `Volume` is broadcast with ``scatter``; a file path is read once by each worker
-  and cached there), so its device copy and gradients are made once per worker. Results are summed as they
-  complete. ``scheduler=ADDRESS`` uses a running cluster (e.g. dask-jobqueue's ``SLURMCluster``, see the
-  README); without it a ``LocalCluster`` of ``n_workers`` is started and closed.
+  and cached there while the file is unchanged; it must hold the client's volume), so its device copy and
+  gradients are made once per worker. Results are summed as they complete; a failed task cancels the others.
+  ``scheduler=ADDRESS`` uses a running cluster (e.g. dask-jobqueue's ``SLURMCluster``, see the README);
+  without it a ``LocalCluster`` of ``n_workers`` is started and closed. A cluster none of whose workers
+  advertises ``GPU=1`` is refused (its tasks would wait forever).
 
 Which GPU a dask worker uses: ``device`` if given, else, when the worker sees several CUDA devices and its
 name is an integer (``LocalCluster`` names workers 0, 1, ...), ``cuda:<name mod count>``; else the default
@@ -22,6 +24,9 @@ device (``cuda:0``: under SLURM or dask-cuda each worker sees only its own GPU).
 
 from __future__ import annotations
 
+import dataclasses
+import logging
+import os
 import threading
 import uuid
 from collections.abc import Sequence
@@ -38,6 +43,8 @@ from warpvh.independent import Partial, _common, finish, march_views, sum_partia
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import ViewSet
 from warpvh.volume import Volume
+
+log = logging.getLogger("warpvh")
 
 ALL_CUDA = "cuda:all"
 #: Default views per dask task: small enough to balance, large enough to amortise a task (~ms).
@@ -120,10 +127,17 @@ def _require_dask():
 
 
 @lru_cache(maxsize=4)
-def _read_cached(path: str) -> Volume:
+def _read_file(path: str, mtime_ns: int, size: int) -> Volume:
     from warpvh.io import read_volume
 
     return read_volume(path)
+
+
+def _read_cached(path: str) -> Volume:
+    """The volume file at ``path``, read once per process while the file stays the same (by its modification
+    time and size: a file rewritten between two runs is read again)."""
+    st = os.stat(path)
+    return _read_file(path, st.st_mtime_ns, st.st_size)
 
 
 #: Volumes rebuilt on this worker from broadcast payloads, by digest (their device copies live on them).
@@ -147,16 +161,27 @@ class VolumePayload:
         return cls(v.digest, v.data, v.spacing, v.origin, v.value_range, v.name)
 
 
-def _worker_volume(ref) -> Volume:
-    """The task's volume, built once per worker process (so its device copy and gradients are made once)."""
+def _worker_volume(ref, digest: str, value_range: tuple) -> Volume:
+    """The task's volume, built once per worker process (so its device copy and gradients are made once), with
+    the client's value range (the digest does not cover it: volumes of one digest share their device copies).
+
+    Raises:
+        ValueError: the worker read a volume file that differs from the client's volume.
+    """
     if isinstance(ref, str):
-        return _read_cached(ref)
-    with _WORKER_LOCK:
-        if ref.digest not in _WORKER_VOLUMES:
-            _WORKER_VOLUMES.clear()  # one volume per worker at a time
-            _WORKER_VOLUMES[ref.digest] = Volume(ref.data, spacing=ref.spacing, origin=ref.origin,
-                                                 value_range=ref.value_range, name=ref.name)  # fmt: skip
-        return _WORKER_VOLUMES[ref.digest]
+        vol = _read_cached(ref)
+        if vol.digest != digest:
+            raise ValueError(f"{ref}: this worker read another volume than the client's (digest {vol.digest[:12]} "
+                             f"vs {digest[:12]}); every worker must see the same file")  # fmt: skip
+    else:
+        with _WORKER_LOCK:
+            if ref.digest not in _WORKER_VOLUMES:
+                _WORKER_VOLUMES.clear()  # one volume per worker at a time
+                _WORKER_VOLUMES[ref.digest] = Volume(ref.data, spacing=ref.spacing, origin=ref.origin,
+                                                     value_range=ref.value_range, name=ref.name)  # fmt: skip
+            vol = _WORKER_VOLUMES[ref.digest]
+    value_range = tuple(float(v) for v in value_range)
+    return vol if tuple(vol.value_range) == value_range else vol.with_value_range(value_range)
 
 
 def _worker_device(device):
@@ -175,15 +200,48 @@ def _worker_device(device):
     return None
 
 
-def _task(volume, tf, viewset: dict, indices: list[int], width: int, height: int, kw: dict, device) -> Partial:
-    """One dask task: march the views of ``viewset`` at ``indices`` on this worker's device."""
+def _task(volume, tf, viewset: dict, indices: list[int], width: int, height: int, kw: dict, device,
+          check: tuple) -> tuple[Partial, str | None]:  # fmt: skip
+    """One dask task: march the views of ``viewset`` at ``indices`` on this worker's device.
+
+    ``check`` is the client volume's (digest, value range). Returns the sums and the worker's address.
+    """
     wp.config.quiet = True
-    vol = _worker_volume(volume)
+    vol = _worker_volume(volume, *check)
     vs = ViewSet.from_dict(viewset)
     views = vs.views(vol, width, height, indices)
     part = march_views(vol, tf, views, width, height, device=_worker_device(device), **kw)
     part.settings.pop("device", None)
-    return part
+    return part, _worker_address()
+
+
+def _worker_address() -> str | None:
+    try:
+        from distributed import get_worker
+
+        return str(get_worker().address)
+    except (ImportError, ValueError):
+        return None
+
+
+def _workers_info(client) -> dict:
+    """The scheduler's description of every worker (address -> info)."""
+    try:
+        info = client.scheduler_info(n_workers=-1)
+    except TypeError:  # versions without n_workers list every worker
+        info = client.scheduler_info()
+    return info.get("workers", {})
+
+
+def _check_gpu_workers(client) -> None:
+    """Refuse a cluster whose workers cannot run a task (each needs the resource GPU=1): it would wait forever."""
+    workers = _workers_info(client)
+    if not workers:
+        log.warning("no dask worker is connected to the scheduler yet; the tasks wait for one")
+    elif not any((w.get("resources") or {}).get(GPU_RESOURCE, 0) >= 1 for w in workers.values()):
+        raise ValueError(f"none of the {len(workers)} dask workers advertises the resource {GPU_RESOURCE}=1 that "
+                         f"every warpvh task needs (start them with --resources {GPU_RESOURCE}=1); the tasks "
+                         "would wait forever")  # fmt: skip
 
 
 def local_cluster(n_workers: int = 2, processes: bool = True, **kwargs):
@@ -230,7 +288,14 @@ def dask_histogram(
         Others: as for `omni_histogram`.
 
     Returns:
-        A `VisibilityHistogram` like `omni_histogram`'s (``settings["workers"]`` lists the workers used).
+        A `VisibilityHistogram` like `omni_histogram`'s (``settings["workers"]`` lists the workers that ran its
+        tasks).
+
+    Raises:
+        ValueError: no worker of the cluster advertises ``GPU=1`` (the tasks would wait forever), or a worker read
+            a volume file that differs from the client's.
+        Exception: a task's own error (e.g. a device the worker does not have), noting the task; the run's other
+            tasks are cancelled.
     """
     _require_dask()
     from distributed import Client, as_completed
@@ -241,6 +306,8 @@ def dask_histogram(
         raise TypeError(f"views must be a warpvh.viewsets.ViewSet, got {type(views).__name__}")
     if not (isinstance(views_per_task, int) and views_per_task >= 1):
         raise ValueError(f"views_per_task must be a positive integer, got {views_per_task!r}")
+    if scheduler is None and not (isinstance(n_workers, int) and not isinstance(n_workers, bool) and n_workers >= 1):
+        raise ValueError(f"n_workers must be a positive integer, got {n_workers!r}")  # none would wait forever
     path = str(volume) if not isinstance(volume, Volume) else None
     here = volume if path is None else (local_volume if local_volume is not None else _read_cached(path))
     settings, width, height, bins, gradient_bins = _common(
@@ -266,33 +333,50 @@ def dask_histogram(
             client = Client(scheduler)
         except (ValueError, TypeError) as e:  # a malformed address (an unreachable one is an OSError)
             raise ValueError(f"scheduler {scheduler!r}: {e}") from None
+    futures: list = []
     try:
+        _check_gpu_workers(client)
         vol_ref = client.scatter(VolumePayload.of(volume), broadcast=True, hash=False) if path is None else path
+        check = (here.digest, tuple(here.value_range))
         tasks = [list(b) for b in split(len(views), max(1, -(-len(views) // views_per_task)))]
         desc = views.to_dict()
         run = uuid.uuid4().hex[:12]
         futures = [
-            client.submit(_task, vol_ref, tf, desc, idx, width, height, kw, device, resources={GPU_RESOURCE: 1},
-                          pure=False, key=f"warpvh-{run}-views-{idx[0]}-{idx[-1]}")
+            client.submit(_task, vol_ref, tf, desc, idx, width, height, kw, device, check,
+                          resources={GPU_RESOURCE: 1}, pure=False, key=f"warpvh-{run}-views-{idx[0]}-{idx[-1]}")
             for idx in tasks
         ]  # fmt: skip
         total: Partial | None = None
         gmax = None
+        used: set[str] = set()
         for fut in as_completed(futures):
-            part = fut.result()
+            try:
+                part, worker = fut.result()
+            except Exception as e:  # the worker's own exception, with the task it came from
+                e.add_note(f"in dask task {fut.key} of {len(futures)}")
+                raise
             g = part.settings.get("gradient_max")
             if gmax is not None and g != gmax:
                 raise RuntimeError(f"workers binned gradients differently (g_max {gmax} vs {g}); pass gradient_range")
             gmax = g
             total = part if total is None else total + part
-        workers = sorted(client.scheduler_info()["workers"])
+            if worker is not None:
+                used.add(worker)
+        workers = sorted(used) if used else sorted(_workers_info(client))
+    except BaseException:
+        if futures:  # nothing else of this run is wanted: free the cluster (a user's client stays open)
+            try:
+                client.cancel(futures)
+            except Exception:  # a client that lost its scheduler: the error that got us here matters
+                log.debug("could not cancel the remaining dask tasks", exc_info=True)
+        raise
     finally:
         if own_cluster is not None:
             client.close()
             own_cluster.close()
         elif not isinstance(scheduler, Client):
             client.close()
-    total.settings["device"] = "dask"
+    total = dataclasses.replace(total, settings={**total.settings, "device": "dask"})  # not the worker's dict
     extra = {"histogram": "omni", "views": views.to_dict(), "backend": "dask", "workers": workers,
              "tasks": len(tasks)}  # fmt: skip
     return finish(here, tf, total, bins, gradient_bins, mode, None, extra)

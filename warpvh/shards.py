@@ -77,7 +77,7 @@ class BadShardFile(ShardError):
 
     def __init__(self, path: str | os.PathLike, why: str):
         self.path, self.why = Path(path), why
-        super().__init__(f"{self.path.name}: {why}")
+        super().__init__(f"{self.path}: {why}")
 
 
 def parse_shard(spec: str) -> tuple[int, int]:
@@ -277,6 +277,13 @@ def _meta_problem(meta: dict) -> str | None:
         return f"shard index {index} out of range for {count} shards"
     if meta["bins"] < 1 or (meta["gradient_bins"] is not None and meta["gradient_bins"] < 1):
         return "bins and gradient_bins must be positive"
+    # the view counts are not part of the job digest: they must agree with the view set and the shard's place
+    total = meta["views"].get("n_views")
+    if not isinstance(total, int) or isinstance(total, bool) or meta["views_total"] != total:
+        return f"views_total {meta['views_total']} is not the view set's {total} views"
+    expected = len(range(index, total, count))
+    if meta["n_views"] != expected:
+        return f"n_views {meta['n_views']}; shard {index}/{count} of {total} views holds {expected}"
     return None
 
 
@@ -380,10 +387,10 @@ def merge_shards(paths, *, allow_missing: bool = False) -> tuple[VisibilityHisto
     seen: dict[int, Path] = {}
     for s, p in zip(shards, paths):
         if _key(s.meta) != _key(first.meta):
-            raise ShardError(f"{p.name} does not belong with {first_path.name}: different "
+            raise ShardError(f"{p} does not belong with {first_path}: different "
                              f"{', '.join(_differences(s.meta, first.meta))}")  # fmt: skip
         if s.index in seen:
-            raise ShardError(f"shard {s.index}/{s.count} given twice: {seen[s.index].name} and {p.name}")
+            raise ShardError(f"shard {s.index}/{s.count} given twice: {seen[s.index]} and {p}")
         seen[s.index] = p
     count = first.count
     missing = [i for i in range(count) if i not in seen]

@@ -1,0 +1,217 @@
+"""Several devices, dask workers and shards: same result however split, clear errors, no hang, right metadata."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import threading
+import time
+
+import numpy as np
+import pytest
+from support import scene_tf
+from warpvh.data_gen import make
+
+import warpvh as vh
+from warpvh import distributed, shards, viewsets
+from warpvh.independent import omni_histogram
+
+VOL = vh.Volume(make("eccentric_blob", 16))
+TF = scene_tf("eccentric_blob")
+VIEWS = viewsets.sphere(9, orthographic=False)
+KW = dict(rays=8, bins=32, gradient_bins=8)
+DET = vh.MarchSettings(deterministic=True)
+
+
+def assert_same(a, b):
+    for k in ("vh", "vh2d", "data_hist", "data_hist2d", "value_edges", "gradient_edges"):
+        assert np.array_equal(getattr(a, k), getattr(b, k)), k
+    assert (a.rays_hit, a.exit_transmittance, a.dropped_visibility) == (b.rays_hit, b.exit_transmittance,
+                                                                        b.dropped_visibility)  # fmt: skip
+
+
+def single(volume=VOL, views=VIEWS, **kw):
+    return omni_histogram(volume, TF, views, settings=DET, device="cpu", **{**KW, **kw})
+
+
+# --- several devices -------------------------------------------------------------------------------------------
+
+
+def test_repeated_devices_and_more_devices_than_views():
+    ref = single()
+    assert_same(omni_histogram(VOL, TF, VIEWS, settings=DET, device=["cpu"] * 12, **KW), ref)
+    float_one = omni_histogram(VOL, TF, VIEWS, device="cpu", **KW)
+    float_two = omni_histogram(VOL, TF, VIEWS, device=("cpu", "cpu"), **KW)
+    assert np.allclose(float_two.vh, float_one.vh, rtol=1e-12, atol=0) and float_two.rays_hit == float_one.rays_hit
+    with pytest.raises(ValueError, match="'bogus' is not available"):
+        omni_histogram(VOL, TF, VIEWS, device=["cpu", "bogus"], **KW)
+
+
+# --- shards ----------------------------------------------------------------------------------------------------
+
+
+def test_every_shard_count_merges_in_any_order_to_the_single_run(tmp_path):
+    views = viewsets.sphere(4)
+    ref = single(views=views)
+    rng = random.Random(1)
+    for count in range(1, 7):  # up to more shards than views: empty shards
+        (tmp_path / str(count)).mkdir()
+        paths = [p for p, _ in shards.run_shards(VOL, TF, views, count, tmp_path / str(count), device="cpu", **KW)]
+        rng.shuffle(paths)
+        merged, report = shards.merge_shards(paths)
+        assert_same(merged, ref)
+        assert report["merged"] == list(range(count)) and merged.settings["n_views"] == 4
+        assert merged.settings["views"] == views.to_dict() and merged.settings["shards"]["count"] == count
+        total = merged.vh.sum() + merged.exit_transmittance + merged.dropped_visibility
+        assert abs(total - merged.rays_hit) < 1e-6 * merged.rays_hit
+
+
+def test_merge_errors_name_the_files_by_their_path(tmp_path):
+    """Shards of two runs in two folders have the same names: the message must say which folder is which."""
+    for sub in ("run-a", "run-b"):
+        (tmp_path / sub).mkdir()
+    a = [p for p, _ in shards.run_shards(VOL, TF, VIEWS, 2, tmp_path / "run-a", device="cpu", **KW)]
+    b = [p for p, _ in shards.run_shards(VOL, TF, viewsets.sphere(8), 2, tmp_path / "run-b", device="cpu", **KW)]
+    assert a[1].name == b[1].name
+    with pytest.raises(shards.ShardError) as e:
+        shards.merge_shards([a[0], b[1]])
+    assert "run-b" in str(e.value) and "run-a" in str(e.value) and "different views" in str(e.value)
+    with pytest.raises(shards.ShardError, match="given twice") as e:
+        shards.merge_shards([a[0], a[1], tmp_path / "run-b" / ".." / "run-a" / a[1].name])
+    assert "run-a" in str(e.value)
+    np.savez(b[0], x=np.zeros(2))
+    with pytest.raises(shards.ShardError, match="not a warpvh shard") as e:
+        shards.merge_shards([a[0], b[0]])
+    assert "run-b" in str(e.value) and "\n" not in str(e.value)
+
+
+# --- dask ------------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def client():
+    pytest.importorskip("distributed")
+    from distributed import Client
+
+    with distributed.local_cluster(2, processes=False) as c, Client(c) as cl:
+        yield cl
+
+
+def test_dask_uses_the_value_range_of_each_run(client):
+    """Volumes that differ only by their value range have one digest: a worker must not reuse the first."""
+    lo, hi = VOL.data_range
+    other = vh.Volume(VOL.data, value_range=(lo, lo + 2.0 * (hi - lo)))
+    assert other.digest == VOL.digest
+    for volume in (VOL, other):
+        h = distributed.dask_histogram(volume, TF, VIEWS, scheduler=client, views_per_task=4, device="cpu", **KW)
+        assert_same(h, single(volume))
+
+
+def test_dask_reads_a_rewritten_volume_file_again(client, tmp_path):
+    path = tmp_path / "blob.npy"
+    np.save(path, VOL.data)
+    h = distributed.dask_histogram(str(path), TF, VIEWS, scheduler=client, device="cpu", **KW)
+    assert_same(h, single())
+    data = np.ascontiguousarray(VOL.data[::-1])  # same shape and size, other voxels
+    np.save(path, data)
+    st = os.stat(path)
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    h = distributed.dask_histogram(str(path), TF, VIEWS, scheduler=client, device="cpu", **KW)
+    assert_same(h, single(vh.Volume(data)))
+
+
+def test_dask_refuses_a_worker_volume_that_is_not_the_clients(client, tmp_path):
+    path = tmp_path / "blob.npy"
+    np.save(path, VOL.data)
+    other = vh.Volume(VOL.data, spacing=(1.0, 1.0, 2.0))
+    with pytest.raises(ValueError, match="another volume than the client's"):
+        distributed.dask_histogram(str(path), TF, VIEWS, scheduler=client, device="cpu", local_volume=other, **KW)
+
+
+def test_dask_lists_the_workers_that_ran_tasks(client):
+    h = distributed.dask_histogram(VOL, TF, VIEWS, scheduler=client, views_per_task=100, device="cpu", **KW)
+    assert h.settings["tasks"] == 1 and len(h.settings["workers"]) == 1
+    assert h.settings["workers"][0] in client.scheduler_info()["workers"]
+    assert_same(h, single())
+
+
+_CALLS: list = []
+_RAN: list = []
+_LOCK = threading.Lock()
+_ORIGINAL_TASK = distributed._task
+
+
+def _flaky_task(*args):
+    """`distributed._task`, but the first call raises and the others are slow (module level: dask pickles it)."""
+    with _LOCK:
+        _CALLS.append(args[3])
+        first = len(_CALLS) == 1
+    if first:
+        raise RuntimeError("worker exploded")
+    time.sleep(0.25)
+    _RAN.append(args[3])
+    return _ORIGINAL_TASK(*args)
+
+
+def test_a_failing_task_cancels_the_others_and_leaves_the_client_usable(client, monkeypatch):
+    _CALLS.clear()
+    _RAN.clear()
+    original, flaky, ran = _ORIGINAL_TASK, _flaky_task, _RAN
+    monkeypatch.setattr(distributed, "_task", flaky)
+    with pytest.raises(RuntimeError, match="worker exploded"):
+        distributed.dask_histogram(VOL, TF, VIEWS, scheduler=client, views_per_task=1, device="cpu", **KW)
+    time.sleep(1.5)  # 8 more tasks of 0.25 s on 2 workers would all have run by now
+    assert len(ran) <= 4, ran  # those running when it failed; without cancelling, all 8
+    monkeypatch.setattr(distributed, "_task", original)
+    h = distributed.dask_histogram(VOL, TF, VIEWS, scheduler=client, views_per_task=3, device="cpu", **KW)
+    assert_same(h, single())
+    with pytest.raises(ValueError, match="'bogus' is not available"):
+        distributed.dask_histogram(VOL, TF, VIEWS, scheduler=client, device="bogus", **KW)
+
+
+def _outcome(fn, timeout: float = 20.0):
+    """``fn()``'s exception (None if it returned), failing the test if it has not finished within ``timeout``."""
+    out: dict = {}
+
+    def run():
+        try:
+            fn()
+        except Exception as e:  # reported to the caller
+            out["error"] = e
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(timeout=timeout)
+    assert not t.is_alive(), "dask_histogram waited forever"
+    return out.get("error")
+
+
+def test_workers_without_the_gpu_resource_are_refused_not_waited_for():
+    pytest.importorskip("distributed")
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as c, Client(c) as cl:
+        error = _outcome(lambda: distributed.dask_histogram(VOL, TF, VIEWS, scheduler=cl, device="cpu", **KW))
+    assert isinstance(error, ValueError) and "GPU=1" in str(error)
+
+
+def test_a_local_cluster_of_no_workers_is_refused():
+    pytest.importorskip("distributed")
+    error = _outcome(lambda: distributed.dask_histogram(VOL, TF, VIEWS, n_workers=0, device="cpu", **KW))
+    assert isinstance(error, ValueError) and "n_workers" in str(error)
+
+
+@pytest.mark.parametrize(
+    "meta, message",
+    [({"n_views": 3}, "n_views 3; shard 1/2 of 9 views holds 4"), ({"views_total": 10}, "views_total 10 is not")],
+)
+def test_shard_view_counts_must_match_the_view_set(tmp_path, meta, message):
+    """The view counts are not in the job digest: a shard whose counts disagree would mislabel the merge."""
+    a, b = (p for p, _ in shards.run_shards(VOL, TF, VIEWS, 2, tmp_path, device="cpu", **KW))
+    with np.load(b) as f:
+        arrays = {k: f[k] for k in f.files}
+    m = json.loads(str(arrays.pop("meta"))) | meta
+    np.savez(b, meta=np.array(json.dumps(m)), **arrays)
+    with pytest.raises(shards.ShardError, match=f"not a valid shard .*{message}"):
+        shards.merge_shards([a, b])
