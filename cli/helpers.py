@@ -68,6 +68,9 @@ def library_errors(param_hint: str | None = None, hints: dict[str, str] | None =
         raise click.BadParameter(msg, param_hint=param_hint or _hint(msg, hints)) from None
     except OSError as e:
         raise OutputError(one_line(e)) from None
+    except Exception as e:  # a device, Warp or cluster failure (RuntimeError, dask's KilledWorker): one line
+        log.debug("%s", type(e).__name__, exc_info=True)
+        raise click.ClickException(f"{type(e).__name__}: {one_line(e)} (-vv shows the traceback)") from None
 
 
 def setup_warp(ctx):
@@ -322,7 +325,7 @@ def independent_histogram(kind: str, vol, tf, opts: dict, *, rays, bins, gbins, 
         from warpvh.distributed import dask_histogram
 
         det = replace(settings, deterministic=True)
-        return dask_histogram(vol, tf, views, scheduler=opts["scheduler"], device=None, **{**kw, "settings": det})
+        return dask_histogram(vol, tf, views, scheduler=opts["scheduler"], device=device, **{**kw, "settings": det})
     return independent.omni_histogram(vol, tf, views, device=device, **kw)
 
 

@@ -138,7 +138,8 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
         with library_errors():
             require()
     camera, settings = make_camera(opts), make_settings(step, opts=opts)
-    dev = check_device(device, allow_all=kind == "omni" and not shard and not opts["scheduler"])
+    # with --scheduler, --device names the workers' device (None: each worker picks its own), checked there
+    dev = device if opts["scheduler"] else check_device(device, allow_all=kind == "omni" and not shard)
     with Progress(ctx, 4, "histogram") as bar:
         vol, tf = read_inputs(volume, opts, settings)
         bar.step("read")
@@ -193,11 +194,12 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
                     save_figure(fig, stage(plot2d_path), overwrite=True)
             bar.step("written")
     hit = max(h.rays_hit, 1)
+    where = f"dask workers {h.settings.get('workers')}" if opts["scheduler"] else dev
     summary = {"command": "histogram", "outputs": [str(p) for p in outputs], "volume": volume_summary(vol),
                "tf": opts["tf_spec"], "seconds": seconds, "rays_hit": h.rays_hit, "vh_sum": float(h.vh.sum()),
                "exit_transmittance": h.exit_transmittance, "dropped_visibility": h.dropped_visibility,
                "settings": h.settings}  # fmt: skip
     text = (f"wrote {', '.join(map(str, outputs))} ({bins} bins{'' if gbins is None else f' x {gbins}'}, "
-            f"{rays[0]}x{rays[1]} rays, {dev}, {seconds:.2f} s); {h.rays_hit} rays hit, "
+            f"{rays[0]}x{rays[1]} rays, {where}, {seconds:.2f} s); {h.rays_hit} rays hit, "
             f"{float(h.vh.sum()) / hit:.1%} of their light absorbed")  # fmt: skip
     emit(ctx, summary, as_json, text)

@@ -37,6 +37,8 @@ TEXTURE_SCALE = {
 def resolve_device(device) -> wp.context.Device:
     """``None``/"auto" -> the first CUDA device if present, else CPU; otherwise Warp's device lookup."""
     wp.init()
+    if not (device is None or isinstance(device, str | wp.Device)):
+        raise TypeError(f"device must be a name such as 'cpu' or 'cuda:0' (or None), got {type(device).__name__}")
     if device is None or device == "auto":
         return wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
     try:
