@@ -37,7 +37,7 @@ import io_make_vtk_fixtures as vtk_fixtures  # noqa: E402
 @pytest.fixture
 def no_vtk(monkeypatch):
     """Force the pure-Python VTK readers even where vtk is installed."""
-    monkeypatch.setattr(wio, "_import_vtk", lambda: None)
+    monkeypatch.setattr(wio._vtk, "_import_vtk", lambda: None)
 
 
 def ramp(dtype=np.uint16, shape=(3, 4, 5)) -> np.ndarray:
@@ -272,7 +272,7 @@ def _pick_vtk_reader(use_vtk, monkeypatch):
     if use_vtk:
         pytest.importorskip("vtk")
     else:
-        monkeypatch.setattr(wio, "_import_vtk", lambda: None)
+        monkeypatch.setattr(wio._vtk, "_import_vtk", lambda: None)
 
 
 @pytest.mark.parametrize("name", VTK_FIXTURES)
@@ -526,7 +526,7 @@ def _vti_bad_cases():
 def test_vti_bad_files_refused(tmp_path, case, use_vtk, monkeypatch):
     # with VTK these crashed (segfault, bad_alloc) or returned uninitialised memory as voxels
     _pick_vtk_reader(use_vtk, monkeypatch)
-    monkeypatch.setattr(wio, "_memory_bytes", lambda: 1 << 30, raising=False)
+    monkeypatch.setattr(wio._common, "_memory_bytes", lambda: 1 << 30, raising=False)
     kwargs, message = _vti_bad_cases()[case]
     path = write_vti(tmp_path / f"{case}.vti", **kwargs)
     with pytest.raises(VolumeFormatError, match=message) as excinfo:
@@ -579,7 +579,7 @@ def test_tiff_damaged_and_singleton_axis(tmp_path):
 
 
 def test_memory_checked_before_allocating(tmp_path, monkeypatch):
-    monkeypatch.setattr(wio, "_memory_bytes", lambda: 1000)
+    monkeypatch.setattr(wio._common, "_memory_bytes", lambda: 1000)
     (tmp_path / "huge_100000x100000x100000_uint8.raw.gz").write_bytes(gzip.compress(b"x"))
     (tmp_path / "big_40x10x10_uint8.raw").write_bytes(bytes(4000))
     (tmp_path / "big.mha").write_bytes(

@@ -34,7 +34,7 @@ def refused(path, message, **kwargs) -> str:
 
 @pytest.fixture
 def no_vtk(monkeypatch):
-    monkeypatch.setattr(wio, "_import_vtk", lambda: None)
+    monkeypatch.setattr(wio._vtk, "_import_vtk", lambda: None)
 
 
 @pytest.fixture(params=["fallback", "vtk"])
@@ -43,7 +43,7 @@ def vtk_reader(request, monkeypatch):
     if request.param == "vtk":
         pytest.importorskip("vtk")
     else:
-        monkeypatch.setattr(wio, "_import_vtk", lambda: None)
+        monkeypatch.setattr(wio._vtk, "_import_vtk", lambda: None)
     return request.param
 
 
