@@ -392,8 +392,8 @@ def march_kernel(flags: MarchFlags):
         # jitter: the first segment is shortened by a per-ray offset in [0, ds) (against wood-grain banding);
         # segments still tile the chord exactly
         off = float(0.0)
-        if p.jitter != 0:
-            rng = wp.rand_init(p.jitter, ray)
+        if p.jitter != 0:  # seeded by the ray's index in its own view: the same however the views are split
+            rng = wp.rand_init(p.jitter, ray % (p.width * p.height))
             off = wp.randf(rng) * p.ds
         steps = wp.ceil((length + off) / p.ds)  # in float: a tiny step over a long ray overflows an int
         n = p.max_steps

@@ -48,6 +48,16 @@ def test_repeated_devices_and_more_devices_than_views():
         omni_histogram(VOL, TF, VIEWS, device=["cpu", "bogus"], **KW)
 
 
+def test_jitter_does_not_depend_on_how_the_views_are_split():
+    """The jitter seed is the ray's index in its own view (it had been its index in the launch's view table, so
+    another split of the views over launches, devices or shards jittered them differently)."""
+    jit = vh.MarchSettings(deterministic=True, jitter=7)
+    one = omni_histogram(VOL, TF, VIEWS, settings=jit, device="cpu", **KW)
+    per_view = omni_histogram(VOL, TF, VIEWS, settings=jit, device="cpu", rays_per_launch=KW["rays"] ** 2, **KW)
+    assert_same(per_view, one)
+    assert not np.array_equal(one.vh, single().vh)  # the jitter is on
+
+
 # --- shards ----------------------------------------------------------------------------------------------------
 
 
