@@ -248,7 +248,7 @@ def gaussian_mixture(g: wp.array(dtype=wp.vec3), x: float) -> float:
 @wp.func
 def piecewise_linear(px: wp.array(dtype=float), py: wp.array(dtype=float), x: float) -> float:
     n = px.shape[0]
-    if x <= px[0]:
+    if x < px[0]:  # at x = px[0] the loop takes a step there (px[1] == px[0]) as np.interp does: its later value
         return py[0]
     for i in range(1, n):
         if x < px[i]:

@@ -28,6 +28,13 @@ SIGMA_MIN = 1e-6
 #: Default resolution of tabulated TFs (8192: the optimiser's narrow late Gaussians, sigma ~0.006, stay within the
 #: table tolerance); its error is reported by the benchmarks.
 TABLE_SIZE = 8192
+#: Largest |x| of a piecewise-linear point and largest |mu| or sigma of a Gaussian: the kernels evaluate them in
+#: float32, where points +-3e38 apart had made the slope's denominator infinite (the analytic VH came out empty) and
+#: a mu beyond float32 infinite (its Gaussian zero everywhere).
+COORD_MAX = float(np.finfo(np.float32).max) / 4
+#: A TF value range with fewer float32 values across it than this (a window narrow for its distance from 0, e.g.
+#: [1000, 1000.01]) warns: the kernels classify and interpolate in float32 (as `warpvh.volume.FLOAT32_MIN_LEVELS`).
+FLOAT32_MIN_LEVELS = 4096
 #: Nodes (x, g / g_max) of the table that the kernels look 2D widgets up in; a widget narrower than two cells
 #: (sigma_x < 2 / 511, sigma_g < 2 / 255) is unresolved (see `widget_table_error`).
 WIDGET_TABLE = (512, 256)
@@ -47,6 +54,11 @@ def float32_range_problem(lo: float, hi: float) -> str | None:
     return None
 
 
+def float32_levels(lo: float, hi: float) -> float:
+    """How many float32 values lie in [lo, hi] (about: the width over the spacing of float32 at its larger end)."""
+    return (hi - lo) / float(np.spacing(np.float32(max(abs(lo), abs(hi)))))
+
+
 def read_only(arr) -> np.ndarray:
     """A read-only view (the array itself if it is one): TFs and volumes are immutable, since results are cached
     by their digest, made once."""
@@ -56,6 +68,42 @@ def read_only(arr) -> np.ndarray:
     view = arr.view()
     view.flags.writeable = False
     return view
+
+
+def _frozen_copy(arr) -> np.ndarray:
+    """A read-only float64 copy: a TF's arrays never share memory with the caller's (a TF made from an array that
+    the caller then changed in place had changed with it, under its old digest: the caches returned stale results)."""
+    if isinstance(arr, np.ndarray) and arr.dtype == np.float64 and arr.flags.owndata and not arr.flags.writeable:
+        return arr  # one of ours (a TF remade by `dataclasses.replace` keeps its arrays)
+    out = np.array(arr, dtype=np.float64, copy=True)
+    out.flags.writeable = False
+    return out
+
+
+def _plain(v) -> float:
+    """A float for the JSON form, -0.0 as 0.0: equal TFs have one digest."""
+    return float(v) + 0.0
+
+
+def _is_number(v) -> bool:
+    """A real Python or NumPy number (booleans are not numbers here)."""
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
+
+
+class _ByValue:
+    """Equality and hash by value (the JSON form, `to_dict`): the dataclass defaults compared NumPy arrays with ``==``
+    (``tf == tf2`` raised "truth value of an array is ambiguous") and could not hash them."""
+
+    def _key(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    def __eq__(self, other) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return self is other or self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash((type(self).__name__, self._key()))
 
 
 def _points(xs, ys, name: str, lo: float = 0.0, hi: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -72,17 +120,23 @@ def _points(xs, ys, name: str, lo: float = 0.0, hi: float = 1.0) -> tuple[np.nda
     return xs, ys
 
 
-@dataclass(frozen=True)
-class PiecewiseLinear:
-    """Piecewise-linear function of x through ``(xs[i], ys[i])``, constant beyond the ends."""
+@dataclass(frozen=True, eq=False)
+class PiecewiseLinear(_ByValue):
+    """Piecewise-linear function of x through ``(xs[i], ys[i])``, constant beyond the ends.
+
+    Equal x positions make a step; at the step's x the function takes the last point's value (as ``np.interp``).
+    """
 
     xs: np.ndarray
     ys: np.ndarray
 
     def __init__(self, xs: Sequence[float], ys: Sequence[float], name: str = "opacity", hi: float = 1.0):
         xs, ys = _points(xs, ys, name, hi=hi)
-        object.__setattr__(self, "xs", read_only(xs))
-        object.__setattr__(self, "ys", read_only(ys))
+        if np.abs(xs).max() > COORD_MAX:
+            raise ValueError(f"{name}: x positions must lie within +-{COORD_MAX:.3g} (the kernels' float32), got "
+                             f"[{xs.min():g}, {xs.max():g}]")  # fmt: skip
+        object.__setattr__(self, "xs", _frozen_copy(xs))
+        object.__setattr__(self, "ys", _frozen_copy(ys))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         return np.interp(np.asarray(x, dtype=np.float64), self.xs, self.ys)
@@ -96,7 +150,7 @@ class PiecewiseLinear:
         return np.maximum(out, knot_max.reshape(lo.shape))
 
     def to_dict(self) -> dict:
-        return {"type": "piecewise", "points": [[float(x), float(y)] for x, y in zip(self.xs, self.ys)]}
+        return {"type": "piecewise", "points": [[_plain(x), _plain(y)] for x, y in zip(self.xs, self.ys)]}
 
 
 def _cut_gaussian(x: np.ndarray, mu: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
@@ -107,8 +161,8 @@ def _cut_gaussian(x: np.ndarray, mu: float, sigma: float) -> tuple[np.ndarray, n
     return inside, np.exp(-0.5 * zi * zi)
 
 
-@dataclass(frozen=True)
-class GaussianMixture:
+@dataclass(frozen=True, eq=False)
+class GaussianMixture(_ByValue):
     """Sum of Gaussians ``a_i exp(-(x - mu_i)^2 / (2 sigma_i^2))`` (eq. 13), clipped to [0, 1].
 
     Each term is exactly zero beyond ``GAUSS_CUTOFF_SIGMAS`` sigmas.
@@ -130,9 +184,12 @@ class GaussianMixture:
             raise ValueError(f"gaussians: amplitudes must lie in [0, 1], got [{a.min()}, {a.max()}]")
         if sigma.min() < SIGMA_MIN:
             raise ValueError(f"gaussians: sigma must be >= {SIGMA_MIN}, got {sigma.min()}")
-        object.__setattr__(self, "a", read_only(a))
-        object.__setattr__(self, "mu", read_only(mu))
-        object.__setattr__(self, "sigma", read_only(sigma))
+        if max(np.abs(mu).max(), sigma.max()) > COORD_MAX:
+            raise ValueError(f"gaussians: |mu| and sigma must be <= {COORD_MAX:.3g} (the kernels' float32), got "
+                             f"mu in [{mu.min():g}, {mu.max():g}], sigma up to {sigma.max():g}")  # fmt: skip
+        object.__setattr__(self, "a", _frozen_copy(a))
+        object.__setattr__(self, "mu", _frozen_copy(mu))
+        object.__setattr__(self, "sigma", _frozen_copy(sigma))
 
     def terms(self, x: np.ndarray) -> np.ndarray:
         """Per-Gaussian values, shape ``x.shape + (n,)``."""
@@ -164,12 +221,12 @@ class GaussianMixture:
     def to_dict(self) -> dict:
         return {
             "type": "gaussians",
-            "gaussians": [[float(a), float(m), float(s)] for a, m, s in zip(self.a, self.mu, self.sigma)],
+            "gaussians": [[_plain(a), _plain(m), _plain(s)] for a, m, s in zip(self.a, self.mu, self.sigma)],
         }
 
 
-@dataclass(frozen=True)
-class Widgets2D:
+@dataclass(frozen=True, eq=False)
+class Widgets2D(_ByValue):
     """2D Gaussian widgets over (x, gn), gn = g / g_max: ``M = min(sum_j a_j G(x; mx_j, sx_j) G(gn; mg_j, sg_j), 1)``,
     each factor exactly zero beyond ``GAUSS_CUTOFF_SIGMAS`` sigmas (a separable cut)."""
 
@@ -192,7 +249,7 @@ class Widgets2D:
         if min(sx.min(), sg.min()) < SIGMA_MIN:
             raise ValueError(f"widgets: widths must be >= {SIGMA_MIN}, got {min(sx.min(), sg.min())}")
         for name, v in zip(("a", "mx", "mg", "sx", "sg"), vals):
-            object.__setattr__(self, name, read_only(v))
+            object.__setattr__(self, name, _frozen_copy(v))
 
     @property
     def n(self) -> int:
@@ -230,7 +287,7 @@ class Widgets2D:
         return bool(np.any((self.a > 0) & ((self.sx < 2.0 / (shape[0] - 1)) | (self.sg < 2.0 / (shape[1] - 1)))))
 
     def to_dict(self) -> list:
-        return [[float(v) for v in row] for row in zip(self.a, self.mx, self.mg, self.sx, self.sg)]
+        return [[_plain(v) for v in row] for row in zip(self.a, self.mx, self.mg, self.sx, self.sg)]
 
 
 def widget_table_error(w: Widgets2D, shape: tuple[int, int] = WIDGET_TABLE) -> float:
@@ -245,8 +302,8 @@ def widget_table_error(w: Widgets2D, shape: tuple[int, int] = WIDGET_TABLE) -> f
     return float(np.abs(np.minimum(bilinear(w.nodes(shape), xx, gg), 1.0) - w(xx, gg)).max())
 
 
-@dataclass(frozen=True)
-class ColorMap:
+@dataclass(frozen=True, eq=False)
+class ColorMap(_ByValue):
     """Piecewise-linear RGB colour over x; ``rgb`` has shape (n, 3) in [0, 1]."""
 
     xs: np.ndarray
@@ -257,21 +314,21 @@ class ColorMap:
         if rgb.ndim != 2 or rgb.shape[1] != 3:
             raise ValueError(f"color: rgb must have shape (n, 3), got {rgb.shape}")
         xs, rgb = _points(xs, rgb, "color")
-        object.__setattr__(self, "xs", read_only(xs))
-        object.__setattr__(self, "rgb", read_only(rgb))
+        object.__setattr__(self, "xs", _frozen_copy(xs))
+        object.__setattr__(self, "rgb", _frozen_copy(rgb))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
         return np.stack([np.interp(x, self.xs, self.rgb[:, c]) for c in range(3)], axis=-1)
 
     def to_dict(self) -> dict:
-        return {"points": [[float(x), *map(float, c)] for x, c in zip(self.xs, self.rgb)]}
+        return {"points": [[_plain(x), *map(_plain, c)] for x, c in zip(self.xs, self.rgb)]}
 
 
 WHITE = ColorMap([0.0, 1.0], [[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TransferFunction:
     """Opacity (per ``unit_distance``), colour and optional 2D / gradient-modulation terms.
 
@@ -285,6 +342,8 @@ class TransferFunction:
         unit_distance: world distance the opacity refers to; None means the volume's smallest spacing.
         value_range: data values ``(lo, hi)`` that x = 0 and 1 stand for; None means the volume's.
         name: label.
+
+    TFs are equal (and hash alike) where their `digest`s are: the same JSON form, names included.
     """
 
     opacity: PiecewiseLinear | GaussianMixture
@@ -297,28 +356,43 @@ class TransferFunction:
     _digest: list = field(default_factory=list, compare=False, repr=False)
 
     def __post_init__(self):
+        # a digest of its own: `dataclasses.replace` passes the list on, so the new TF had kept the old TF's digest and
+        # every cache keyed by it (tables, brick masks, table errors) returned the old TF's results
+        object.__setattr__(self, "_digest", [])
+        if not isinstance(self.name, str):
+            raise TypeError(f"name must be a string, got {type(self.name).__name__}")
         if not isinstance(self.opacity, PiecewiseLinear | GaussianMixture):
             raise TypeError(f"opacity must be PiecewiseLinear or GaussianMixture, got {type(self.opacity).__name__}")
         if not isinstance(self.color, ColorMap):
             raise TypeError(f"color must be a ColorMap, got {type(self.color).__name__}")
         k = self.gradient_exponent
         if k is not None and not isinstance(k, PiecewiseLinear):
-            if not isinstance(k, int | float) or not np.isfinite(k) or k < 0:
+            # NumPy numbers are numbers (np.float32(2) had been refused), booleans are not (True had been k = 1)
+            if not _is_number(k) or not np.isfinite(k) or k < 0:
                 raise ValueError(f"gradient_exponent must be a finite number >= 0 or a PiecewiseLinear, got {k!r}")
+            object.__setattr__(self, "gradient_exponent", _plain(k))
         if self.opacity_2d is not None and not isinstance(self.opacity_2d, Widgets2D):
             t = np.asarray(self.opacity_2d, dtype=np.float64)
             if t.ndim != 2 or min(t.shape) < 2 or not np.isfinite(t).all() or t.min() < 0 or t.max() > 1:
                 raise ValueError("opacity_2d must be a finite 2D table of shape (>=2, >=2) with values in [0, 1]")
-            object.__setattr__(self, "opacity_2d", read_only(t))
-        if self.unit_distance is not None and not (np.isfinite(self.unit_distance) and self.unit_distance > 0):
-            raise ValueError(f"unit_distance must be a positive number, got {self.unit_distance!r}")
+            object.__setattr__(self, "opacity_2d", _frozen_copy(t))
+        u = self.unit_distance
+        if u is not None:
+            if not (_is_number(u) and np.isfinite(u) and u > 0):
+                raise ValueError(f"unit_distance must be a positive number, got {u!r}")
+            object.__setattr__(self, "unit_distance", _plain(u))  # np.float32 had crashed the digest's json.dumps
         if self.value_range is not None:
             lo, hi = (float(v) for v in self.value_range)
             if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
                 raise ValueError(f"value_range must be finite with lo < hi, got {self.value_range!r}")
             if problem := float32_range_problem(lo, hi):
                 raise ValueError(f"value_range [{lo:g}, {hi:g}] {problem}")
-            object.__setattr__(self, "value_range", (lo, hi))
+            levels = float32_levels(lo, hi)
+            if levels < FLOAT32_MIN_LEVELS:
+                warnings.warn(f"value_range [{lo:.9g}, {hi:.9g}] holds only ~{levels:.0f} float32 values, in which "
+                              f"the kernels classify and interpolate: x is resolved to ~1 / {levels:.0f} (subtract "
+                              "an offset from the data and the range)", stacklevel=3)  # fmt: skip
+            object.__setattr__(self, "value_range", (_plain(lo), _plain(hi)))
 
     @property
     def uses_gradient(self) -> bool:
@@ -392,15 +466,15 @@ class TransferFunction:
         if isinstance(k, PiecewiseLinear):
             out["gradient_modulation"] = {"points": k.to_dict()["points"]}
         elif k is not None:
-            out["gradient_modulation"] = {"k": float(k)}
+            out["gradient_modulation"] = {"k": _plain(k)}
         if isinstance(self.opacity_2d, Widgets2D):
             out["widgets_2d"] = self.opacity_2d.to_dict()
         elif self.opacity_2d is not None:
-            out["opacity_2d"] = self.opacity_2d.tolist()
+            out["opacity_2d"] = (self.opacity_2d + 0.0).tolist()
         if self.unit_distance is not None:
-            out["unit_distance"] = self.unit_distance
+            out["unit_distance"] = _plain(self.unit_distance)
         if self.value_range is not None:
-            out["value_range"] = list(self.value_range)
+            out["value_range"] = [_plain(v) for v in self.value_range]
         return out
 
     @property
@@ -409,6 +483,14 @@ class TransferFunction:
         if not self._digest:
             self._digest.append(hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest())
         return self._digest[0]
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, TransferFunction):
+            return NotImplemented
+        return self is other or self.digest == other.digest
+
+    def __hash__(self) -> int:
+        return hash(self.digest)
 
 
 def bilinear(table: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:

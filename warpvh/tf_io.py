@@ -583,7 +583,7 @@ def _pick_preset(presets: list, name: str | None, src: str) -> dict:
 
 
 def _opacity_points(tf: TransferFunction) -> tuple[np.ndarray, np.ndarray]:
-    """The opacity as piecewise-linear points over x, spanning at least [0, 1]."""
+    """The opacity as piecewise-linear points over x, spanning exactly [0, 1]."""
     op = tf.opacity
     if isinstance(op, PiecewiseLinear):
         xs, ys = op.xs, op.ys
@@ -595,20 +595,32 @@ def _opacity_points(tf: TransferFunction) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _span_unit(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Add end points at x = 0 and 1 (same values: the functions are constant beyond their ends)."""
-    if xs[0] > 0.0:
-        xs, ys = np.concatenate([[0.0], xs]), np.concatenate([ys[:1], ys])
-    if xs[-1] < 1.0:
-        xs, ys = np.concatenate([xs, [1.0]]), np.concatenate([ys, ys[-1:]])
-    return xs, ys
+    """The points of a function over x (``ys`` (n,) or (n, c)) cropped to exactly [0, 1], the x the kernels evaluate:
+    the points inside and, where none lies on an end, one there with the function's value (constant beyond the
+    ends, linear between). A preset holds no value range: one whose points reached beyond [0, 1] had been read back
+    in data units over their span (x = -1..2 became 0..1: opacity off by 0.3, another value range)."""
+    ys2 = ys.reshape(len(xs), -1)
+
+    def at(x: float) -> np.ndarray:
+        return np.array([np.interp(x, xs, ys2[:, c]) for c in range(ys2.shape[1])])
+
+    inside = (xs >= 0.0) & (xs <= 1.0)
+    inside[: max(int(np.searchsorted(xs, 0.0, side="right")) - 1, 0)] = False  # a step at 0: its last value
+    cx, cy = xs[inside], ys2[inside]
+    if cx.size == 0 or cx[0] > 0.0:
+        cx, cy = np.concatenate([[0.0], cx]), np.concatenate([at(0.0)[None], cy])
+    if cx[-1] < 1.0:
+        cx, cy = np.concatenate([cx, [1.0]]), np.concatenate([cy, at(1.0)[None]])
+    return cx, cy.reshape((len(cx), *ys.shape[1:]))
 
 
 def paraview_preset(tf: TransferFunction) -> dict:
     """The TF as one ParaView preset dict (``RGBPoints`` and linear ``Points``).
 
-    Points are in data units when ``tf.value_range`` is set, else in [0, 1]; both lists span at least x in
-    [0, 1]. A Gaussian mixture is sampled into about ``PARAVIEW_GAUSSIAN_SAMPLES`` points. ParaView has no place
-    for gradient modulation, a 2D opacity or a unit distance: they are dropped with a warning.
+    Points are in data units when ``tf.value_range`` is set, else in [0, 1]; both lists span exactly x in
+    [0, 1] (points beyond are cropped: a preset's range is its points' span when read in data units). A Gaussian
+    mixture is sampled into about ``PARAVIEW_GAUSSIAN_SAMPLES`` points. ParaView has no place for gradient
+    modulation, a 2D opacity or a unit distance: they are dropped with a warning.
     """
     dropped = [
         what
@@ -624,12 +636,7 @@ def paraview_preset(tf: TransferFunction) -> dict:
         warnings.warn(f"ParaView presets cannot hold {', '.join(dropped)}: the preset has the rest only and renders "
                       "differently (the warpvh-tf JSON keeps everything)", stacklevel=3)  # fmt: skip
     lo, width = (tf.value_range[0], tf.value_range[1] - tf.value_range[0]) if tf.value_range else (0.0, 1.0)
-    cx = tf.color.xs
-    crgb = tf.color.rgb
-    if cx[0] > 0.0:
-        cx, crgb = np.concatenate([[0.0], cx]), np.concatenate([crgb[:1], crgb])
-    if cx[-1] < 1.0:
-        cx, crgb = np.concatenate([cx, [1.0]]), np.concatenate([crgb, crgb[-1:]])
+    cx, crgb = _span_unit(tf.color.xs, tf.color.rgb)
     ox, oy = _opacity_points(tf)
     rgb_points = [float(v) for x, c in zip(cx, crgb, strict=True) for v in (lo + x * width, *c)]
     points = [float(v) for x, y in zip(ox, oy, strict=True) for v in (lo + x * width, y, 0.5, 0.0)]
