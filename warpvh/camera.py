@@ -30,11 +30,36 @@ def _norm(v) -> float:
 
 
 def _unit(v, name: str) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64)
-    n = _norm(v) if v.shape == (3,) else np.nan
-    if not np.isfinite(n) or n == 0:
+    """``v`` as a unit float64 3-vector; a ValueError (TypeError for what is not numbers) naming ``name``."""
+    w = _vector(v, name)
+    big = float(np.abs(w).max()) if np.isfinite(w).all() else np.nan
+    if not (np.isfinite(big) and big > 0):
         raise ValueError(f"{name} must be a non-zero finite 3-vector, got {v!r}")
-    return v / n
+    w = w / big  # (1e300, 1e300, 0) and (1e-300, 0, 0) are directions too: their squares leave float64
+    return w / _norm(w)
+
+
+def _vector(v, name: str) -> np.ndarray:
+    """``v`` as a float64 3-vector (not checked for finiteness); TypeError / ValueError naming ``name``."""
+    if isinstance(v, str | bytes) or v is None:
+        raise TypeError(f"{name} must be three numbers (x, y, z), got {v!r}")
+    try:
+        w = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be three numbers (x, y, z), got {v!r}") from None
+    if w.shape != (3,):
+        raise ValueError(f"{name} must be three numbers (x, y, z), got {v!r}")
+    return w
+
+
+def _real(v, name: str) -> float:
+    """``v`` as a finite float; TypeError for what is not a real number (bool, str, complex, arrays), ValueError for
+    NaN/Inf, both naming ``name``."""
+    if isinstance(v, bool | np.bool_) or not isinstance(v, int | float | np.integer | np.floating):
+        raise TypeError(f"{name} must be a real number, got {v!r}")
+    if not math.isfinite(float(v)):
+        raise ValueError(f"{name} must be finite, got {v!r}")
+    return float(v)
 
 
 #: Largest distance of the eye from the volume centre, and largest image-plane half extent, in world units: inside
@@ -71,9 +96,10 @@ class Camera:
     """Orbit camera looking at a centre (default: the volume centre).
 
     The eye sits at ``distance`` from the centre in direction
-    ``(cos(el) cos(az), cos(el) sin(az), sin(el))`` of the frame whose third axis is ``up``, i.e. azimuth turns
-    about ``up`` and elevation lifts towards it. A named ``view`` ("+x", ... "-z") sets the viewing direction
-    and up instead, then azimuth and elevation orbit from there.
+    ``(cos(el) cos(az), cos(el) sin(az), sin(el))`` of the frame whose third axis is ``up`` and whose first axis is
+    world x made normal to ``up`` (world y where ``up`` is along x), i.e. azimuth turns about ``up`` and elevation
+    lifts towards it: elevation 0 is normal to ``up`` whatever its direction. A named ``view`` ("+x", ... "-z") sets
+    the viewing direction and up instead, then azimuth and elevation orbit from there.
 
     Args:
         azimuth, elevation: degrees.
@@ -102,21 +128,20 @@ class Camera:
 
     def __post_init__(self):
         for name in ("azimuth", "elevation", "fov", "zoom", "roll"):
-            if not np.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
+            _real(getattr(self, name), name)
         if not 0.0 < self.fov < 180.0:
             raise ValueError(f"fov must be in (0, 180) degrees, got {self.fov}")
         if self.zoom <= 0:
             raise ValueError(f"zoom must be positive, got {self.zoom}")
-        if self.distance is not None and not (np.isfinite(self.distance) and self.distance > 0):
+        if self.distance is not None and not _real(self.distance, "distance") > 0:
             raise ValueError(f"distance must be a positive number, got {self.distance!r}")
-        if self.view is not None and self.view not in AXIS_VIEWS:
+        if self.view is not None and not (isinstance(self.view, str) and self.view in AXIS_VIEWS):
             raise ValueError(f"view must be one of {sorted(AXIS_VIEWS)}, got {self.view!r}")
+        if not isinstance(self.orthographic, bool | np.bool_):
+            raise TypeError(f"orthographic must be True or False, got {self.orthographic!r}")
         _unit(self.up, "up")
-        if self.center is not None:
-            c = np.asarray(self.center, dtype=np.float64)
-            if c.shape != (3,) or not np.isfinite(c).all():
-                raise ValueError(f"center must be three finite numbers (x, y, z), got {self.center!r}")
+        if self.center is not None and not np.isfinite(_vector(self.center, "center")).all():
+            raise ValueError(f"center must be three finite numbers (x, y, z), got {self.center!r}")
 
     def place(self, volume, width: int, height: int) -> View:
         """The `View` of this camera for ``volume`` and an image of ``width`` x ``height`` rays."""
@@ -125,8 +150,12 @@ class Camera:
     def place_orbits(self, volume, width: int, height: int, azimuth, elevation) -> list[View]:
         """The `View`s of this camera moved to each (``azimuth[i]``, ``elevation[i]``), degrees: `place` of each,
         vectorised (a view set of thousands of views is placed in milliseconds instead of a second)."""
-        az = np.radians(np.asarray(azimuth, dtype=np.float64)).reshape(-1)
-        el = np.radians(np.asarray(elevation, dtype=np.float64)).reshape(-1)
+        for name, n in (("width", width), ("height", height)):
+            if isinstance(n, bool | np.bool_) or not isinstance(n, int | np.integer) or n < 1:
+                raise ValueError(f"{name} must be a positive integer (rays), got {n!r}")
+        az, el = (np.radians(_angles(a, name)) for a, name in ((azimuth, "azimuth"), (elevation, "elevation")))
+        if az.shape != el.shape:
+            raise ValueError(f"azimuth and elevation must have the same length, got {az.size} and {el.size}")
         center = volume.center if self.center is None else np.asarray(self.center, dtype=np.float64)
         radius = volume.radius
         if self.view is not None:
@@ -134,7 +163,7 @@ class Camera:
             back = -direction
         else:
             up = _unit(self.up, "up")
-            back = np.array([1.0, 0.0, 0.0])
+            back = _horizontal(up)
         forward, up = _orbit(back, up, az, el)
         aspect = width / height
         if self.orthographic:
@@ -169,6 +198,25 @@ class Camera:
                 for i in range(len(az))]  # fmt: skip
 
 
+def _angles(a, name: str) -> np.ndarray:
+    """Finite angles (degrees) as a flat float64 array; TypeError / ValueError naming ``name``."""
+    try:
+        out = np.asarray(a, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be numbers (degrees), got {a!r}") from None
+    if not np.isfinite(out).all():
+        raise ValueError(f"{name} must be finite, got {a!r}")
+    return out
+
+
+def _horizontal(up: np.ndarray) -> np.ndarray:
+    """The unit direction of azimuth 0 about ``up``: world x made normal to ``up`` (world y where up is along x)."""
+    h = np.array([1.0, 0.0, 0.0]) - up * up[0]
+    if _norm(h) < POLAR_EPS:
+        h = np.array([0.0, 1.0, 0.0]) - up * up[1]
+    return h / _norm(h)
+
+
 def _orbit(back: np.ndarray, up: np.ndarray, az: np.ndarray, el: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Forward directions (n, 3) after orbiting the eye direction ``back`` by azimuths/elevations ``az``, ``el``
     (radians, shape (n,)) about ``up``, and a usable up for each (``up``, or at the poles the horizontal direction
@@ -201,8 +249,8 @@ def radial_frame(volume, kind: str, center=None, axis=(0.0, 0.0, 1.0)) -> View:
     if kind not in ("spherical", "cylindrical"):
         raise ValueError(f"kind must be 'spherical' or 'cylindrical', got {kind!r}")
     lo, hi = volume.box
-    c = 0.5 * (lo + hi) if center is None else np.asarray(center, dtype=np.float64)
-    if c.shape != (3,) or not np.isfinite(c).all():
+    c = 0.5 * (lo + hi) if center is None else _vector(center, "center")
+    if not np.isfinite(c).all():
         raise ValueError(f"center must be three finite numbers (x, y, z), got {center!r}")
     if not ((c >= lo).all() and (c <= hi).all()):  # the paper's centres lie in the volume domain (eq. 8)
         raise ValueError(f"center must lie inside the volume's box {lo.tolist()} .. {hi.tolist()}, got {c.tolist()}")

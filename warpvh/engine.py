@@ -89,10 +89,16 @@ class MarchSettings:
     shape_constants: bool = False
 
     def __post_init__(self):
-        if not (isinstance(self.step, int | float) and np.isfinite(self.step) and self.step > 0):
+        if not (_is_real(self.step) and np.isfinite(self.step) and self.step > 0):
             raise ValueError(f"step must be a positive number of voxels, got {self.step!r}")
-        if not (0.0 <= self.early_termination < 1.0):
+        if not (_is_real(self.early_termination) and 0.0 <= self.early_termination < 1.0):
             raise ValueError(f"early_termination must be in [0, 1), got {self.early_termination!r}")
+        for name in ("step", "early_termination"):  # numpy numbers as Python floats: the settings are reported as JSON
+            object.__setattr__(self, name, float(getattr(self, name)))
+        for name in ("skip_empty", "deterministic", "fast_math", "shape_constants"):  # "no" had been taken as True
+            if not isinstance(getattr(self, name), bool | np.bool_):
+                raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
         if self.sampling not in SAMPLING:
             raise ValueError(f"sampling must be one of {SAMPLING}, got {self.sampling!r}")
         if self.tf_eval not in TF_EVAL:
@@ -103,6 +109,11 @@ class MarchSettings:
             raise ValueError(f"jitter must be an integer seed in [0, 2^31), got {self.jitter!r}")
         if not (isinstance(self.table_size, int) and 2 <= self.table_size <= 1 << 20):
             raise ValueError(f"table_size must be an integer in [2, 2^20], got {self.table_size!r}")
+
+
+def _is_real(v) -> bool:
+    """A real number (numpy's too), not a bool."""
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
 
 
 def resolve_settings(settings: MarchSettings | None, overrides: dict, **defaults) -> MarchSettings:
@@ -182,7 +193,7 @@ class Image:
 def _check_size(size, name: str) -> tuple[int, int]:
     try:
         w, h = (size, size) if isinstance(size, int | np.integer) else tuple(size)
-        if w != int(w) or h != int(h):
+        if w != int(w) or h != int(h) or isinstance(w, bool | np.bool_) or isinstance(h, bool | np.bool_):
             raise ValueError
     except (TypeError, ValueError):
         raise TypeError(f"{name} must be an int or (width, height) of ints, got {size!r}") from None
@@ -219,15 +230,57 @@ def set_geometry(p: mk.MarchParams, volume: Volume) -> None:
     p.box_lo, p.box_hi = wp.vec3(*(lo - c)), wp.vec3(*(hi - c))
 
 
+#: A `View`'s forward must have unit length to this (relative): orthographic rays step along it as it is.
+UNIT_TOLERANCE = 1e-6
+
+
+def _view_columns(views) -> dict:
+    """The fields of `View`s as float64 columns ((n, 3) vectors, (n,) numbers), checked: finite, vectors of 3, a unit
+    forward (a hand-made View of forward 0 had hit nothing, one of length 2 had marched orthographic rays at half
+    their opacity); a ValueError naming the view and the field."""
+    col = {}
+    for name in ("eye", "forward", "right", "up", "half_width", "half_height", "orthographic"):
+        shape = (3,) if name in ("eye", "forward", "right", "up") else ()
+        values = [getattr(v, name) for v in views]
+        try:  # a column at a time: 4096 views ~5 ms
+            col[name] = np.array(values, dtype=np.float64)
+        except (TypeError, ValueError):
+            col[name] = None
+        if col[name] is None or col[name].shape != (len(values), *shape) or not np.isfinite(col[name]).all():
+            i = next(i for i, v in enumerate(values) if not _finite_of_shape(v, shape))
+            what = "three finite numbers" if shape else "a finite number"
+            raise ValueError(f"view {i}: {name} must be {what}, got {values[i]!r}")
+    length = np.linalg.norm(col["forward"], axis=1)
+    off = ~(np.abs(length - 1.0) <= UNIT_TOLERANCE)
+    if off.any():
+        i = int(np.argmax(off))
+        raise ValueError(f"view {i}: forward must be a unit vector, got {col['forward'][i].tolist()} (length "
+                         f"{length[i]:.9g})")  # fmt: skip
+    return col
+
+
+def _finite_of_shape(v, shape: tuple) -> bool:
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        return False
+    return a.shape == shape and bool(np.isfinite(a).all())
+
+
+#: Perspective eyes at most this many bounding radii from the volume centre start their rays at the eye (see
+#: `view_table`); farther ones from the plane through the centre, where the rays that can hit the box cross it
+#: within ~1.2 near of the centre.
+EYE_START_RADII = 2.0
+
+
 def view_table(views, volume: Volume, dev, camera: bool = True) -> wp.array:
     """The placed `View`s as the kernels' `ViewParams` array (read only; cached: repeated calls skip the upload), in
     the kernels' frame of `set_geometry` (world positions less the volume centre). Camera rays start from the plane
-    through the centre normal to the view, made here in float64. ``camera=False``: `radial_frame`s (whose half
-    width is a radius, not an image's extent at unit depth)."""
-    col = {name: np.array([getattr(v, name) for v in views], dtype=np.float64)  # a column at a time: 4096 views ~5 ms
-           for name in ("eye", "forward", "right", "up", "half_width", "half_height", "orthographic")}  # fmt: skip
-    eye = col["eye"].reshape(-1, 3) - volume.center
-    forward = col["forward"].reshape(-1, 3)
+    through the centre normal to the view, made here in float64 (perspective rays of an eye near the volume: at the
+    eye). ``camera=False``: `radial_frame`s (whose half width is a radius, not an image's extent at unit depth)."""
+    col = _view_columns(views)
+    eye = col["eye"] - volume.center
+    forward = col["forward"]
     near = -(eye * forward).sum(axis=1)
     perspective = (col["orthographic"] == 0) & camera
     wide = np.maximum(col["half_width"], col["half_height"]) * np.where(perspective, np.abs(near), 1.0)
@@ -236,6 +289,10 @@ def view_table(views, volume: Volume, dev, camera: bool = True) -> wp.array:
         i = int(np.argmax(~(far <= MAX_EXTENT)))
         raise ValueError(f"view {i}: its eye or image lies {far[i]:.3g} world units from the volume, beyond "
                          f"{MAX_EXTENT:g} (the kernels' float32)")  # fmt: skip
+    # an eye within EYE_START_RADII radii of the centre starts its perspective rays at the eye itself (near 0): a ray
+    # nearly parallel to the image plane (a wide fov) meets the plane through the centre |off| * near away, where
+    # float32 had lost the whole chord (fov 179.99999 from inside the box: VH L1 0.39); the eye is as close as that
+    near = np.where(perspective & (np.linalg.norm(eye, axis=1) <= EYE_START_RADII * volume.radius), 0.0, near)
     vp = np.zeros(len(views), dtype=_view_dtype())
     for name in ("forward", "right", "up", "half_width", "half_height", "orthographic"):
         vp[name] = col[name]

@@ -197,9 +197,9 @@ def data_histograms(vol: Volume, values: wp.array, gmag: wp.array | None, bins: 
 
 def _describe(camera, view: View) -> dict:
     d = {
-        "eye": view.eye.tolist(),
-        "forward": view.forward.tolist(),
-        "up": view.up.tolist(),
+        "eye": np.asarray(view.eye, dtype=np.float64).tolist(),  # a hand-made View may hold lists
+        "forward": np.asarray(view.forward, dtype=np.float64).tolist(),
+        "up": np.asarray(view.up, dtype=np.float64).tolist(),
         "orthographic": bool(view.orthographic),
         "half_extent": [view.half_width, view.half_height],
     }

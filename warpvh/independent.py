@@ -54,6 +54,8 @@ from warpvh.volume import Volume
 
 #: Rays marched by one launch of an omni-directional histogram (whole views: at least one view per launch).
 RAYS_PER_LAUNCH = 1 << 23
+#: Most rays of one launch, whatever ``rays_per_launch`` asks: the kernels index rays (and find their view) in int32.
+MAX_LAUNCH_RAYS = (1 << 31) - 1
 #: Default number of views of an omni-directional histogram.
 DEFAULT_VIEWS = 64
 #: Hybrid centres whose weights differ by less than this share one launch (and one weight).
@@ -138,7 +140,8 @@ def march_views(
     Consecutive launches of the same size reuse one `Marcher` (only the view table changes).
     """
     dev = resolve_device(device)
-    per_launch = max(1, min(len(views), rays_per_launch // max(width * height, 1)))
+    npix = max(width * height, 1)
+    per_launch = max(1, min(len(views), int(rays_per_launch) // npix, MAX_LAUNCH_RAYS // npix))
     fixed = settings.deterministic
     acc = wp.int64 if fixed else wp.float64
     from_2d = vh_from_2d(bins, gradient_bins)
@@ -251,7 +254,9 @@ def omni_histogram(
     """
     settings, width, height, bins, gradient_bins = _common(volume, tf, rays, bins, gradient_bins, mode,
                                                            gradient_range, settings, setting_overrides)  # fmt: skip
-    if not (isinstance(rays_per_launch, int) and rays_per_launch >= 1):
+    if isinstance(rays_per_launch, bool | np.bool_) or not (
+        isinstance(rays_per_launch, int | np.integer) and rays_per_launch >= 1
+    ):
         raise ValueError(f"rays_per_launch must be a positive integer, got {rays_per_launch!r}")
     placed, desc = resolve_views(views, volume, width, height)
     kw = dict(settings=settings, bins=bins, gradient_bins=gradient_bins or 0, mode=mode,
@@ -364,10 +369,15 @@ def hybrid_histogram(
     _check_kind(kind)
     settings, width, height, bins, gradient_bins = _common(volume, tf, rays, bins, gradient_bins, mode,
                                                            gradient_range, settings, setting_overrides)  # fmt: skip
+    if isinstance(centers, bool | np.bool_ | str | bytes):
+        raise TypeError(f"centers must be None, a number of octant centres or (k, 3) points, got {centers!r}")
     if centers is None or isinstance(centers, int | np.integer):
         pts = octant_centers(volume, 8 if centers is None else int(centers))
     else:
-        pts = np.asarray(centers, dtype=np.float64)
+        try:
+            pts = np.asarray(centers, dtype=np.float64)
+        except (TypeError, ValueError):  # ragged, or not numbers
+            raise TypeError(f"centers must be (k, 3) finite points (x, y, z), got {centers!r}") from None
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.isfinite(pts).all():
             raise ValueError(f"centers must be (k, 3) finite points (x, y, z), got shape {pts.shape}")
     if len(pts) > MAX_CENTERS:

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from warpvh.camera import Camera, View, _unit
+from warpvh.camera import Camera, View, _real, _unit
 
 KINDS = ("sphere", "cylinder")
 #: Largest view set (the launch grid holds the view index in an int32 ray index).
@@ -59,8 +59,12 @@ class ViewSet:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
         for name in ("count", "heights"):
             v = getattr(self, name)
-            if not (isinstance(v, int | np.integer) and v >= 1):
+            if not (isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_) and v >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        for name in ("hemisphere", "orthographic"):  # a string ("no") would have been taken as True
+            if not isinstance(getattr(self, name), bool | np.bool_):
+                raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))  # to_dict is JSON
         if self.count * self.heights > MAX_VIEWS:
             what = "views" if self.heights == 1 else f"views x heights ({self.count} x {self.heights})"
             raise ValueError(f"{what}: a view set holds at most {MAX_VIEWS} views, got {self.count * self.heights}")
@@ -68,7 +72,7 @@ class ViewSet:
             raise ValueError(f"heights is for cylinders; a sphere has heights=1, got {self.heights!r}")
         if self.kind == "cylinder" and self.hemisphere:
             raise ValueError("hemisphere is for spheres; a cylinder's views are set by heights and max_elevation")
-        if not (np.isfinite(self.max_elevation) and 0.0 <= self.max_elevation < 90.0):
+        if not 0.0 <= _real(self.max_elevation, "max_elevation") < 90.0:
             raise ValueError(f"max_elevation must be in [0, 90) degrees, got {self.max_elevation!r}")
         object.__setattr__(self, "up", tuple(float(c) for c in _unit(self.up, "up")))
         self.camera()  # validates the camera model
