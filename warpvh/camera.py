@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from warpvh._checks import is_int, is_real
+
 #: Named views give the viewing direction (ParaView's convention: "+z" looks along +z) and the view-up.
 AXIS_VIEWS = {
     "+x": ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
@@ -55,7 +57,7 @@ def _vector(v, name: str) -> np.ndarray:
 def _real(v, name: str) -> float:
     """``v`` as a finite float; TypeError for what is not a real number (bool, str, complex, arrays), ValueError for
     NaN/Inf, both naming ``name``."""
-    if isinstance(v, bool | np.bool_) or not isinstance(v, int | float | np.integer | np.floating):
+    if not is_real(v):
         raise TypeError(f"{name} must be a real number, got {v!r}")
     if not math.isfinite(float(v)):
         raise ValueError(f"{name} must be finite, got {v!r}")
@@ -151,7 +153,7 @@ class Camera:
         """The `View`s of this camera moved to each (``azimuth[i]``, ``elevation[i]``), degrees: `place` of each,
         vectorised (a view set of thousands of views is placed in milliseconds instead of a second)."""
         for name, n in (("width", width), ("height", height)):
-            if isinstance(n, bool | np.bool_) or not isinstance(n, int | np.integer) or n < 1:
+            if not is_int(n) or n < 1:
                 raise ValueError(f"{name} must be a positive integer (rays), got {n!r}")
         az, el = (np.radians(_angles(a, name)) for a, name in ((azimuth, "azimuth"), (elevation, "elevation")))
         if az.shape != el.shape:

@@ -36,6 +36,7 @@ from functools import lru_cache
 import numpy as np
 import warp as wp
 
+from warpvh._checks import is_int
 from warpvh._resources import resolve_device, volume_resources
 from warpvh.camera import View
 from warpvh.engine import MarchSettings, VisibilityHistogram, run_threads
@@ -306,7 +307,7 @@ def dask_histogram(
         raise TypeError(f"views must be a warpvh.viewsets.ViewSet, got {type(views).__name__}")
     if not (isinstance(views_per_task, int) and views_per_task >= 1):
         raise ValueError(f"views_per_task must be a positive integer, got {views_per_task!r}")
-    if scheduler is None and not (isinstance(n_workers, int) and not isinstance(n_workers, bool) and n_workers >= 1):
+    if scheduler is None and not (is_int(n_workers) and n_workers >= 1):
         raise ValueError(f"n_workers must be a positive integer, got {n_workers!r}")  # none would wait forever
     path = str(volume) if not isinstance(volume, Volume) else None
     here = volume if path is None else (local_volume if local_volume is not None else _read_cached(path))

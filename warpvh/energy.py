@@ -42,6 +42,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import warp as wp
 
+from warpvh._checks import is_int
 from warpvh._resources import BRICK, add_rows, read_back, resolve_device, volume_resources
 from warpvh.camera import View
 from warpvh.engine import (
@@ -427,11 +428,9 @@ class VisibilityEnergy:
         if not views:
             raise ValueError("views must hold at least one View")
         for name, v in (("width", width), ("height", height)):
-            if not (isinstance(v, int | np.integer) and not isinstance(v, bool) and 1 <= v <= 1 << 15):
+            if not (is_int(v) and 1 <= v <= 1 << 15):
                 raise ValueError(f"{name} (rays per view) must be an integer in [1, 32768], got {v!r}")
-        if gaussians is not None and not (
-            isinstance(gaussians, int | np.integer) and not isinstance(gaussians, bool) and 1 <= gaussians <= 256
-        ):
+        if gaussians is not None and not (is_int(gaussians) and 1 <= gaussians <= 256):
             raise ValueError(f"gaussians must be an integer in [1, 256], got {gaussians!r}")
         self.volume, self.tf0, self.views = volume, tf, list(views)
         self.width, self.height = int(width), int(height)

@@ -15,6 +15,7 @@ import numpy as np
 import warp as wp
 
 from warpvh import __version__
+from warpvh._checks import is_real
 from warpvh._resources import BRICK, TEXTURE_SCALE, add_rows, cached, dummy, read_back, resolve_device, volume_resources
 from warpvh.camera import MAX_EXTENT, Camera, View
 from warpvh.kernels import march as mk
@@ -89,9 +90,9 @@ class MarchSettings:
     shape_constants: bool = False
 
     def __post_init__(self):
-        if not (_is_real(self.step) and np.isfinite(self.step) and self.step > 0):
+        if not (is_real(self.step) and np.isfinite(self.step) and self.step > 0):
             raise ValueError(f"step must be a positive number of voxels, got {self.step!r}")
-        if not (_is_real(self.early_termination) and 0.0 <= self.early_termination < 1.0):
+        if not (is_real(self.early_termination) and 0.0 <= self.early_termination < 1.0):
             raise ValueError(f"early_termination must be in [0, 1), got {self.early_termination!r}")
         for name in ("step", "early_termination"):  # numpy numbers as Python floats: the settings are reported as JSON
             object.__setattr__(self, name, float(getattr(self, name)))
@@ -109,11 +110,6 @@ class MarchSettings:
             raise ValueError(f"jitter must be an integer seed in [0, 2^31), got {self.jitter!r}")
         if not (isinstance(self.table_size, int) and 2 <= self.table_size <= 1 << 20):
             raise ValueError(f"table_size must be an integer in [2, 2^20], got {self.table_size!r}")
-
-
-def _is_real(v) -> bool:
-    """A real number (numpy's too), not a bool."""
-    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
 
 
 def resolve_settings(settings: MarchSettings | None, overrides: dict, **defaults) -> MarchSettings:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from warpvh._checks import is_int
 from warpvh._resources import add_rows, dummy, resolve_device, volume_resources
 from warpvh.camera import Camera, View
 from warpvh.engine import (
@@ -31,7 +32,7 @@ from warpvh.volume import Volume
 def check_bins(bins: int, gradient_bins: int | None, mode: str, gradient_range) -> tuple[int, int | None]:
     """Validate histogram options (shared with the view-independent histograms and the CLI); returns the bin
     counts as Python ints (numpy integers are accepted, booleans are not)."""
-    if not (isinstance(bins, int | np.integer) and not isinstance(bins, bool) and 1 <= bins <= MAX_BINS):
+    if not (is_int(bins) and 1 <= bins <= MAX_BINS):
         raise ValueError(f"bins must be an integer in [1, {MAX_BINS}], got {bins!r}")
     if gradient_bins is not None and not (
         isinstance(gradient_bins, int | np.integer)

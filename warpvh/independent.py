@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from warpvh._checks import is_int
 from warpvh._resources import add_rows, read_back, resolve_device
 from warpvh.camera import Camera, View, radial_frame
 from warpvh.engine import (
@@ -201,7 +202,7 @@ def resolve_views(views, volume: Volume, width: int, height: int) -> tuple[list[
     """Placed views and a JSON description from a `ViewSet`, an int (Fibonacci sphere), or Cameras/Views."""
     if views is None:
         views = sphere(DEFAULT_VIEWS)
-    if isinstance(views, int | np.integer) and not isinstance(views, bool):
+    if is_int(views):
         views = sphere(int(views))
     if isinstance(views, ViewSet):
         return views.views(volume, width, height), views.to_dict()

@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from warpvh._checks import is_int, is_real
 from warpvh.camera import Camera, View, radial_frame
 from warpvh.energy import SATISFACTION_BINS, Parts, VisibilityEnergy
 from warpvh.engine import MarchSettings, _check_inputs, _check_size, resolve_settings
@@ -241,16 +242,12 @@ def _check_options(method, scaling, max_iter, tol, callback) -> None:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if not (isinstance(scaling, str) and scaling in SCALINGS):
         raise ValueError(f"scaling must be one of {SCALINGS}, got {scaling!r}")
-    if not (isinstance(max_iter, int | np.integer) and not isinstance(max_iter, bool) and max_iter >= 0):
+    if not (is_int(max_iter) and max_iter >= 0):
         raise ValueError(f"max_iter must be an integer >= 0, got {max_iter!r}")
-    if not (_is_number(tol) and np.isfinite(tol) and tol >= 0):
+    if not (is_real(tol) and np.isfinite(tol) and tol >= 0):
         raise ValueError(f"tol must be a number >= 0, got {tol!r}")
     if callback is not None and not callable(callback):
         raise TypeError(f"callback must be callable, got {type(callback).__name__}")
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
 
 
 def _start(energy: VisibilityEnergy, theta0) -> np.ndarray:
@@ -458,11 +455,11 @@ def refine(
         bisections: refinements of the bracketed minimum on the exact directional derivative.
         callback: called with every logged `Iteration` (the start, each scan point, the result).
     """
-    if not (isinstance(steps, int | np.integer) and not isinstance(steps, bool) and steps >= 1):
+    if not (is_int(steps) and steps >= 1):
         raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    if not (isinstance(bisections, int | np.integer) and not isinstance(bisections, bool) and bisections >= 0):
+    if not (is_int(bisections) and bisections >= 0):
         raise ValueError(f"bisections must be an integer >= 0, got {bisections!r}")
-    if t_max is not None and not (_is_number(t_max) and np.isfinite(t_max) and t_max > 0):
+    if t_max is not None and not (is_real(t_max) and np.isfinite(t_max) and t_max > 0):
         raise ValueError(f"t_max must be a number > 0, got {t_max!r}")
     if callback is not None and not callable(callback):
         raise TypeError(f"callback must be callable, got {type(callback).__name__}")
@@ -478,7 +475,7 @@ def refine(
     elif isinstance(direction, dict):
         d = np.zeros(lay.size)
         for spec, v in direction.items():
-            if not (_is_number(v) and np.isfinite(v)):
+            if not (is_real(v) and np.isfinite(v)):
                 raise ValueError(f"direction: component of {spec!r} must be finite, got {v!r}")
             d[lay.select(spec, "direction")] = float(v)
     else:
@@ -620,7 +617,7 @@ def optimize(
     settings = resolve_settings(settings, setting_overrides)
     if refine_along is None:  # before the energy's set-up
         _check_options(method, scaling, max_iter, tol, callback)
-    elif not (isinstance(refine_steps, int | np.integer) and not isinstance(refine_steps, bool) and refine_steps >= 1):
+    elif not (is_int(refine_steps) and refine_steps >= 1):
         raise ValueError(f"refine_steps must be an integer >= 1, got {refine_steps!r}")
     if radial is not None and radial not in ("spherical", "cylindrical"):
         raise ValueError(f"radial must be 'spherical', 'cylindrical' or None, got {radial!r}")

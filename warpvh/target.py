@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from warpvh._checks import is_int
+
 #: Smoothing of the normalised VH (see the module docstring).
 TARGET_EPS = 1e-6
 #: Bins of ``target="uniform"`` unless given.
@@ -41,9 +43,7 @@ def target_distribution(target, bins: int | None = None) -> np.ndarray:
         bins: the number of bins nb (default: the weights' length, `TARGET_BINS` for "uniform"); weights of
             another length are refused.
     """
-    if bins is not None and not (
-        isinstance(bins, int | np.integer) and not isinstance(bins, bool) and 2 <= bins <= MAX_TARGET_BINS
-    ):
+    if bins is not None and not (is_int(bins) and 2 <= bins <= MAX_TARGET_BINS):
         raise ValueError(f"target_bins must be an integer in [2, {MAX_TARGET_BINS}], got {bins!r}")
     if isinstance(target, str):
         if target != "uniform":

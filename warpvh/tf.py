@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from warpvh._checks import is_real
 from warpvh.kernels.numerics import GAUSS_CUTOFF_SIGMAS
 
 #: Smallest Gaussian width accepted (delta-like peaks narrower than this are not representable in float32).
@@ -83,11 +84,6 @@ def _frozen_copy(arr) -> np.ndarray:
 def _plain(v) -> float:
     """A float for the JSON form, -0.0 as 0.0: equal TFs have one digest."""
     return float(v) + 0.0
-
-
-def _is_number(v) -> bool:
-    """A real Python or NumPy number (booleans are not numbers here)."""
-    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
 
 
 class _ByValue:
@@ -368,7 +364,7 @@ class TransferFunction:
         k = self.gradient_exponent
         if k is not None and not isinstance(k, PiecewiseLinear):
             # NumPy numbers are numbers (np.float32(2) had been refused), booleans are not (True had been k = 1)
-            if not _is_number(k) or not np.isfinite(k) or k < 0:
+            if not is_real(k) or not np.isfinite(k) or k < 0:
                 raise ValueError(f"gradient_exponent must be a finite number >= 0 or a PiecewiseLinear, got {k!r}")
             object.__setattr__(self, "gradient_exponent", _plain(k))
         if self.opacity_2d is not None and not isinstance(self.opacity_2d, Widgets2D):
@@ -378,7 +374,7 @@ class TransferFunction:
             object.__setattr__(self, "opacity_2d", _frozen_copy(t))
         u = self.unit_distance
         if u is not None:
-            if not (_is_number(u) and np.isfinite(u) and u > 0):
+            if not (is_real(u) and np.isfinite(u) and u > 0):
                 raise ValueError(f"unit_distance must be a positive number, got {u!r}")
             object.__setattr__(self, "unit_distance", _plain(u))  # np.float32 had crashed the digest's json.dumps
         if self.value_range is not None:

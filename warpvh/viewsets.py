@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from warpvh._checks import is_int
 from warpvh.camera import Camera, View, _real, _unit
 
 KINDS = ("sphere", "cylinder")
@@ -59,7 +60,7 @@ class ViewSet:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
         for name in ("count", "heights"):
             v = getattr(self, name)
-            if not (isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_) and v >= 1):
+            if not (is_int(v) and v >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         for name in ("hemisphere", "orthographic"):  # a string ("no") would have been taken as True
             if not isinstance(getattr(self, name), bool | np.bool_):
