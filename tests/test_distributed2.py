@@ -225,3 +225,43 @@ def test_shard_view_counts_must_match_the_view_set(tmp_path, meta, message):
     np.savez(b, meta=np.array(json.dumps(m)), **arrays)
     with pytest.raises(shards.ShardError, match=f"not a valid shard .*{message}"):
         shards.merge_shards([a, b])
+
+
+# --- int64 fixed point beyond 2^31 rays ----------------------------------------------------------------------------
+
+
+def test_long_marches_read_their_totals_back_before_int64_fills(monkeypatch):
+    """A march of more rays than one int64 fixed-point total holds reads its totals back on the way (here forced
+    every two views): the same bits as one read-back, in deterministic and float mode."""
+    import warpvh.independent as ind
+
+    ref, ref_float = single(), omni_histogram(VOL, TF, VIEWS, device="cpu", **KW)
+    monkeypatch.setattr(ind, "MAX_FIXED_RAYS", 2 * KW["rays"] ** 2)
+    assert_same(single(), ref)
+    drained = omni_histogram(VOL, TF, VIEWS, device="cpu", **KW)
+    assert np.allclose(drained.vh, ref_float.vh, rtol=1e-12, atol=0)
+    assert drained.exit_transmittance == ref_float.exit_transmittance  # the tally: fixed point in every mode
+
+
+def test_fixed_point_sums_beyond_int64_stay_exact():
+    """Sums of parts past int64 (4096 views of 1024^2 rays, say) had wrapped around silently; they are Python
+    integers now, and the histogram is their exact value."""
+    from warpvh.independent import Partial, fixed_sum, sum_partials
+
+    big = np.array([(1 << 62) + 3, 5], dtype=np.int64)
+    s = fixed_sum(big, big)
+    assert s.tolist() == [(1 << 63) + 6, 10]
+    assert fixed_sum(np.array([1, 2]), np.array([3, 4])).dtype == np.int64  # int64 while it fits
+    part = Partial(vh=big, vh2d=None, tally=np.array([3, 1 << 62, 0], dtype=np.int64), n_views=1, fixed=True,
+                   settings={}, width=1, height=1)  # fmt: skip
+    total = sum_partials([part] * 4)
+    vh, _ = total.histograms()
+    assert vh.tolist() == [float(4 * ((1 << 62) + 3)) / 2**32, 20 / 2**32]
+    assert total.tally.tolist() == [12, 1 << 64, 0]
+
+
+def test_a_shard_of_more_rays_than_int64_holds_is_refused(monkeypatch):
+    monkeypatch.setattr(shards, "MAX_FIXED_RAYS", 3 * KW["rays"] ** 2)
+    with pytest.raises(ValueError, match="split the views into at least 3 shards"):
+        shards.compute_shard(VOL, TF, VIEWS, 0, 1, device="cpu", **KW)
+    shards.compute_shard(VOL, TF, VIEWS, 0, 3, device="cpu", **KW)

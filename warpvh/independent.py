@@ -57,6 +57,12 @@ from warpvh.volume import Volume
 RAYS_PER_LAUNCH = 1 << 23
 #: Most rays of one launch, whatever ``rays_per_launch`` asks: the kernels index rays (and find their view) in int32.
 MAX_LAUNCH_RAYS = (1 << 31) - 1
+#: Most rays whose sums one int64 fixed-point total (units of 2^-32) holds: a ray adds at most 1 to any bin or tally
+#: column (its visibility and final T sum to 1; radial weights are <= 1), int64 holds 2^31 such units, and 2^24 of
+#: them are left for the rounding of each add. `march_views` reads its totals back before they reach it; sums of
+#: parts beyond it are Python integers (`fixed_sum`): 4096 views of 1024^2 rays had wrapped around silently.
+MAX_FIXED_RAYS = (1 << 31) - (1 << 24)
+_INT64_MAX = (1 << 63) - 1
 #: Default number of views of an omni-directional histogram.
 DEFAULT_VIEWS = 64
 #: Hybrid centres whose weights differ by less than this share one launch (and one weight).
@@ -94,10 +100,11 @@ class Partial:
             raise ValueError("cannot add partial sums of different kinds (deterministic vs float, 1D vs 2D)")
 
         def add(a, b):
-            return None if a is None else a + b
+            return None if a is None else fixed_sum(a, b) if self.fixed else a + b
 
         return dataclasses.replace(self, vh=add(self.vh, other.vh), vh2d=add(self.vh2d, other.vh2d),
-                                   tally=self.tally + other.tally, n_views=self.n_views + other.n_views)  # fmt: skip
+                                   tally=fixed_sum(self.tally, other.tally),
+                                   n_views=self.n_views + other.n_views)  # fmt: skip
 
     def histograms(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The 1D and 2D sums as float64 (flat 2D)."""
@@ -106,6 +113,14 @@ class Partial:
             return None if a is None else (a.astype(np.float64) / _FIXED if self.fixed else a.astype(np.float64))
 
         return conv(self.vh), conv(self.vh2d)
+
+
+def fixed_sum(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a + b`` of fixed-point sums, exactly: int64 while the sum fits, else Python integers (an object array)."""
+    if a.dtype == np.int64 and b.dtype == np.int64:
+        if int(np.abs(a).max(initial=0)) + int(np.abs(b).max(initial=0)) <= _INT64_MAX:
+            return a + b
+    return a.astype(object) + b.astype(object)
 
 
 def sum_partials(parts: Sequence[Partial]) -> Partial:
@@ -142,7 +157,7 @@ def march_views(
     """
     dev = resolve_device(device)
     npix = max(width * height, 1)
-    per_launch = max(1, min(len(views), int(rays_per_launch) // npix, MAX_LAUNCH_RAYS // npix))
+    per_launch = max(1, min(len(views), int(rays_per_launch) // npix, min(MAX_LAUNCH_RAYS, MAX_FIXED_RAYS) // npix))
     fixed = settings.deterministic
     acc = wp.int64 if fixed else wp.float64
     from_2d = vh_from_2d(bins, gradient_bins)
@@ -151,8 +166,24 @@ def march_views(
     tally_rows = wp.zeros((TALLY_ROWS, 3), dtype=wp.int64, device=dev)
     tally = wp.zeros(3, dtype=wp.int64, device=dev)
     marcher = None
+    sums, on_device = None, 0  # totals read back so far; views summed on the device since
+
+    def drain() -> list:  # the device totals (tally: int64 fixed point in every mode), added to sums; zeroed
+        add_rows(tally_rows, tally)
+        got = [None if a is None else a.copy() for a in read_back(total1, total2, tally)]  # sync point
+        for a in (total1, total2, tally_rows, tally):
+            if a is not None:
+                a.zero_()
+        if sums is None:
+            return got
+        return [None if a is None else fixed_sum(a, b) if fixed or i == 2 else a + b
+                for i, (a, b) in enumerate(zip(sums, got))]  # fmt: skip
+
     for start in range(0, len(views), per_launch):
         chunk = list(views[start : start + per_launch])
+        if (on_device + len(chunk)) * npix > MAX_FIXED_RAYS:
+            sums, on_device = drain(), 0
+        on_device += len(chunk)
         if marcher is None or marcher.shape[0] != len(chunk):
             marcher = Marcher(volume, tf, chunk, width, height, settings=settings, bins=bins,
                               gradient_bins=gradient_bins, mode=mode, gradient_range=gradient_range, rays=rays,
@@ -164,8 +195,7 @@ def march_views(
             if total is not None:
                 add_rows(reps, total)
         marcher.add_tally(tally_rows)
-    add_rows(tally_rows, tally)
-    vh, vh2d, tally = read_back(total1, total2, tally)  # sync point (once per call)
+    vh, vh2d, tally = drain()  # once per call, unless the call holds more than MAX_FIXED_RAYS rays
     if from_2d:
         vh = vh2d.reshape(bins, gradient_bins).sum(axis=1)  # exact in int64 (deterministic) too
     return Partial(

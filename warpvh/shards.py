@@ -26,6 +26,7 @@ something else that was given the wrong name); it must be removed (or, in the CL
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
@@ -40,7 +41,7 @@ import numpy as np
 from warpvh import __version__
 from warpvh.engine import MarchSettings, VisibilityHistogram
 from warpvh.histogram_io import to_jsonable
-from warpvh.independent import Partial, _common, finish, march_views
+from warpvh.independent import MAX_FIXED_RAYS, Partial, _common, finish, fixed_sum, march_views
 from warpvh.io import _atomic_write, _is_int
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import MAX_VIEWS, ViewSet
@@ -197,6 +198,10 @@ def compute_shard(
     )
     check_shard(index, count)
     idx = shard_indices(len(views), index, count)
+    if len(idx) * width * height > MAX_FIXED_RAYS:  # a shard file holds int64 sums
+        raise ValueError(f"shard {index}/{count} holds {len(idx)} views of {width}x{height} rays, more than the "
+                         f"{MAX_FIXED_RAYS:.3g} rays whose sums a shard holds exactly: split the views into at least "
+                         f"{-(-len(views) * width * height // MAX_FIXED_RAYS)} shards")  # fmt: skip
     kw = dict(settings=settings, bins=bins, gradient_bins=gradient_bins or 0, mode=mode,
               gradient_range=gradient_range)  # fmt: skip
     if idx:
@@ -398,7 +403,7 @@ def merge_shards(paths, *, allow_missing: bool = False) -> tuple[VisibilityHisto
         shown = ", ".join(map(str, missing[:20])) + (" ..." if len(missing) > 20 else "")
         raise ShardError(f"{len(missing)} of {count} shards missing: {shown}")
     order = sorted(range(len(shards)), key=lambda i: shards[i].index)
-    total = {k: sum((shards[i].arrays[k].astype(np.int64) for i in order[1:]), shards[order[0]].arrays[k].copy())
+    total = {k: functools.reduce(fixed_sum, (shards[i].arrays[k].astype(np.int64) for i in order))
              for k in ("vh", "vh2d", "tally") if k in first.arrays}  # fmt: skip
     meta = first.meta
     part = Partial(vh=total.get("vh"), vh2d=total.get("vh2d"), tally=total["tally"], n_views=0, fixed=True,
