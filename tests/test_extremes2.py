@@ -199,3 +199,19 @@ def test_numbers_of_every_kind_are_accepted():
             v = vh.Camera(azimuth=10.0, up=up).place(SHELLS, 4, 4)
         assert np.isfinite(v.forward).all() and abs(v.forward @ (np.asarray(up) / max(up))) < 1e-12
     vh.Camera(azimuth=np.float32(10.0), distance=np.int64(40), zoom=np.float16(2.0)).place(SHELLS, 4, 4)
+
+
+def test_float32_data_over_a_narrow_value_range_warns():
+    """float32 data 1000 + [0, 0.01] (~164 float32 values) had given VH L1 0.26 against float64 without a word."""
+    import warnings
+
+    f = np.linspace(0.0, 1.0, 4**3, dtype=np.float32).reshape(4, 4, 4)
+    with pytest.warns(UserWarning, match=r"holds only ~\d+ float32 values"):
+        vh.Volume(np.float32(1000) + np.float32(0.01) * f)
+    wide = vh.Volume(f)
+    with pytest.warns(UserWarning, match=r"value_range \[0.5, 0.5001\] holds only"):
+        wide.with_value_range((0.5, 0.5001))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        vh.Volume(np.float32(1000) + np.float32(100) * f)
+        vh.Volume((f * 255).astype(np.uint8), value_range=(100, 101))  # integers interpolate exactly

@@ -231,3 +231,14 @@ def test_constant_volume_with_gradient_terms():
         h, ref = against_reference(vol, tf, gradient_bins=4)
         assert h.settings["gradient_max"] == 1.0
         assert np.allclose(h.vh, ref["vh"], rtol=1e-5, atol=1e-9) and np.allclose(h.vh2d, ref["vh2d"], atol=1e-6)
+
+
+def test_a_step_at_a_plateau_value_matches_the_reference():
+    """The reference interpolated as a weighted sum of the 8 corners, off by ~1e-13 on a plateau, so a TF step at
+    the plateau's value flipped at random there (VH L1 0.02-0.08); it lerps as the kernels do now."""
+    data = np.zeros((10, 10, 10), np.uint8)
+    data[1:9, 1:9, 1:9] = 200
+    vol, s = vh.Volume(data, value_range=(0, 255)), 200 / 255
+    for points in ([(0, 0), (s, 0), (s, 0.5), (1, 0.5)], [(0, 0), (s, 0.5), (s, 0.2), (1, 0.2)]):
+        h, ref = against_reference(vol, vh.piecewise(points), rays=6)
+        assert ref["vh"].sum() > 1.0 and l1(h.vh, ref["vh"]) < 1e-5

@@ -26,19 +26,26 @@ def gradient(volume: Volume, dtype=np.float64) -> np.ndarray:
 
 
 def _trilinear(vol: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Trilinear lookup of vol[z, y, x(, c)] at continuous indices f (..., 3) in (x, y, z) order, clamped."""
+    """Trilinear lookup of vol[z, y, x(, c)] at continuous indices f (..., 3) in (x, y, z) order, clamped.
+
+    Nested lerps ``a + (b - a) t``, as the kernels: exact on a plateau (a weighted sum of the 8 corners is not, so a
+    TF step at a plateau's value had flipped at random, VH L1 0.02-0.08)."""
     n = np.array(vol.shape[2::-1])
     g = np.clip(f, 0, n - 1)
     c = np.minimum(g.astype(np.int64), n - 2)
     w = g - c
-    out = 0.0
-    for corner in range(8):
-        o = np.array([corner & 1, (corner >> 1) & 1, (corner >> 2) & 1])
-        wc = np.prod(np.where(o == 1, w, 1 - w), axis=-1)
-        idx = c + o
-        val = vol[idx[..., 2], idx[..., 1], idx[..., 0]]
-        out = out + (wc[..., None] * val if val.ndim > wc.ndim else wc * val)
-    return out
+    x, y, z = c[..., 0], c[..., 1], c[..., 2]
+
+    def at(dx, dy, dz):
+        return vol[z + dz, y + dy, x + dx].astype(np.float64)
+
+    def lerp(a, b, t):
+        return a + (b - a) * (t[..., None] if a.ndim > t.ndim else t)
+
+    wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
+    y0 = lerp(lerp(at(0, 0, 0), at(1, 0, 0), wx), lerp(at(0, 1, 0), at(1, 1, 0), wx), wy)
+    y1 = lerp(lerp(at(0, 0, 1), at(1, 0, 1), wx), lerp(at(0, 1, 1), at(1, 1, 1), wx), wy)
+    return lerp(y0, y1, wz)
 
 
 def _box(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

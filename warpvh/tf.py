@@ -33,8 +33,9 @@ TABLE_SIZE = 8192
 #: float32, where points +-3e38 apart had made the slope's denominator infinite (the analytic VH came out empty) and
 #: a mu beyond float32 infinite (its Gaussian zero everywhere).
 COORD_MAX = float(np.finfo(np.float32).max) / 4
-#: A TF value range with fewer float32 values across it than this (a window narrow for its distance from 0, e.g.
-#: [1000, 1000.01]) warns: the kernels classify and interpolate in float32 (as `warpvh.volume.FLOAT32_MIN_LEVELS`).
+#: A value range (a TF's, or a float32 volume's) with fewer float32 values across it than this (a window narrow for
+#: its distance from 0, e.g. [1000, 1000.01] or 1e6 + [0, 1)) warns: the kernels classify and interpolate in
+#: float32; 16 values per bin of a 256-bin histogram.
 FLOAT32_MIN_LEVELS = 4096
 #: Nodes (x, g / g_max) of the table that the kernels look 2D widgets up in; a widget narrower than two cells
 #: (sigma_x < 2 / 511, sigma_g < 2 / 255) is unresolved (see `widget_table_error`).

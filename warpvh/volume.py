@@ -9,7 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from warpvh.camera import MAX_EXTENT
-from warpvh.tf import float32_range_problem, read_only
+from warpvh.tf import FLOAT32_MIN_LEVELS, float32_levels, float32_range_problem, read_only
 
 #: Smallest voxel spacing in world units (1 / spacing stays a normal float32 number).
 MIN_SPACING = 1e-35
@@ -18,9 +18,6 @@ MAX_OFFSET_VOXELS = 2.0**40
 
 #: dtypes kept on the device as they are; anything else is converted (see `Volume`).
 NATIVE_DTYPES = (np.uint8, np.uint16, np.int16, np.float32)
-#: Data converted to float32 with fewer distinct values than this across its range (a range far from 0, e.g.
-#: 1e6 + [0, 1)) warns: 16 per bin of a 256-bin histogram.
-FLOAT32_MIN_LEVELS = 4096
 
 
 def _triple(value, name: str, positive: bool) -> tuple[float, float, float]:
@@ -91,6 +88,8 @@ class Volume:
         lo, hi = float(self.data.min()), float(self.data.max())
         self.data_range = (lo, hi)
         self.value_range = self._check_range(value_range) if value_range is not None else (lo, hi)
+        if data.dtype.newbyteorder("=") == np.float32 or value_range is not None:  # else `_native` has warned
+            self._check_levels()
         self._digest: str | None = None
         self._device_cache: dict = {}
 
@@ -123,7 +122,18 @@ class Volume:
         out = object.__new__(Volume)
         out.__dict__.update(self.__dict__)
         out.value_range = self._check_range(value_range) if value_range is not None else self.data_range
+        out._check_levels()
         return out
+
+    def _check_levels(self) -> None:
+        """Warn where float32 data resolves its value range into few values: the kernels interpolate in float32
+        (data 1000 + [0, 0.01] had given VH L1 0.26 against the float64 reference, without a word)."""
+        lo, hi = self.value_range
+        levels = float32_levels(lo, hi)
+        if self.data.dtype == np.float32 and 0 < levels < FLOAT32_MIN_LEVELS:
+            warnings.warn(f"value_range [{lo:.9g}, {hi:.9g}] holds only ~{levels:.0f} float32 values, in which the "
+                          "kernels interpolate float32 data: subtract an offset from the data first",
+                          stacklevel=3)  # fmt: skip
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -200,7 +210,7 @@ def _native(data: np.ndarray) -> np.ndarray:
         big = max(abs(lo), abs(hi))
         if big > float(np.finfo(np.float32).max):
             raise ValueError(f"data holds values beyond float32's range (|v| up to {big:.3g}): rescale it")
-        levels = (hi - lo) / float(np.spacing(np.float32(big)))
+        levels = float32_levels(lo, hi)
         if 0 < levels < FLOAT32_MIN_LEVELS:
             kept = f"keeps ~{levels:.0f} distinct values over its range [{lo:.9g}, {hi:.9g}]"
             warnings.warn(f"{dt} data stored as float32 {kept}, which lies far from 0: subtract an offset first",
