@@ -215,3 +215,25 @@ def test_float32_data_over_a_narrow_value_range_warns():
         warnings.simplefilter("error")
         vh.Volume(np.float32(1000) + np.float32(100) * f)
         vh.Volume((f * 255).astype(np.uint8), value_range=(100, 101))  # integers interpolate exactly
+
+
+def test_cinema_launches_stay_within_the_int32_ray_index(tmp_path, monkeypatch):
+    """`render_views` computed its own views per launch without the int32 cap of the histograms."""
+    from warpvh import cinema
+
+    seen = []
+    real = cinema.Marcher
+
+    def spy(volume, tf, chunk, *args, **kw):
+        seen.append(len(chunk))
+        return real(volume, tf, chunk, *args, **kw)
+
+    monkeypatch.setattr(cinema, "Marcher", spy)
+    monkeypatch.setattr(cinema, "MAX_LAUNCH_RAYS", 2 * 4 * 4)
+    vol = vh.Volume(make("nested_shells", 8))
+    cinema.render_sweep(vol, scene_tf("nested_shells"), viewsets.sphere(5), tmp_path / "a.cdb", size=4,
+                        rays_per_launch=1 << 20, device="cpu")  # fmt: skip
+    assert seen == [2, 2, 1]
+    with pytest.raises(ValueError, match="rays_per_launch must be a positive integer"):
+        cinema.render_sweep(vol, scene_tf("nested_shells"), viewsets.sphere(5), tmp_path / "b.cdb", size=4,
+                            rays_per_launch=True, device="cpu")  # fmt: skip

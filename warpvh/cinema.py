@@ -17,7 +17,9 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from warpvh._checks import is_int
 from warpvh.engine import Image, Marcher, MarchSettings, _check_inputs, _check_size, resolve_settings
+from warpvh.independent import MAX_LAUNCH_RAYS
 from warpvh.rendering import RENDER_JITTER, check_background
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import ViewSet
@@ -72,6 +74,8 @@ def render_sweep(
     if image_format not in IMAGE_FORMATS:
         raise ValueError(f"image_format must be one of {IMAGE_FORMATS}, got {image_format!r}")
     width, height = _check_size(size, "size")
+    if not (is_int(rays_per_launch) and rays_per_launch >= 1):
+        raise ValueError(f"rays_per_launch must be a positive integer, got {rays_per_launch!r}")
     bg = check_background(background)
     target = Path(directory)
     if target.exists() and not overwrite:
@@ -81,7 +85,7 @@ def render_sweep(
 
     angles = views.angles()
     placed = views.views(volume, width, height)
-    per_launch = max(1, rays_per_launch // (width * height))
+    per_launch = max(1, min(int(rays_per_launch), MAX_LAUNCH_RAYS) // (width * height))  # int32 ray index
     stage = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp"))
     try:
         (stage / "image").mkdir()
