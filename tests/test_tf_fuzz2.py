@@ -242,3 +242,16 @@ def test_a_step_at_a_plateau_value_matches_the_reference():
     for points in ([(0, 0), (s, 0), (s, 0.5), (1, 0.5)], [(0, 0), (s, 0.5), (s, 0.2), (1, 0.2)]):
         h, ref = against_reference(vol, vh.piecewise(points), rays=6)
         assert ref["vh"].sum() > 1.0 and l1(h.vh, ref["vh"]) < 1e-5
+
+
+def test_the_tabulated_per_interval_exponent_reports_its_error():
+    """K(x) is always looked up in a table (also with tf_eval="analytic"); its error is reported now: a K step is
+    interpolated over one cell (k ~1.3 instead of 3 at a step on a data value)."""
+    smooth = PiecewiseLinear([0.0, 1.0], [0.5, 3.0], name="k", hi=100)
+    step = PiecewiseLinear([0.0, 0.5, 0.5, 1.0], [0.5, 0.5, 3.0, 3.0], name="k", hi=100)
+    errors = []
+    for k in (smooth, step, 2.0):
+        tf = vh.TransferFunction(vh.GaussianMixture([0.9], [0.5], [0.2]), gradient_exponent=k)
+        h, _ = against_reference(SHELLS, tf, tf_eval="analytic")
+        errors.append(h.settings["modulation_table_error"])
+    assert errors[0] < 1e-6 and errors[1] > 0.3 and errors[2] is None

@@ -465,6 +465,8 @@ class Marcher:
         self.settings = {**vars(settings), "tf_eval": "table" if tabulated else "analytic",
                          "table_form": ("opacity" if table_step is None else "step") if tabulated else None,
                          "table_error": table_error(tf, settings.table_size, table_step) if tabulated else None,
+                         "modulation_table_error": modulation_table_error(tf, settings.table_size)
+                         if flags.modulation == mk.MOD_TABLE else None,
                          "unit_distance": unit, "step_world": ds, "gradient_max": gmax, "device": str(dev),
                          "max_steps": MAX_STEPS, "steps_capped": steps_capped(volume, settings),
                          "warpvh": __version__}  # fmt: skip
@@ -636,6 +638,24 @@ def table_error(tf: TransferFunction, n: int, step: float | None = None) -> floa
         return max(float(np.abs(looked_up - exact).max()), t_error) / peak if peak > 0 else 0.0
 
     return cached(_TABLE_ERRORS, (tf.digest, n, step), measure, 64)
+
+
+def modulation_table_error(tf: TransferFunction, n: int) -> float:
+    """Largest |table lookup - K(x)| of a per-interval gradient exponent K(x) (the kernels always look it up in a
+    table of ``n`` nodes), relative to its largest value; measured as `table_error` measures a piecewise TF."""
+
+    def measure() -> float:
+        k = tf.gradient_exponent
+        h = 1.0 / (n - 1)
+        x = (np.arange(n - 1)[:, None] + np.arange(1, 8)[None, :] / 8.0).ravel() * h
+        x = np.concatenate([x, np.clip(np.concatenate([k.xs, k.xs - 1e-9, k.xs + 1e-9]), 0.0, 1.0)])
+        grid = np.linspace(0.0, 1.0, n)
+        nodes = k(grid).astype(np.float32).astype(np.float64)
+        exact = k(x)
+        peak = float(np.abs(exact).max())
+        return float(np.abs(np.interp(x, grid, nodes) - exact).max()) / peak if peak > 0 else 0.0
+
+    return cached(_TABLE_ERRORS, (tf.digest, n, "modulation"), measure, 64)
 
 
 #: The step table keeps a full step's transparency at least this (float32 normal, so its log is finite).
