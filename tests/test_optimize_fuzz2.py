@@ -200,3 +200,24 @@ def test_stiff_cases_stay_finite_and_inside(head, case, method):
     assert r.reason.startswith(("converged", "stopped")) and r.energy <= r.energies[0]
     if method == "cg":
         assert np.all(np.diff(r.energies) <= 0)
+
+
+def test_refine_scans_inside_the_bounds(head):
+    """The scan's last point th0 + t_hi d rounded an ulp past the bound (sigma 0.01 -> 9.999999999992654e-07 <
+    SIGMA_MIN); every point refine evaluates is inside the bounds now."""
+    tf = warpvh.gaussians([(0.5, 0.25, 0.01), (0.6, 0.56, 0.04)])
+    e = energy(head, tf, weights=(0.0, 1.0, 0.0))
+    seen = []
+    real = e.__call__
+
+    class Spy:
+        def __getattr__(self, name):
+            return getattr(e, name)
+
+        def __call__(self, theta, *args, **kw):
+            seen.append(np.array(theta))
+            return real(theta, *args, **kw)
+
+    r = refine(Spy(), {"sigma0": -1.0}, steps=4, bisections=2)
+    assert len(seen) >= 5 and all(np.all(th >= e.lower) and np.all(th <= e.upper) for th in seen)
+    assert np.all(r.theta >= e.lower)

@@ -507,11 +507,15 @@ def refine(
     if not t_hi > 0:
         return _refined(energy, th0, th0, its, "stopped: at a bound along the direction", False, t_start, ev0, gev0)
     ts = np.linspace(0.0, t_hi, steps + 1)
+
+    def at(t: float) -> np.ndarray:  # th0 + t d inside the bounds (t_hi d may round an ulp past one)
+        return np.clip(th0 + t * d, energy.lower, energy.upper)
+
     es = [e0]
     slopes = [float(g0 @ d)]
     best = 0
     for i, t in enumerate(ts[1:], start=1):
-        e, g, p = energy(th0 + t * d)
+        e, g, p = energy(at(t))
         es.append(e)
         slopes.append(float(g @ d))
         step = float(t * np.abs(d).max())
@@ -526,14 +530,14 @@ def refine(
     t_best, e_best = ts[best], es[best]
     for _ in range(bisections if hi > lo else 0):
         mid = 0.5 * (lo + hi)
-        e, g, p = energy(th0 + mid * d)
+        e, g, p = energy(at(mid))
         if e < e_best:
             t_best, e_best = mid, e
         if float(g @ d) > 0:
             hi = mid
         else:
             lo = mid
-    th = np.clip(th0 + t_best * d, energy.lower, energy.upper)
+    th = at(t_best)
     e, g, p = energy(th)
     step = float(t_best * np.abs(d).max())
     log(Iteration(len(its), e, p.satisfaction, p.visibility, p.context, float(np.abs(g).max()), step,
