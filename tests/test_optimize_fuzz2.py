@@ -84,13 +84,13 @@ def cube_energy(**kw):
     return energy(warpvh.Volume(d), tf, importance=(x > 0.4).astype(float), modulation="global", **kw)
 
 
-@pytest.mark.parametrize("method", ["cg", "sd"])
+@pytest.mark.parametrize("method", ["cg", "sd", "lbfgs"])
 def test_exponent_held_where_the_energy_jumps(method):
     """0^0 = 1: at k = 0 samples of zero gradient magnitude keep their opacity, for any k > 0 they lose it, so E
     jumps at k = 0 and its gradient there (that of the k = 0 model) is no slope of E for k > 0. Here dE/dk < 0 at
     k = 0 after the first step, but every step raising k costs the jump: the line search failed at every step
     length and CG and SD had stopped after one iteration as "flat to float precision" (E -0.84, where the other
-    parameters reach -0.96). k is now held at 0 and the rest goes on."""
+    parameters reach -0.96; L-BFGS-B stalled at -0.84 as "converged"). k is now held at 0 and the rest goes on."""
     e = cube_energy(visibility="contribution")
     th = e.theta0.copy()
     e0 = e(th)[0]

@@ -373,7 +373,9 @@ def _lbfgs(f: _Scaled, max_iter: int, tol: float, callback):
     ``max(|E|, 1)``, an absolute test wherever |E| < 1 (and |E| / max(b) is, with weights 1e6 apart, or at E = 0).
     Where scipy stops without progress before that (an iteration without decrease, or its line search failing:
     a curvature memory spoilt by a jump of the energy, as the target objective's at a transparent TF), it is
-    restarted from there with an empty memory while the previous run decreased the energy."""
+    restarted from there with an empty memory while the previous run decreased the energy. Where it stalls or
+    stops with a modulation exponent at 0 that the gradient would raise, the exponent is held at 0 (its upper
+    bound set to 0) and scipy restarted, as `_descent` holds it."""
     try:
         from scipy.optimize import minimize as sp_minimize
     except ImportError:
@@ -413,22 +415,35 @@ def _lbfgs(f: _Scaled, max_iter: int, tol: float, callback):
             raise StopIteration
 
     u = f.u0
+    held = np.zeros(u.size, bool)
+
+    def why(reason):
+        return reason + (HELD_NOTE if held.any() else "")
+
     while True:  # u is prev[0], the last iterate logged
         done, e_start = len(its) - 1, its[-1].energy
+        hi = np.where(held, f.lo, f.hi)
         try:  # scipy >= 1.11 halts on the callback's StopIteration, older ones let it through
-            res = sp_minimize(fun, u, jac=True, method="L-BFGS-B", bounds=list(zip(f.lo, f.hi)), callback=cb,
+            res = sp_minimize(fun, u, jac=True, method="L-BFGS-B", bounds=list(zip(f.lo, hi)), callback=cb,
                               options={"maxiter": max_iter - done, "ftol": 0.0, "gtol": 0.0})  # fmt: skip
         except StopIteration:
             res = None
         u = f.project(prev[0])  # the last iterate logged (scipy's x, unless its line search failed)
-        if stalls[0] >= STALL_ITERATIONS:
-            return u, STALLED.format(tol=tol), True, its
         if len(its) - 1 >= max_iter:
-            return u, f"stopped: max_iter={max_iter} reached", False, its
+            return u, why(f"stopped: max_iter={max_iter} reached"), False, its
+        stalled = stalls[0] >= STALL_ITERATIONS
+        if stalled or not its[-1].energy < e_start:  # exponents at 0 that the gradient raises: the jump, held
+            jump = f.exponent & ~held & (u <= f.lo) & (f.projected_gradient(u, f(u)[1]) < 0)
+            if jump.any():
+                held |= jump
+                stalls[0], restart[0] = 0, True
+                continue
+        if stalled:
+            return u, why(STALLED.format(tol=tol)), True, its
         if res.status == 0 and "GRADIENT" in str(res.message).upper():  # gtol = 0: the projected gradient is 0
-            return u, f"converged: L-BFGS-B: {res.message}", True, its
+            return u, why(f"converged: L-BFGS-B: {res.message}"), True, its
         if not its[-1].energy < e_start:  # no progress since the last (re)start
-            return u, f"stopped: L-BFGS-B made no progress: {res.message}", False, its
+            return u, why(f"stopped: L-BFGS-B made no progress: {res.message}"), False, its
         restart[0] = True
 
 
