@@ -20,7 +20,12 @@ VOLUME_EXTENSIONS = (".npy", ".npz", ".nrrd", ".raw")  # warpvh.io.WRITABLE_EXTE
     show_default=True,
     help="Voxel type: float32 in [0, 1]; uint16 0..4095 (CT units); uint8 0..255; int16 about HU.",
 )
-@click.option("--spacing", callback=cb_triple, metavar="SX,SY,SZ", help="Voxel size stored in the file [default: 1].")
+@click.option(
+    "--spacing",
+    callback=cb_triple,
+    metavar="SX,SY,SZ",
+    help="Voxel size stored in the file (not .npy, which holds the array only) [default: 1].",
+)
 @overwrite_opt
 @json_opt
 @click.pass_context
@@ -44,6 +49,11 @@ def gen(ctx, scene, output, size, seed, dtype, spacing, overwrite, as_json):
     import warpvh
     from warpvh.io import _bare_stem, _ext, write_volume
 
+    if spacing is not None and _ext(output) == ".npy" and tuple(spacing) != (1.0, 1.0, 1.0):
+        raise click.BadParameter(
+            "a .npy file holds the array only, not the spacing: write .npz, .nrrd or .raw (with its JSON sidecar)",
+            param_hint="'--spacing'",
+        )
     outputs = [output]
     if _ext(output) == ".raw":  # and its JSON sidecar (spacing, origin)
         outputs.append(output.with_name(_bare_stem(output) + ".json"))

@@ -401,7 +401,10 @@ def _target(ctx, spec: str | None, bins: int | None):
 
     with library_errors(param_hint="'--target'"):
         weights = "uniform" if spec == "uniform" else read_target(Path(spec))
-        target_distribution(weights, bins)
+        try:
+            target_distribution(weights, bins)
+        except ValueError as e:  # the file's length against --target-bins: name the file
+            raise ValueError(str(e) if spec == "uniform" else f"{Path(spec).name}: {e}") from None
     return weights
 
 

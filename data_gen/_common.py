@@ -8,6 +8,7 @@ each axis, so a scene looks the same at any size.
 from __future__ import annotations
 
 import numbers
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,6 +79,33 @@ def check_size(size: Size) -> tuple[int, int, int]:
     if min(dims) < 2:
         raise ValueError(f"size must be >= 2 along every axis, got {size!r}")
     return dims
+
+
+def _memory_bytes() -> int:
+    """This machine's physical memory in bytes (tests replace it)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 1 << 40
+
+
+def check_memory(dims: tuple[int, int, int], volumes: float, what: str) -> None:
+    """Refuse, before allocating, a grid whose generation needs more than this machine's memory.
+
+    A scene holds up to ``volumes`` float32 arrays of the grid's size at once; past the physical memory numpy
+    either fails on one allocation or, where each one fits on its own, the operating system kills the process
+    without a message.
+
+    Raises:
+        ValueError: If ``volumes * 4 * nx * ny * nz`` bytes exceed the physical memory.
+    """
+    nx, ny, nz = dims
+    need, have = volumes * 4 * nx * ny * nz, _memory_bytes()
+    if need > have:
+        raise ValueError(
+            f"size {nx}x{ny}x{nz}: {what} needs about {need / 2**30:.3g} GiB of memory to generate, more than this "
+            f"machine's {have / 2**30:.3g} GiB"
+        )
 
 
 def check_seed(seed: int) -> int:

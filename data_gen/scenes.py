@@ -4,6 +4,8 @@ Every generator has the signature ``fn(size=64, *, seed=0, dtype="float32") -> n
 array of shape ``(nz, ny, nx)`` indexed ``[z, y, x]``; ``size`` is an int (cube) or ``(nx, ny, nz)``. Voxel
 centres sit at normalised positions ``linspace(-1, 1, n)`` along each axis, so all lengths below are in units
 of the box half-width. Edges are partial-volume ramps one voxel wide, so trilinear interpolation is meaningful.
+A size whose generation would not fit in this machine's memory is refused before anything is allocated, and a
+grid too coarse for a scene's structure (one value everywhere) warns.
 
 Values are built in [0, 1] (``dtype="float32"``); ``"uint16"`` gives ``round(value * 4095)``, ``"uint8"``
 gives ``round(value * 255)`` and ``"int16"`` gives ``round(value * 4095) - 1024``. The head phantom is
@@ -16,6 +18,8 @@ output), and ``suggested_tf(name)`` gives Gaussian opacity peaks ``(value, opaci
 from __future__ import annotations
 
 import math
+import sys
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -26,6 +30,7 @@ from ._common import (
     Grid,
     Size,
     check_dtype,
+    check_memory,
     check_seed,
     check_size,
     coverage_,
@@ -56,13 +61,37 @@ __all__ = [
 Core = Callable[[Grid, np.random.Generator], np.ndarray]
 
 
-def _generate(core: Core, size: Size, seed: int, dtype: object) -> np.ndarray:
-    """Validate the public arguments, run ``core`` on the grid and convert to ``dtype``."""
+def _generate(core: Core, size: Size, seed: int, dtype: object, volumes: float) -> np.ndarray:
+    """Validate the public arguments, run ``core`` on the grid and convert to ``dtype``.
+
+    ``volumes``: the most float32 arrays of the grid's size that ``core`` and the conversion hold at once (measured
+    with tracemalloc, rounded up), for the memory check. A scene that comes out as one value everywhere (a grid
+    too coarse for its structure) warns.
+    """
     dims = check_size(size)
     seed = check_seed(seed)
     dtype = check_dtype(dtype)
-    field = core(make_grid(dims), np.random.default_rng(seed))
-    return to_dtype(field, dtype)
+    name = core.__name__.lstrip("_")
+    check_memory(dims, volumes, name)
+    out = to_dtype(core(make_grid(dims), np.random.default_rng(seed)), dtype)
+    if core is not _constant:
+        lo, hi = out.min(), out.max()
+        if lo == hi:
+            nx, ny, nz = dims
+            warnings.warn(
+                f"{name} at {nx}x{ny}x{nz} ({dtype}) is {lo.item()} everywhere: the grid is too coarse for the "
+                "scene's structure; use a larger size",
+                stacklevel=_caller_level(),
+            )
+    return out
+
+
+def _caller_level() -> int:
+    """The ``stacklevel`` of a warning from `_generate` that names the first caller outside this module."""
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_code.co_filename == __file__:
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 def grid_coordinates(size: Size = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -102,7 +131,7 @@ def nested_shells(size: Size = 64, *, seed: int = 0, dtype: str = "float32") -> 
     Returns:
         Array of shape ``(nz, ny, nx)`` and ``dtype``.
     """
-    return _generate(_nested_shells, size, seed, dtype)
+    return _generate(_nested_shells, size, seed, dtype, 4.5)
 
 
 # --- nested_hemispheres (paper fig. 7) --------------------------------------------------------------------
@@ -132,7 +161,7 @@ def nested_hemispheres(size: Size = 64, *, seed: int = 0, dtype: str = "float32"
     Returns:
         Array of shape ``(nz, ny, nx)`` and ``dtype``.
     """
-    return _generate(_nested_hemispheres, size, seed, dtype)
+    return _generate(_nested_hemispheres, size, seed, dtype, 4.5)
 
 
 # --- head_phantom (paper figs. 1a, 12) --------------------------------------------------------------------
@@ -216,6 +245,7 @@ def _head_phantom(g: Grid, rng: np.random.Generator) -> np.ndarray:
     hi[0] = CT_MAX
     out[idx[:n_hi, 2], idx[:n_hi, 1], idx[:n_hi, 0]] = hi
     out[idx[n_hi:, 2], idx[n_hi:, 1], idx[n_hi:, 0]] = 0.0
+    out[idx[0, 2], idx[0, 1], idx[0, 0]] = CT_MAX  # last: outliers that share its voxel do not hide the maximum
     np.clip(out, 0.0, CT_MAX, out=out)
     out *= 1.0 / CT_MAX
     return out
@@ -228,7 +258,8 @@ def head_phantom(size: Size = 64, *, seed: int = 0, dtype: str = "float32") -> n
     skin to 1.0, fat to 0.955, muscle to 0.91, bone to 0.85, brain to 0.74. Tissues have 12-bit CT values
     (``"ct_values"``; float values are ``ct / 4095``). The seed places two wobbly vessels through the brain and
     two winding through the muscle layer, draws Gaussian noise (sigma 6 CT units) and places 8 bright outliers
-    (3000..4095, one exactly 4095) and 8 zero voxels inside the head.
+    (3000..4095, one exactly 4095) and 8 zero voxels inside the head (outliers that fall on one voxel share it:
+    the 4095 one always stays, so the maximum is 4095 at every size).
 
     Args:
         size: Int (cube) or ``(nx, ny, nz)``; at least 2 per axis.
@@ -238,7 +269,7 @@ def head_phantom(size: Size = 64, *, seed: int = 0, dtype: str = "float32") -> n
     Returns:
         Array of shape ``(nz, ny, nx)`` and ``dtype``.
     """
-    return _generate(_head_phantom, size, seed, dtype)
+    return _generate(_head_phantom, size, seed, dtype, 5.5)
 
 
 # --- vortex (paper figs. 1b, 14) --------------------------------------------------------------------------
@@ -294,7 +325,7 @@ def vortex(size: Size = 64, *, seed: int = 0, dtype: str = "float32") -> np.ndar
     Returns:
         Array of shape ``(nz, ny, nx)`` and ``dtype``.
     """
-    return _generate(_vortex, size, seed, dtype)
+    return _generate(_vortex, size, seed, dtype, 6.5)
 
 
 # --- eccentric_blob ---------------------------------------------------------------------------------------
@@ -329,7 +360,7 @@ def eccentric_blob(size: Size = 64, *, seed: int = 0, dtype: str = "float32") ->
     Returns:
         Array of shape ``(nz, ny, nx)`` and ``dtype``.
     """
-    return _generate(_eccentric_blob, size, seed, dtype)
+    return _generate(_eccentric_blob, size, seed, dtype, 2)
 
 
 # --- thin_shell -------------------------------------------------------------------------------------------
@@ -363,7 +394,7 @@ def thin_shell(size: Size = 64, *, seed: int = 0, dtype: str = "float32") -> np.
     Returns:
         Array of shape ``(nz, ny, nx)`` and ``dtype``.
     """
-    return _generate(_thin_shell, size, seed, dtype)
+    return _generate(_thin_shell, size, seed, dtype, 4.5)
 
 
 # --- slab -------------------------------------------------------------------------------------------------
@@ -395,7 +426,7 @@ def slab(size: Size = 64, *, seed: int = 0, dtype: str = "float32") -> np.ndarra
     Returns:
         Array of shape ``(nz, ny, nx)`` and ``dtype``.
     """
-    return _generate(_slab, size, seed, dtype)
+    return _generate(_slab, size, seed, dtype, 2)
 
 
 # --- constant ---------------------------------------------------------------------------------------------
@@ -418,7 +449,7 @@ def constant(size: Size = 64, *, seed: int = 0, dtype: str = "float32") -> np.nd
     Returns:
         Array of shape ``(nz, ny, nx)`` and ``dtype``.
     """
-    return _generate(_constant, size, seed, dtype)
+    return _generate(_constant, size, seed, dtype, 2)
 
 
 # --- registry ---------------------------------------------------------------------------------------------
@@ -549,7 +580,12 @@ def make(name: str, size: Size = 64, *, seed: int = 0, dtype: str = "float32") -
         Array of shape ``(nz, ny, nx)`` and ``dtype``.
 
     Raises:
-        ValueError: If ``name`` or ``dtype`` is unknown, ``size`` is below 2 or ``seed`` is negative.
+        ValueError: If ``name`` or ``dtype`` is unknown, ``size`` is below 2 or too large to generate in this
+            machine's memory, or ``seed`` is negative.
         TypeError: If ``size`` or ``seed`` is not an int (or, for ``size``, a tuple of 3 ints).
+
+    Warns:
+        UserWarning: If the scene comes out as one value everywhere (a grid too coarse for its structure, e.g.
+            ``eccentric_blob`` at size 3).
     """
     return SCENES[_check_name(name)](size, seed=seed, dtype=dtype)

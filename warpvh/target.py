@@ -33,6 +33,8 @@ TARGET_EPS = 1e-6
 TARGET_BINS = 64
 MAX_TARGET_BINS = 1 << 16
 TARGET_EXTENSIONS = (".npy", ".json", ".csv")
+#: Target files larger than this are refused unread (65536 weights take far less in any format).
+MAX_TARGET_FILE_BYTES = 64 << 20
 
 
 def target_distribution(target, bins: int | None = None) -> np.ndarray:
@@ -52,6 +54,8 @@ def target_distribution(target, bins: int | None = None) -> np.ndarray:
         return np.full(nb, 1.0 / nb)
     try:
         q = np.asarray(target, dtype=np.float64)
+    except OverflowError:  # a Python int beyond float64
+        raise ValueError("target weights must be finite and >= 0") from None
     except (TypeError, ValueError):
         raise TypeError(f"target must be 'uniform' or a sequence of bin weights, got {type(target).__name__}") from None
     if q.ndim != 1:
@@ -62,9 +66,14 @@ def target_distribution(target, bins: int | None = None) -> np.ndarray:
         raise ValueError(f"target has {q.size} bins but target_bins is {bins}")
     if not np.isfinite(q).all() or q.min() < 0:
         raise ValueError("target weights must be finite and >= 0")
-    if not q.sum() > 0:
+    if not q.max() > 0:
         raise ValueError("target weights are all 0: nothing to aim at")
-    return q / q.sum()
+    with np.errstate(over="ignore"):
+        s = q.sum()
+    if not np.isfinite(s):  # weights near the float64 maximum: their sum overflows, q / s would be all 0
+        q = q / q.max()
+        s = q.sum()
+    return q / s
 
 
 def kl_divergence(vh: np.ndarray, q: np.ndarray, eps: float = TARGET_EPS, grad: bool = True):
@@ -85,34 +94,67 @@ def kl_divergence(vh: np.ndarray, q: np.ndarray, eps: float = TARGET_EPS, grad: 
 
 
 def read_target(path: str | os.PathLike) -> np.ndarray:
-    """Bin weights from a file (not yet validated as a distribution): ``.npy`` (a 1D array), ``.json`` (a list of
-    numbers) or ``.csv`` (one column or one row of numbers, an optional header first).
+    """Bin weights from a file: ``.npy`` (a 1D array), ``.json`` (a list of numbers) or ``.csv`` (one column or one
+    row of numbers, an optional header first), UTF-8 text with or without a byte-order mark. The weights are
+    checked as `target_distribution` checks them (2 to `MAX_TARGET_BINS` finite weights >= 0, not all 0), with
+    errors that name the file, but not normalised.
 
     Raises:
-        FileNotFoundError/OSError: the file cannot be read; ValueError: it holds no list of numbers.
+        FileNotFoundError/OSError: the file cannot be read; ValueError: it holds no valid list of weights.
     """
     p = Path(path)
     ext = p.suffix.lower()
     if ext not in TARGET_EXTENSIONS:
         raise ValueError(f"{p.name}: unknown target format {ext or '(no extension)'!r}; use .npy, .json or .csv")
-    if ext == ".npy":
-        try:
-            a = np.load(p, allow_pickle=False)
-        except (ValueError, EOFError) as e:
-            raise ValueError(f"{p.name}: not a NumPy .npy array ({e})") from None
-        if a.dtype.kind not in "iuf" or a.ndim != 1:
-            raise ValueError(f"{p.name}: expected a 1D numeric array, got {a.dtype} of shape {a.shape}")
-        return a.astype(np.float64)
-    text = p.read_text()
+    size = p.stat().st_size
+    if size > MAX_TARGET_FILE_BYTES:
+        raise ValueError(f"{p.name}: {size / 2**20:.3g} MiB is too big for a target file (at most {MAX_TARGET_BINS} "
+                         f"bins, {MAX_TARGET_FILE_BYTES >> 20} MiB)")  # fmt: skip
+    w = _read_npy(p) if ext == ".npy" else _read_text(p, ext)
+    try:
+        target_distribution(w)
+    except ValueError as e:
+        raise ValueError(f"{p.name}: {e}") from None
+    return w
+
+
+def _read_npy(p: Path) -> np.ndarray:
+    import tokenize
+
+    try:
+        a = np.load(p, allow_pickle=False)
+    except (ValueError, EOFError, SyntaxError, tokenize.TokenError) as e:  # the header is Python text
+        raise ValueError(f"{p.name}: not a NumPy .npy array ({' '.join(str(e).split())})") from None
+    if not isinstance(a, np.ndarray):  # np.load opened a .npz (zip) archive
+        a.close()
+        raise ValueError(f"{p.name}: a .npz (zip) archive, not a .npy array")
+    if a.dtype.kind not in "iuf" or a.ndim != 1:
+        raise ValueError(f"{p.name}: expected a 1D numeric array, got {a.dtype} of shape {a.shape}")
+    return a.astype(np.float64)
+
+
+def _read_text(p: Path, ext: str) -> np.ndarray:
+    try:
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark (spreadsheets write one) is not a header
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{p.name}: not UTF-8 text ({e.reason} at byte {e.start})") from None
     if ext == ".json":
         try:
             data = json.loads(text)
         except json.JSONDecodeError as e:
             raise ValueError(f"{p.name}: not valid JSON ({e.msg} at line {e.lineno})") from None
+        except RecursionError:
+            raise ValueError(f"{p.name}: not a JSON list of numbers (nested too deeply)") from None
         if not (isinstance(data, list) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in data)):
             raise ValueError(f"{p.name}: expected a JSON list of numbers (one weight per bin)")
-        return np.asarray(data, dtype=np.float64)
-    rows = [[c.strip() for c in r] for r in csv.reader(io.StringIO(text)) if any(c.strip() for c in r)]
+        try:
+            return np.asarray(data, dtype=np.float64)
+        except OverflowError:
+            raise ValueError(f"{p.name}: a weight is beyond the float64 range (weights must be finite)") from None
+    try:
+        rows = [[c.strip() for c in r] for r in csv.reader(io.StringIO(text)) if any(c.strip() for c in r)]
+    except csv.Error as e:
+        raise ValueError(f"{p.name}: not CSV numbers ({e})") from None
     if rows and not _numbers(rows[0]):
         rows = rows[1:]  # a header
     if not rows or not all(_numbers(r) for r in rows):

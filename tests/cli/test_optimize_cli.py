@@ -202,7 +202,7 @@ def test_optimize_towards_a_target(run, head, data_dir, tmp_path, target):
     [(["--target", "uniform", "--visibility", "contribution"], "drop --visibility"),
      (["--target", "uniform", "--importance", "0.3,0.7"], "drop --importance"),
      (["--target-bins", "8"], "--target-bins needs --target"), (["--target", "TARGET", "--target-bins", "9"],
-     "target_bins is 9"), (["--target", "NEGATIVE"], ">= 0"), (["--target", "ZERO"], "all 0"),
+     "t.csv: target has"), (["--target", "NEGATIVE"], ">= 0"), (["--target", "ZERO"], "all 0"),
      (["--target", "BROKEN"], "not valid JSON"), (["--target", "TABLE"], "one column or one row"),
      (["--target", "t.txt"], "unknown target format"), (["--target", "uniform", "--target-bins", "1"], "2<=x")],
 )  # fmt: skip
