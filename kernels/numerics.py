@@ -82,7 +82,17 @@ def step_log_transparency(at: wp.vec2) -> float:
     return wp.log(at[1])
 
 
+#: Relative rounding margin of `value_bin`: 1 + 2^-22, four float32 roundings (2^-24 each). The kernels' x = (v - lo)
+#: * (1 / (hi - lo)) and x * n round three times (the reciprocal, then two products), so x * n may come out up to 3
+#: roundings below the edge m it lies on: every voxel of an integer value on an edge had gone to the bin below (uint8
+#: over (0, 100) with 100 bins: 22 of the 101 values; gradient edges alike). Samples less than 2^-22 (relative) below an
+#: edge go above it instead: float32 noise either way, where float32 cannot resolve the bins (16-bit data over its
+#: full range with 4096 bins: 71 of the 65536 values one bin up, 7 before).
+BIN_MARGIN = wp.constant(1.0 + 2.0**-22)
+
+
 @wp.func
 def value_bin(x: float, nbins: int) -> int:
-    """Bin of a classification value x in [0, 1]: min(floor(x * n), n - 1)."""
-    return wp.clamp(int(x * float(nbins)), 0, nbins - 1)
+    """Bin of a classification value x in [0, 1]: min(floor(x * n), n - 1), with x * n given `BIN_MARGIN` (values
+    on an edge, rounded below it, keep their bin)."""
+    return wp.clamp(int(x * float(nbins) * BIN_MARGIN), 0, nbins - 1)

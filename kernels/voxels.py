@@ -86,6 +86,16 @@ def bilinear64(table: wp.array2d(dtype=wp.float64), x: wp.float64, y: wp.float64
             + table[i, j + 1] * (one - fu) * fv + table[i + 1, j + 1] * fu * fv)  # fmt: skip
 
 
+@wp.func
+def exact_bin(d: wp.float64, width: wp.float64, n: int) -> int:
+    """min(floor(d / width * n), n - 1), clamped to [0, n - 1], for width > 0, as ``floor(d * n / width)``: one
+    rounding (d * n is exact for integer data), so a value on an edge gets its own bin. ``d * (1 / width) * n``
+    rounds thrice and had put whole integer values on an edge in the bin below (uint8 over (0, 255) with 255 bins:
+    24 of the 256 values)."""
+    q = wp.clamp(d * wp.float64(n) / width, wp.float64(0.0), wp.float64(n))
+    return wp.min(int(q), n - 1)
+
+
 @cache
 def voxel_bins_kernel(flags: VoxelFlags):
     """The voxel-bin kernel specialised for ``flags``."""
@@ -105,6 +115,7 @@ def voxel_bins_kernel(flags: VoxelFlags):
         offset: int,
         value_lo: wp.float64,
         value_scale: wp.float64,
+        value_width: wp.float64,
         gmax: wp.float64,
         nb: int,
         gb: int,
@@ -119,7 +130,8 @@ def voxel_bins_kernel(flags: VoxelFlags):
         out_bins: wp.array2d(dtype=wp.float64),
     ):
         """One thread: voxel ``offset + tid`` of the raveled volume adds 1 (with ``a0``: (1, x, A0, g / g_max,
-        A0^2)) to the columns of its bin in row ``tid % rows`` of out_bins.
+        A0^2)) to the columns of its bin in row ``tid % rows`` of out_bins. ``value_width`` = hi - lo of the value
+        range (0: every voxel in bin 0), ``value_scale`` its inverse (0 for 0).
 
         ``lut[v - lut_base]`` = (A1, K) at stored value v; ``knots`` / ``k_knots``: (xs, ys) rows of the 1D
         opacity / K(x); ``gaussians``: (a, mu, 1 / sigma, reach) rows of a mixture; ``widgets``: (a, mx, mg,
@@ -128,13 +140,16 @@ def voxel_bins_kernel(flags: VoxelFlags):
         v = offset + tid
         zero = wp.float64(0.0)
         one = wp.float64(1.0)
-        x = wp.clamp((wp.float64(values[v]) - value_lo) * value_scale, zero, one)
+        d = wp.float64(values[v]) - value_lo
+        x = wp.clamp(d * value_scale, zero, one)
         gn = zero
         if wp.static(GMAG):
             gn = wp.clamp(wp.float64(gmag[v]) / gmax, zero, one)
-        b = wp.min(int(x * wp.float64(nb)), nb - 1)
+        b = int(0)
+        if value_width > zero:
+            b = exact_bin(d, value_width, nb)
         if wp.static(GB):
-            b = b * gb + wp.min(int(gn * wp.float64(gb)), gb - 1)
+            b = b * gb + exact_bin(wp.float64(gmag[v]), gmax, gb)
         r = tid % out_bins.shape[0]
         c = b * wp.static(COLS)
         wp.atomic_add(out_bins, r, c, one)

@@ -165,7 +165,8 @@ def voxel_pass(flags: vk.VoxelFlags, vol: Volume, values: wp.array, gmag: wp.arr
     if tf_inputs is None:
         d = dummy(dev, wp.float64, 2)
         tf_inputs = [0, d, d, d, 0.0, d, d, d]
-    inputs = [vol.value_range[0], vol.value_scale, float(gmax), bins, max(gradient_bins, 1), *tf_inputs]
+    lo, hi = vol.value_range
+    inputs = [lo, vol.value_scale, hi - lo if hi > lo else 0.0, float(gmax), bins, max(gradient_bins, 1), *tf_inputs]
     flat = values.flatten()
     g = gmag.flatten() if flags.needs_gmag else dummy(dev, wp.float32)
     kernel = vk.voxel_bins_kernel(flags)

@@ -102,7 +102,7 @@ def march(
     """March every ray of ``view``; returns vh, vh2d, transmittance, state (and rgba, depth when rendering)."""
     vol = volume.with_value_range(tf.value_range) if tf.value_range is not None else volume
     data = volume.data.astype(dtype)
-    lo_v, scale = vol.value_range[0], vol.value_scale
+    (lo_v, hi_v), scale = vol.value_range, vol.value_scale
     spacing = np.asarray(volume.spacing, dtype=dtype)
     unit = tf.unit_distance if tf.unit_distance is not None else spacing.min()
     ds = step * spacing.min()
@@ -128,8 +128,18 @@ def march(
     def to_x(v):
         return np.clip((v - lo_v) * scale, 0.0, 1.0)
 
-    def to_bin(x, nb):
-        return np.minimum((x * nb).astype(np.int64), nb - 1)
+    def to_bin(d, width, nb):
+        """min(floor(d / width * nb), nb - 1) as floor(d * nb / width) (one rounding: a value on an edge keeps its
+        bin; ``(v - lo) * scale * nb`` had put integer values on an edge in the bin below), clamped; 0 for width 0."""
+        if not width > 0:
+            return np.zeros(np.shape(d), np.int64)
+        return np.minimum(np.clip(d * nb / width, 0, nb).astype(np.int64), nb - 1)
+
+    def value_bin(v):
+        return to_bin(v - lo_v, hi_v - lo_v, bins)
+
+    def gradient_bin(g):
+        return to_bin(g, gradient_max, gradient_bins)
 
     for k in range(nmax):
         r = np.nonzero(active & (k < n))[0]
@@ -162,16 +172,16 @@ def march(
                 oc = np.array([corner & 1, (corner >> 1) & 1, (corner >> 2) & 1])
                 idx = c + oc
                 wc = np.prod(np.where(oc == 1, w, 1 - w), axis=-1) * vis
-                xb = to_bin(to_x(data[idx[:, 2], idx[:, 1], idx[:, 0]]), bins)
+                xb = value_bin(data[idx[:, 2], idx[:, 1], idx[:, 0]])
                 np.add.at(vh, xb, wc)
                 if gradient_bins:
-                    gb = to_bin(np.clip(gmag[idx[:, 2], idx[:, 1], idx[:, 0]] / gradient_max, 0, 1), gradient_bins)
+                    gb = gradient_bin(gmag[idx[:, 2], idx[:, 1], idx[:, 0]])
                     np.add.at(vh2d, (xb, gb), wc)
         else:
-            xb = to_bin(x, bins)
+            xb = value_bin(val)
             np.add.at(vh, xb, vis)
             if gradient_bins:
-                np.add.at(vh2d, (xb, to_bin(gn, gradient_bins)), vis)
+                np.add.at(vh2d, (xb, gradient_bin(gm)), vis)
         if render:
             c = tf.color(x)
             if shading:
