@@ -25,18 +25,21 @@ def clamp_index(f: wp.vec3, vol: Any) -> wp.vec3:
 # (one wide multiply-add). The march is bound by instruction issue and loads; Warp's own indexing costs a 64-bit
 # stride product and a negative-index wrap per corner.
 # AT(p) loads one element; a vec2 as one 8-byte load (Warp's vec2 is only 4-byte aligned, so it would take two).
+# LERP is a + (b - a) t: exact on a plateau (Warp's lerp, a (1 - t) + b t, can give a constant cell a value an ulp
+# below it, and a plateau on a bin edge then leaves its bin), and one add and one fused multiply-add.
 # One overload per stored dtype.
 _CELL = """
 typedef decltype(vol.data) P;
 AT_DEF
+auto LERP = [](auto a, auto b, float t) { return a + (b - a) * t; };
 const unsigned nx = vol.shape[2], plane = vol.shape[1] * nx;
 const P q = vol.data + ((wp::uint64)(unsigned)k * plane + ((unsigned)j * nx + (unsigned)i));
 const P qy = q + nx, qz = q + plane, qzy = qz + nx;
-auto c00 = wp::lerp(AT(q), AT(q + 1), t[0]);
-auto c10 = wp::lerp(AT(qy), AT(qy + 1), t[0]);
-auto c01 = wp::lerp(AT(qz), AT(qz + 1), t[0]);
-auto c11 = wp::lerp(AT(qzy), AT(qzy + 1), t[0]);
-return wp::lerp(wp::lerp(c00, c10, t[1]), wp::lerp(c01, c11, t[1]), t[2]);
+auto c00 = LERP(AT(q), AT(q + 1), t[0]);
+auto c10 = LERP(AT(qy), AT(qy + 1), t[0]);
+auto c01 = LERP(AT(qz), AT(qz + 1), t[0]);
+auto c11 = LERP(AT(qzy), AT(qzy + 1), t[0]);
+return LERP(LERP(c00, c10, t[1]), LERP(c01, c11, t[1]), t[2]);
 """
 _AT_SCALAR = "auto AT = [](P p) { return static_cast<float>(*p); };"
 _AT_VEC2 = """struct alignas(8) F2 { float x, y; };

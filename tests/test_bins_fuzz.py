@@ -183,9 +183,9 @@ def test_zero_width_range_puts_every_value_in_bin_0():
             assert h.vh[0] > 0 and h.vh[1:].sum() == 0 and h.data_hist[0] == vol.data.size
 
 
-@pytest.mark.xfail(reason="kernels/sampling.py: Warp's lerp a (1 - t) + b t is not exact on a plateau", strict=False)
 def test_post_samples_of_a_plateau_on_an_edge_keep_its_bin():
-    """A plateau of an edge value, sampled (post) between voxels, stays the value: every sample in its bin."""
+    """A plateau of an edge value, sampled (post) between voxels, stays the value: every sample in its bin (Warp's
+    lerp, a (1 - t) + b t, had put 0.7-1 % of them one bin low; the trilinear is a + (b - a) t now)."""
     vol = vh.Volume(np.full((6, 6, 6), 1020, np.uint16), value_range=(1000, 1400))
     h = vh.visibility_histogram(vol, TF, CAMERA, rays=16, bins=100, gradient_bins=None, step=0.37, device="cpu")
     assert h.vh[5] > 0 and h.vh[5] == h.vh.sum()
