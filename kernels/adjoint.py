@@ -52,6 +52,7 @@ from .march import (
     RAYS_CAMERA,
     RAYS_CYLINDRICAL,
     RAYS_SPHERICAL,
+    SKIP_MARGIN,
     MarchParams,
     ViewParams,
     bilerp_at,
@@ -80,8 +81,6 @@ K_NONE, K_GLOBAL, K_PER_GAUSSIAN = 0, 1, 2
 PASS_1, PASS_BOTH, PASS_2 = 0, 1, 2
 #: Output columns before the parameter derivatives.
 COL_ENERGY, COL_NORM, COL_RAYS, COL_PARAMS = 0, 1, 2, 3
-#: Pass 2 lands at least this many samples (as a fraction of a step) before a skipped brick's entry point.
-SKIP_MARGIN = wp.constant(1e-3)
 #: Knots of K(x) closer than this are a step (no derivative with respect to their positions).
 KNOT_EPS = wp.constant(1e-9)
 
@@ -237,7 +236,9 @@ def adjoint_kernel(flags: AdjointFlags):
             cb = brick_of(f, p, bricks)
             if bricks[cb[2], cb[1], cb[0]] == wp.uint8(0):
                 tb = brick_span(o, d, cb, p)
-                i = wp.max(i + 1, int(wp.floor((tb[1] - t[0]) / ds + 0.5)))
+                # as the march kernel: SKIP_MARGIN short of the exit (the round-to-nearest jump, floor(s + 0.5), had
+                # skipped a sample on the exit face untested, one that float32 put inside the next brick)
+                i = wp.max(i + 1, int(wp.ceil((tb[1] - t[0]) / ds - 0.5 - SKIP_MARGIN)))
                 continue
             x = wp.clamp((trilinear(vol, f) - p.value_lo) * p.value_scale, 0.0, 1.0)
             r = seg * p.inv_unit

@@ -34,6 +34,12 @@ PARALLEL_EPS = wp.constant(1e-12)
 NORMAL_EPS = wp.constant(1e-12)
 #: Accumulated opacity at which the depth channel records a surface.
 DEPTH_OPACITY = wp.constant(0.5)
+#: A skip over an empty brick lands this many steps (a fraction of one) short of the brick's exit as the ray parameter
+#: gives it (the adjoint's pass 2, marching back, as far past an entry), so that the samples that close to it are
+#: tested on their own positions: float32 rounds the exit (world units) and a sample's position (voxel units) apart,
+#: and a sample on the exit face had been skipped untested though it lay a few ulps inside the next brick (the
+#: round-to-nearest jump, floor(s + 0.5), passed it even exactly).
+SKIP_MARGIN = wp.constant(1e-3)
 
 
 @dataclass(frozen=True)
@@ -440,9 +446,10 @@ def march_kernel(flags: MarchFlags):
             if wp.static(SKIP):
                 cb = brick_of(f, p, bricks)
                 if bricks[cb[2], cb[1], cb[0]] == wp.uint8(0):
-                    # jump to the first sample beyond this brick (same sample positions as without skipping)
+                    # jump to the first sample beyond this brick (same sample positions as without skipping), less
+                    # SKIP_MARGIN: the samples that close to its exit are tested on their own positions
                     tb = brick_span(o, d, cb, p)
-                    i = wp.max(i + 1, int(wp.floor((tb[1] - t[0] + off) / ds + 0.5)))
+                    i = wp.max(i + 1, int(wp.ceil((tb[1] - t[0] + off) / ds - 0.5 - SKIP_MARGIN)))
                     continue
             # classification value (and gradient magnitude)
             g = float(0.0)

@@ -19,7 +19,7 @@ from warpvh._checks import is_real
 from warpvh._resources import BRICK, TEXTURE_SCALE, add_rows, cached, dummy, read_back, resolve_device, volume_resources
 from warpvh.camera import MAX_EXTENT, Camera, View
 from warpvh.kernels import march as mk
-from warpvh.kernels.numerics import ALPHA_MAX, FIXED_SCALE
+from warpvh.kernels.numerics import ALPHA_MAX, FIXED_SCALE, GAUSS_CUTOFF_SIGMAS
 from warpvh.kernels.tally import TALLY_ROWS, ray_tally_kernel
 from warpvh.tf import TABLE_SIZE, GaussianMixture, PiecewiseLinear, TransferFunction
 from warpvh.volume import Volume
@@ -715,15 +715,40 @@ def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchS
     return [table, gauss, pw_x, pw_y, k_table, tf2d, colors]
 
 
+#: Relative float32 rounding that the mask of empty bricks allows the kernels' classification and TF (16 roundings
+#: of 2^-24): x = (v - lo) * scale comes out of a sample (three nested lerps, or a texture's filtering, each of which
+#: can round past its corners' range), a subtraction and a product in float32, and a Gaussian's cut
+#: |x - mu| / sigma <= 6 is tested in float32 on float32 mu and 1 / sigma.
+MASK_ROUNDING = 2.0**-20
+
+
 def _brick_mask(res, vol: Volume, tf: TransferFunction, dev, table_size: int = 0) -> wp.array:
-    """uint8 per brick: 1 where the TF gives some value in the brick's range a non-zero opacity (cached per TF)."""
+    """uint8 per brick: 1 where the TF gives some value in the brick's range a non-zero opacity (cached per TF).
+
+    Conservative to float32: each brick's x range is made in float64 (the float32 brick ranges with a float scalar
+    had been classified in float32 under NumPy 2, and a TF step at the x of a plateau's value, 0.12625 for -495 over
+    (-1000, 3000), had come out one float32 below it: the plateau skipped, though the kernels see the step), widened by
+    the kernels' rounding (`MASK_ROUNDING`), also past [0, 1], and a table's cell; a Gaussian's reach by its float32
+    cut's."""
 
     def make():
-        rng = res.brick_ranges
-        pad = 1.0 / (table_size - 1) if table_size else 0.0  # a table spreads non-zero entries by one cell
-        lo = np.clip((rng[..., 0] - vol.value_range[0]) * vol.value_scale - pad, 0.0, 1.0)
-        hi = np.clip((rng[..., 1] - vol.value_range[0]) * vol.value_scale + pad, 0.0, 1.0)
-        visible = tf.opacity.interval_max(lo, hi) > 0.0
+        rng = res.brick_ranges.astype(np.float64)
+        lo_v, scale = vol.value_range[0], vol.value_scale
+        magnitude = np.maximum(np.abs(rng[..., 0]), np.abs(rng[..., 1])) + abs(lo_v)
+        pad = MASK_ROUNDING * (magnitude * scale + 1.0)
+        if table_size:  # a table spreads non-zero entries by one cell
+            pad = pad + 1.0 / (table_size - 1)
+        # the kernels clamp x to [0, 1] (the interval keeps the clamped values), and float32 rounds a TF knot within
+        # 6e-8 above 1 to 1 (1 + 3e-8 is 1): the pad reaches past the ends
+        lo = np.clip((rng[..., 0] - lo_v) * scale - pad, -pad, 1.0)
+        hi = np.clip((rng[..., 1] - lo_v) * scale + pad, 0.0, 1.0 + pad)
+        o = tf.opacity
+        if isinstance(o, GaussianMixture):  # some term with a > 0 whose cut reaches [lo, hi]
+            reach = GAUSS_CUTOFF_SIGMAS * o.sigma * (1.0 + MASK_ROUNDING) + np.abs(o.mu) * MASK_ROUNDING
+            gap = np.abs(np.clip(o.mu, lo[..., None], hi[..., None]) - o.mu)
+            visible = ((o.a > 0.0) & (gap <= reach)).any(axis=-1)
+        else:
+            visible = o.interval_max(lo, hi) > 0.0
         return wp.array(visible.astype(np.uint8), dtype=wp.uint8, device=dev)
 
     masks = res._get("brick_masks", OrderedDict)  # the last few TFs (an optimiser changes it every step)
