@@ -4,6 +4,8 @@ arguments and header numbers, `_make_volume` (which every reader ends with), and
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import re
 import tempfile
@@ -59,6 +61,19 @@ def _check_memory(path: Path, nbytes: int, what: str) -> None:
     """Refuse, before allocating, data that cannot fit in memory (numpy and VTK would crash or abort)."""
     if nbytes > _memory_bytes():
         raise _fail(path, f"{what} needs {nbytes / 2**30:.3g} GiB, more than this machine's memory")
+
+
+@contextlib.contextmanager
+def _quiet(logger: str):
+    """Silence a reader library's logger for the block: the problems it logs (and the fixes it makes) on stderr are
+    reported by us in one line, or not at all."""
+    log = logging.getLogger(logger)
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
 
 
 def _need(module: str, extra: str, path: Path):

@@ -17,31 +17,27 @@ from warpvh.io._common import (
     _need,
     _one_line,
     _orientation,
+    _quiet,
 )
 from warpvh.volume import Volume
 
 
 def _read_nifti(path: Path, args: dict) -> Volume:
-    import logging
     import zlib
 
     nib = _need("nibabel", "io", path)
     from nibabel.spatialimages import HeaderDataError
 
-    log = logging.getLogger("nibabel.global")  # it prints the header problems it fixes on stderr
-    level = log.level
-    log.setLevel(logging.CRITICAL)
     try:
-        img = nib.load(str(path))
-        _nifti_check_header(path, nib, img)
-        data = np.asanyarray(img.dataobj)  # keeps the stored dtype unless a scale slope is set
-        affine = np.asarray(img.affine, dtype=np.float64)
+        with _quiet("nibabel.global"):  # it prints the header problems it fixes on stderr
+            img = nib.load(str(path))
+            _nifti_check_header(path, nib, img)
+            data = np.asanyarray(img.dataobj)  # keeps the stored dtype unless a scale slope is set
+            affine = np.asarray(img.affine, dtype=np.float64)
     except VolumeFormatError:
         raise
     except (OSError, EOFError, zlib.error, ValueError, nib.filebasedimages.ImageFileError, HeaderDataError) as exc:
         raise _fail(path, f"unreadable NIfTI: {_one_line(exc)}") from None
-    finally:
-        log.setLevel(level)
     while data.ndim > 3 and data.shape[-1] == 1:
         data = data[..., 0]
     if data.ndim == 3:

@@ -12,20 +12,17 @@ from warpvh.io._common import (
     _make_volume,
     _need,
     _one_line,
+    _quiet,
 )
 from warpvh.volume import Volume
 
 
 def _read_tiff(path: Path, args: dict) -> Volume:
-    import logging
     import zlib
 
     tifffile = _need("tifffile", "io", path)
-    log = logging.getLogger("tifffile")
-    level = log.level
-    log.setLevel(logging.CRITICAL)  # damaged files are reported below in one line, not as logged errors too
-    try:
-        with tifffile.TiffFile(str(path)) as tif:
+    try:  # damaged files are reported below in one line, not as logged errors too
+        with _quiet("tifffile"), tifffile.TiffFile(str(path)) as tif:
             series = tif.series[0]
             pages = (len(tif.series), len(series), len(tif.pages))
             # a series can count more pages than the file stores (ImageJ's contiguous "virtual" stacks), not fewer
@@ -34,8 +31,6 @@ def _read_tiff(path: Path, args: dict) -> Volume:
             geometry = _imagej_geometry(tif)
     except (OSError, EOFError, ValueError, TypeError, KeyError, IndexError, ArithmeticError, zlib.error) as exc:
         raise _fail(path, f"unreadable TIFF: {_one_line(exc)}") from None  # TiffFileError is a ValueError
-    finally:
-        log.setLevel(level)
     if data is None:  # tifffile's first series joins only the pages that match the first page
         raise _fail(path, f"the pages differ in shape or type: {pages[0]} kinds, {pages[1]} of {pages[2]} pages alike")
     for axis in "SC":  # samples (RGB, planar or not) or channels
