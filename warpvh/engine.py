@@ -618,9 +618,7 @@ def table_error(tf: TransferFunction, n: int, step: float | None = None) -> floa
         h = 1.0 / (n - 1)
         if isinstance(o, GaussianMixture) and np.any((o.a > 0) & (o.sigma < 2.0 * h)):
             return np.inf
-        x = (np.arange(n - 1)[:, None] + np.arange(1, 8)[None, :] / 8.0).ravel() * h
-        if isinstance(o, PiecewiseLinear):
-            x = np.concatenate([x, np.clip(np.concatenate([o.xs, o.xs - 1e-9, o.xs + 1e-9]), 0.0, 1.0)])
+        x = _probe_points(n, o.xs if isinstance(o, PiecewiseLinear) else None)
         exact, grid, nodes = o(x), np.linspace(0.0, 1.0, n), tf.table(n).astype(np.float64)
         t_error = 0.0
         if step is None:  # as the kernels
@@ -640,15 +638,22 @@ def table_error(tf: TransferFunction, n: int, step: float | None = None) -> floa
     return cached(_TABLE_ERRORS, (tf.digest, n, step), measure, 64)
 
 
+def _probe_points(n: int, knots: np.ndarray | None = None) -> np.ndarray:
+    """Where a table of ``n`` nodes over [0, 1] is checked: 7 points inside every cell, and at a piecewise
+    function's ``knots`` and either side of them (where its error peaks)."""
+    x = (np.arange(n - 1)[:, None] + np.arange(1, 8)[None, :] / 8.0).ravel() * (1.0 / (n - 1))
+    if knots is None:
+        return x
+    return np.concatenate([x, np.clip(np.concatenate([knots, knots - 1e-9, knots + 1e-9]), 0.0, 1.0)])
+
+
 def modulation_table_error(tf: TransferFunction, n: int) -> float:
     """Largest |table lookup - K(x)| of a per-interval gradient exponent K(x) (the kernels always look it up in a
     table of ``n`` nodes), relative to its largest value; measured as `table_error` measures a piecewise TF."""
 
     def measure() -> float:
         k = tf.gradient_exponent
-        h = 1.0 / (n - 1)
-        x = (np.arange(n - 1)[:, None] + np.arange(1, 8)[None, :] / 8.0).ravel() * h
-        x = np.concatenate([x, np.clip(np.concatenate([k.xs, k.xs - 1e-9, k.xs + 1e-9]), 0.0, 1.0)])
+        x = _probe_points(n, k.xs)
         grid = np.linspace(0.0, 1.0, n)
         nodes = k(grid).astype(np.float32).astype(np.float64)
         exact = k(x)
