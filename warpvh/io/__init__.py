@@ -108,7 +108,8 @@ def read_volume(
     Open SciVis name ``name_XxYxZ_dtype[_be|_le].raw`` (little-endian by default), a JSON sidecar
     ``<stem>.json`` (keys ``dims_xyz``, ``dtype``, ``endianness``, ``spacing_xyz``, ``origin_xyz``; see
     `SIDECAR_ENDIANNESS` for the accepted byte-order spellings; a bad value is an error). Other formats take
-    geometry from their headers; ``.vti``/``.vtk`` use VTK when it is installed, else a built-in reader for
+    geometry from their headers (NIfTI: the sform, else the qform, else the pixdim voxel sizes with the origin at
+    0, as the NIfTI-1 standard says); ``.vti``/``.vtk`` use VTK when it is installed, else a built-in reader for
     STRUCTURED_POINTS and ImageData (raw or zlib, inline or appended).
 
     Args:

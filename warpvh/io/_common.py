@@ -1,6 +1,7 @@
 """Shared pieces of the volume readers and writers: the two error types, file-name helpers, checks of user
-arguments and header numbers, `_make_volume` (which every reader ends with), and the atomic output helpers
-`_output_path` and `_atomic_write` (also used by the image, plot, histogram and shard writers)."""
+arguments and header numbers, `_decompress_whole` (whole gzip, bzip2 or zlib streams), `_make_volume` (which every
+reader ends with), and the atomic output helpers `_output_path` and `_atomic_write` (also used by the image, plot,
+histogram and shard writers)."""
 
 from __future__ import annotations
 
@@ -61,6 +62,28 @@ def _check_memory(path: Path, nbytes: int, what: str) -> None:
     """Refuse, before allocating, data that cannot fit in memory (numpy and VTK would crash or abort)."""
     if nbytes > _memory_bytes():
         raise _fail(path, f"{what} needs {nbytes / 2**30:.3g} GiB, more than this machine's memory")
+
+
+def _decompress_whole(path: Path, blob: bytes, encoding: str) -> bytes:
+    """Decompress whole streams, one after another as gzip and bzip2 tools do (trailing zero bytes are padding);
+    one cut short, or bytes after one that start no other, are errors. ``encoding``: 'gzip' (or 'gz'), 'bzip2'
+    (or 'bz2'), or 'zlib' (a zlib or gzip stream, told by its header, as MetaImage readers take it)."""
+    import bz2
+    import zlib
+
+    wbits = {"gzip": zlib.MAX_WBITS | 16, "gz": zlib.MAX_WBITS | 16, "zlib": zlib.MAX_WBITS | 32}.get(encoding)
+    parts = []
+    while blob.strip(b"\0") or not parts:
+        stream = bz2.BZ2Decompressor() if wbits is None else zlib.decompressobj(wbits)
+        try:
+            parts.append(stream.decompress(blob))
+        except (zlib.error, OSError, ValueError, EOFError) as exc:
+            after = f" after {len(parts)} whole stream(s)" if parts else ""
+            raise _fail(path, f"corrupt {encoding} data{after} ({_one_line(exc)})") from None
+        if not stream.eof:
+            raise _fail(path, f"truncated {encoding} data: the stream ends before its end marker")
+        blob = stream.unused_data
+    return b"".join(parts)
 
 
 @contextlib.contextmanager

@@ -15,6 +15,7 @@ from warpvh.io._common import (
     VolumeFormatError,
     _bare_stem,
     _check_memory,
+    _decompress_whole,
     _fail,
     _int_words,
     _make_volume,
@@ -168,33 +169,13 @@ def _nrrd_compressed(path: Path, header: dict, fh) -> np.ndarray:
     with open(datafile, "rb") if datafile else contextlib.nullcontext(fh) as src:
         for _ in range(lines):
             src.readline()
-        blob = _nrrd_inflate(path, src.read(), header["encoding"])
+        blob = _decompress_whole(path, src.read(), header["encoding"])
     plain = {k: v for k, v in header.items() if k not in ("datafile", "data file", "lineskip", "line skip")}
     data = nrrd.read_data({**plain, "encoding": "raw"}, io.BytesIO(blob), None, index_order="C")
     if skip != -1 and len(blob) - skip != data.nbytes:
         what = f"sizes {' '.join(str(n) for n in header['sizes'])} {header['type']} needs {data.nbytes}"
         raise _fail(path, f"decompressed data have {len(blob) - skip} bytes after byte skip {skip} but {what}")
     return data
-
-
-def _nrrd_inflate(path: Path, blob: bytes, encoding: str) -> bytes:
-    """Decompress whole streams, one after another as gzip and bzip2 tools do (trailing zero bytes are padding);
-    one cut short, or bytes after one that start no other, are errors."""
-    import bz2
-    import zlib
-
-    parts = []
-    while blob.strip(b"\0") or not parts:
-        stream = zlib.decompressobj(zlib.MAX_WBITS | 16) if encoding in ("gzip", "gz") else bz2.BZ2Decompressor()
-        try:
-            parts.append(stream.decompress(blob))
-        except (zlib.error, OSError, ValueError, EOFError) as exc:
-            after = f" after {len(parts)} whole stream(s)" if parts else ""
-            raise _fail(path, f"corrupt {encoding} data{after} ({_one_line(exc)})") from None
-        if not stream.eof:
-            raise _fail(path, f"truncated {encoding} data: the stream ends before its end marker")
-        blob = stream.unused_data
-    return b"".join(parts)
 
 
 def _nrrd_spatial_axes(header: dict, ndim: int) -> list[int] | None:
