@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import gzip
 import struct
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -100,3 +101,74 @@ def test_nifti_transform_in_meta(tmp_path):
     assert read_volume(tmp_path / "s.nii").meta["transform"] == "sform"
     vol = read_volume(tmp_path / "q.nii")  # the qform nibabel wrote: the same affine
     assert (vol.spacing, vol.origin, vol.meta["transform"]) == ((1.0, 2.0, 3.0), (5.0, 6.0, 7.0), "qform")
+
+
+# ------------------------------------------------------------------------------------------------ MetaImage
+
+MHA_HEAD = "ObjectType = Image\nNDims = 3\nDimSize = {dims}\nElementType = MET_UCHAR\nCompressedData = True\n"
+
+
+def zmha(path, stream: bytes, dims="4 3 2", size: int | None = -1, datafile="LOCAL"):
+    """A compressed MetaImage; ``size``: CompressedDataSize (-1: the stream's length, None: no such line)."""
+    head = MHA_HEAD.format(dims=dims)
+    if size is not None:
+        head += f"CompressedDataSize = {len(stream) if size == -1 else size}\n"
+    head = (head + f"ElementDataFile = {datafile}\n").encode()
+    if datafile in ("LOCAL", "LIST"):  # LIST: ``stream`` holds the file names
+        path.write_bytes(head + stream)
+    else:
+        path.write_bytes(head)
+        (path.parent / datafile).write_bytes(stream)
+    return path
+
+
+@pytest.mark.parametrize(
+    "dims, tail, size, datafile, message",
+    [
+        # numpy's "cannot reshape array of size 24 into shape (3,3,4)"
+        ("4 3 3", b"", -1, "LOCAL", r"decompressed data have 24 bytes but DimSize 4 3 3 MET_UCHAR needs 36"),
+        ("4 3 1", b"", -1, "LOCAL", r"decompressed data have 24 bytes but DimSize 4 3 1 MET_UCHAR needs 12"),
+        ("4 4 2", b"", -1, "d.zraw", r"decompressed data have 24 bytes but DimSize 4 4 2 MET_UCHAR needs 32"),
+        # bytes after CompressedDataSize, or after the stream, had been ignored; a larger size too
+        ("4 3 2", b"junk", 0, "LOCAL", r"followed by 36 bytes after HeaderSize 0 but CompressedDataSize is 32"),
+        ("4 3 2", b"", 35, "LOCAL", r"followed by 32 bytes after HeaderSize 0 but CompressedDataSize is 35"),
+        ("4 3 2", b"", 29, "d.zraw", r"d\.zraw holds 32 bytes after HeaderSize 0 but CompressedDataSize is 29"),
+        ("4 3 2", b"junk", None, "LOCAL", r"corrupt zlib data after 1 whole stream"),
+        ("4 3 2", -3, None, "LOCAL", r"truncated zlib data"),
+    ],
+    ids=["dims_more", "dims_less", "dims_detached", "junk", "size_more", "size_less", "junk_no_size", "cut"],
+)
+def test_compressed_metaimage_sizes_checked(tmp_path, dims, tail, size, datafile, message):
+    pytest.importorskip("metaimageio")
+    stream = zlib.compress(RAMP.tobytes())
+    size = len(stream) if size == 0 else size
+    stream = stream[:tail] if isinstance(tail, int) else stream + tail
+    refused(zmha(tmp_path / "z.mhd", stream, dims, size, datafile), message)
+
+
+def test_compressed_metaimage_read(tmp_path):
+    """A gzip stream (MetaIO takes both headers; metaimageio had said "incorrect header check"), no
+    CompressedDataSize (the rest of the file, as ITK reads it; metaimageio had refused it), and metaimageio's own
+    compressed files."""
+    mio = pytest.importorskip("metaimageio")
+    for name, stream, size in [("gz.mha", gzip.compress(RAMP.tobytes()), -1), ("nosize.mha", None, None)]:
+        path = zmha(tmp_path / name, stream or zlib.compress(RAMP.tobytes()), size=size)
+        np.testing.assert_array_equal(read_volume(path).data.ravel(), RAMP)
+    data = np.arange(60, dtype=np.int16).reshape(3, 4, 5) * 37 - 500
+    for ext in (".mha", ".mhd"):
+        mio.write(tmp_path / f"w{ext}", data, CompressedData=True, ElementSpacing=[0.5, 1, 2], Offset=[1, 2, 3])
+        vol = read_volume(tmp_path / f"w{ext}")
+        np.testing.assert_array_equal(vol.data, data)
+        assert (vol.spacing, vol.origin) == ((0.5, 1.0, 2.0), (1.0, 2.0, 3.0))
+
+
+def test_compressed_metaimage_slice_files(tmp_path):
+    """One stream per slice file, each checked like one data file."""
+    pytest.importorskip("metaimageio")
+    for z in range(2):
+        (tmp_path / f"s{z}.zraw").write_bytes(zlib.compress(RAMP[12 * z : 12 * z + 12].tobytes()))
+    (tmp_path / "long.zraw").write_bytes(zlib.compress(bytes(13)))
+    vol = read_volume(zmha(tmp_path / "list.mhd", b"s0.zraw\ns1.zraw\n", size=40, datafile="LIST"))
+    np.testing.assert_array_equal(vol.data.ravel(), RAMP)
+    path = zmha(tmp_path / "long.mhd", b"s0.zraw\nlong.zraw\n", size=None, datafile="LIST")
+    refused(path, r"decompressed data of long\.zraw have 13 bytes but its slice of DimSize 4 3 2 MET_UCHAR needs 12")

@@ -1,5 +1,6 @@
 """MetaImage reader (``.mha``, ``.mhd``) through metaimageio (the ``io`` extra): the header is checked here,
-and uncompressed voxels (LOCAL, one data file, LIST or a pattern of slice files) are read here too."""
+and the voxels are read here too: uncompressed (LOCAL, one data file, LIST or a pattern of slice files) or
+compressed (zlib streams: LOCAL, in one data file, or one per slice file)."""
 
 from __future__ import annotations
 
@@ -10,8 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from warpvh.io._common import (
+    VolumeFormatError,
     _bare_stem,
     _check_memory,
+    _decompress_whole,
     _fail,
     _int_words,
     _make_volume,
@@ -36,6 +39,8 @@ def _read_metaimage(path: Path, args: dict) -> Volume:
             data, meta = _mha_read_parts(path, fields, mio.reader.TYPES, parts)
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"{path.name}: data file not found: {exc.filename}") from None
+    except VolumeFormatError:
+        raise
     except (OSError, EOFError, zlib.error, ValueError, TypeError, KeyError, IndexError, AttributeError) as exc:
         raise _fail(path, f"malformed MetaImage: {_one_line(exc)}") from None
     if data is None or meta.get("NDims", 3) != 3:
@@ -119,30 +124,53 @@ def _is_numbers(text: str, count: int) -> bool:
 
 
 def _mha_parts(path: Path, fields: dict, header_bytes: int, types: dict) -> list[tuple[Path, int]] | None:
-    """Where the voxels of uncompressed data lie: (file, offset) of each data file (the header itself for LOCAL;
-    one file per z slice for LIST and patterns), each checked to hold exactly its share of DimSize voxels after
-    HeaderSize. None for compressed data and slice headers, left to metaimageio. Fields are checked first
-    (`_mha_check_fields`)."""
+    """Where the voxels lie: (file, offset) of each data file (the header itself for LOCAL; one file per z slice
+    for LIST and patterns), each checked to hold exactly its share of DimSize voxels after HeaderSize; compressed
+    data: of each data file's stream, which ends the file (CompressedDataSize bytes for one data file). None for
+    slice headers, left to metaimageio. Fields are checked first (`_mha_check_fields`)."""
     dims = [int(v) for v in fields["dimsize"].split()]
-    dtype = types.get(fields["elementtype"].upper())
-    if dtype is None:
-        raise _fail(path, f"unsupported ElementType {fields['elementtype']!r}; use one of {', '.join(types)}")
-    channels = int(fields.get("elementnumberofchannels", "1"))
-    need = math.prod(dims) * channels * np.dtype(dtype).itemsize
+    need = _mha_nbytes(path, fields, types)
     _check_memory(path, need, f"DimSize {fields['dimsize']}")
     skip = int(fields.get("headersize", "0"))
-    compressed = fields.get("compresseddata", "false").lower() == "true"
-    if compressed or "headersizeperslice" in fields or "headersizesperdatafile" in fields:
-        if skip == -1:
-            raise _fail(path, "HeaderSize = -1 is supported only for uncompressed data files")
+    compressed = _mha_compressed(fields)
+    if skip == -1 and (compressed or "headersizeperslice" in fields or "headersizesperdatafile" in fields):
+        raise _fail(path, "HeaderSize = -1 is supported only for uncompressed data files")
+    if "headersizeperslice" in fields or "headersizesperdatafile" in fields:
         return None
     files = _mha_data_files(path, fields)
     if len(files) not in (1, dims[2]):
         raise _fail(path, f"{len(files)} data files for the {dims[2]} slices of DimSize {fields['dimsize']}")
+    start = header_bytes if fields["elementdatafile"].upper() == "LOCAL" else 0
+    if compressed:  # CompressedDataSize is the one stream's size; slice files are read whole, a stream each
+        csize = fields.get("compresseddatasize") if len(files) == 1 else None
+        return [_mha_compressed_part(path, datafile, start, skip, csize) for datafile in files]
     share = need // len(files)
     what = f"DimSize {fields['dimsize']} {fields['elementtype']} needs {share}"
-    start = header_bytes if fields["elementdatafile"].upper() == "LOCAL" else 0
     return [_mha_part(path, datafile, start, skip, share, what) for datafile in files]
+
+
+def _mha_compressed(fields: dict) -> bool:
+    return fields.get("compresseddata", "false").lower() == "true"
+
+
+def _mha_nbytes(path: Path, fields: dict, types: dict) -> int:
+    """Bytes of the voxels DimSize, ElementType and ElementNumberOfChannels describe."""
+    dtype = types.get(fields["elementtype"].upper())
+    if dtype is None:
+        raise _fail(path, f"unsupported ElementType {fields['elementtype']!r}; use one of {', '.join(types)}")
+    channels = int(fields.get("elementnumberofchannels", "1"))
+    return math.prod(int(v) for v in fields["dimsize"].split()) * channels * np.dtype(dtype).itemsize
+
+
+def _mha_compressed_part(path: Path, datafile: Path, start: int, skip: int, csize: str | None) -> tuple[Path, int]:
+    """(file, offset) of a compressed stream: the CompressedDataSize bytes after ``start + HeaderSize`` must end the
+    file (metaimageio ignored what follows, and took a shorter file); without CompressedDataSize, the rest of the
+    file, as ITK reads it."""
+    size = datafile.stat().st_size - start - skip
+    where = "the header is followed by" if start else f"data file {datafile.name} holds"
+    if csize is not None and size != int(csize):
+        raise _fail(path, f"{where} {size} bytes after HeaderSize {skip} but CompressedDataSize is {csize}")
+    return datafile, start + skip
 
 
 def _mha_part(path: Path, datafile: Path, start: int, skip: int, need: int, what: str) -> tuple[Path, int]:
@@ -205,17 +233,37 @@ def _mha_pattern(path: Path, name: str) -> list[str]:
 
 
 def _mha_read_parts(path: Path, fields: dict, types: dict, parts: list[tuple[Path, int]]):
-    """Read uncompressed voxels here (metaimageio counted a LOCAL header in characters, not bytes, so one non-ASCII
+    """Read the voxels here (metaimageio counted a LOCAL header in characters, not bytes, so one non-ASCII
     character shifted every voxel by a byte; read a HeaderSize = -1 file from its start; and took any number of
     LIST files of any size); the geometry comes from the checked fields."""
     msb = any(fields.get(key, "").lower() == "true" for key in ("binarydatabyteordermsb", "elementbyteordermsb"))
     dims = [int(v) for v in fields["dimsize"].split()]
     channels = int(fields.get("elementnumberofchannels", "1"))
     dtype = np.dtype(types[fields["elementtype"].upper()]).newbyteorder(">" if msb else "<")
-    count = math.prod(dims) * channels // len(parts)
-    data = np.concatenate([np.fromfile(f, dtype=dtype, count=count, offset=offset) for f, offset in parts])
+    if _mha_compressed(fields):
+        share = _mha_nbytes(path, fields, types) // len(parts)
+        data = np.frombuffer(b"".join(_mha_inflate(path, fields, part, share, len(parts)) for part in parts), dtype)
+    else:
+        count = math.prod(dims) * channels // len(parts)
+        data = np.concatenate([np.fromfile(f, dtype=dtype, count=count, offset=offset) for f, offset in parts])
     shape = dims[::-1] + ([channels] if channels > 1 else [])
     return data.reshape(shape), _mha_meta(fields)
+
+
+def _mha_inflate(path: Path, fields: dict, part: tuple[Path, int], need: int, nparts: int) -> bytes:
+    """The ``need`` voxel bytes of one compressed data file of ``nparts``: one whole zlib (or gzip) stream from the
+    part's offset to the end of the file (a wrong DimSize had been numpy's "cannot reshape array of size ...")."""
+    datafile, offset = part
+    with open(datafile, "rb") as fh:
+        fh.seek(offset)
+        blob = _decompress_whole(path, fh.read(), "zlib")
+    if len(blob) != need:
+        of = f" of {datafile.name}" if nparts > 1 else ""
+        what = (
+            f"{'its slice of ' if nparts > 1 else ''}DimSize {fields['dimsize']} {fields['elementtype']} needs {need}"
+        )
+        raise _fail(path, f"decompressed data{of} have {len(blob)} bytes but {what}")
+    return blob
 
 
 def _mha_meta(fields: dict) -> dict:
