@@ -172,3 +172,46 @@ def test_compressed_metaimage_slice_files(tmp_path):
     np.testing.assert_array_equal(vol.data.ravel(), RAMP)
     path = zmha(tmp_path / "long.mhd", b"s0.zraw\nlong.zraw\n", size=None, datafile="LIST")
     refused(path, r"decompressed data of long\.zraw have 13 bytes but its slice of DimSize 4 3 2 MET_UCHAR needs 12")
+
+
+# ------------------------------------------------------------------------------------------------ VTK legacy
+
+LEGACY = "# vtk DataFile Version 3.0\nt\nASCII\nDATASET STRUCTURED_POINTS\nDIMENSIONS 4 3 2\n{lines}POINT_DATA 24\n"
+
+
+def legacy(path, lines: str):
+    values = " ".join(str(i) for i in range(24))
+    path.write_text(LEGACY.format(lines=lines) + f"SCALARS v float 1\nLOOKUP_TABLE default\n{values}\n")
+    return path
+
+
+@pytest.mark.parametrize(
+    "lines, message",
+    [
+        ("ORIGIN 1 2 3\n", r"no SPACING \(or ASPECT_RATIO\) line: .* pass spacing= \(--spacing\) to read it"),
+        ("SPACING 2 3 4\n", r"no ORIGIN line: .* pass origin= \(--origin\) to read it"),
+        (
+            "",
+            r"no SPACING \(or ASPECT_RATIO\) and no ORIGIN line: .* pass spacing= and origin= \(--spacing, --origin\)",
+        ),
+        # VTK had said "Error reading spacing!", "Unrecognized keyword: 1"
+        ("SPACING 1 1\nORIGIN 0 0 0\n", r"SPACING must be 3 finite numbers, got '1 1'"),
+        ("SPACING 1 1 1 1\nORIGIN 0 0 0\n", r"SPACING must be 3 finite numbers, got '1 1 1 1'"),
+        ("SPACING 1 1 1\nORIGIN 0 nan 0\n", r"ORIGIN must be 3 finite numbers, got '0 nan 0'"),
+    ],
+    ids=["no_spacing", "no_origin", "neither", "spacing_2", "spacing_4", "origin_nan"],
+)
+def test_legacy_vtk_geometry_lines(tmp_path, vtk_reader, lines, message):
+    """Without a SPACING or ORIGIN line the built-in reader had taken 1 and 0 without a word, VTK refused the file
+    ("Not all meta data was read from the file"): both refuse it now, in the same words."""
+    refused(legacy(tmp_path / "g.vtk", lines), message)
+
+
+def test_legacy_vtk_missing_geometry_given_by_the_caller(tmp_path, vtk_reader):
+    path = legacy(tmp_path / "g.vtk", "ORIGIN 1 2 3\n")
+    vol = read_volume(path, spacing=(2, 3, 4))
+    np.testing.assert_array_equal(vol.data.ravel(), np.arange(24))
+    assert (vol.spacing, vol.origin) == ((2.0, 3.0, 4.0), (1.0, 2.0, 3.0))
+    vol = read_volume(legacy(tmp_path / "n.vtk", ""), spacing=2, origin=(0, 0, 1))
+    assert (vol.spacing, vol.origin) == ((2.0, 2.0, 2.0), (0.0, 0.0, 1.0))
+    refused(tmp_path / "n.vtk", r"no ORIGIN line", spacing=2)

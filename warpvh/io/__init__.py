@@ -109,7 +109,8 @@ def read_volume(
     ``<stem>.json`` (keys ``dims_xyz``, ``dtype``, ``endianness``, ``spacing_xyz``, ``origin_xyz``; see
     `SIDECAR_ENDIANNESS` for the accepted byte-order spellings; a bad value is an error). Other formats take
     geometry from their headers (NIfTI: the sform, else the qform, else the pixdim voxel sizes with the origin at
-    0, as the NIfTI-1 standard says); ``.vti``/``.vtk`` use VTK when it is installed, else a built-in reader for
+    0, as the NIfTI-1 standard says; a legacy ``.vtk`` without a SPACING or ORIGIN line is refused unless
+    ``spacing`` or ``origin`` gives it); ``.vti``/``.vtk`` use VTK when it is installed, else a built-in reader for
     STRUCTURED_POINTS and ImageData (raw or zlib, inline or appended).
 
     Args:

@@ -1,5 +1,6 @@
 """VTK readers: legacy ``.vtk`` STRUCTURED_POINTS and XML ImageData ``.vti``, read by VTK when it is installed
-(after the checks VTK does not make) and by the built-in pure-Python readers otherwise."""
+(after the checks VTK does not make) and by the built-in pure-Python readers otherwise. A legacy file without a
+SPACING (or ASPECT_RATIO) or ORIGIN line is refused by both, unless the caller gives the missing value."""
 
 from __future__ import annotations
 
@@ -83,6 +84,7 @@ def _read_vtk_any(path: Path, fmt: str, args: dict) -> Volume:
         data, geometry, meta = _vti_fallback(path) if fmt == "vti" else _legacy_vtk_fallback(path)
     except _NeedsVTK as exc:
         raise _needs_vtk(path, str(exc)) from None
+    _legacy_vtk_geometry_given(path, [key for key in ("spacing", "origin") if key not in geometry], args)
     return _make_volume(path, fmt, data, geometry, args, _bare_stem(path), reader="warpvh", **meta)
 
 
@@ -115,8 +117,11 @@ def _read_with_vtk(vtk, path: Path, fmt: str, args: dict) -> Volume:
     array = points.GetScalars() if points is not None else None
     if array is None and points is not None and points.GetNumberOfArrays() == 1:
         array = points.GetArray(0)
+    missing = [key for key in ("spacing", "origin") if f"No {key} read." in messages]
+    messages = [m for m in messages if m not in _VTK_NO_GEOMETRY]
     if messages:
         raise _fail(path, f"VTK could not read it: {'; '.join(messages)[:160]}")
+    _legacy_vtk_geometry_given(path, missing, args)
     if array is None:
         raise _fail(path, "VTK found no point-data scalar array")
     if array.GetNumberOfComponents() != 1:
@@ -138,6 +143,21 @@ def _read_with_vtk(vtk, path: Path, fmt: str, args: dict) -> Volume:
     return _make_volume(path, fmt, data, geometry, args, _bare_stem(path), reader="vtk", array_name=array.GetName())
 
 
+#: VTK's messages for a legacy file without a SPACING (or ASPECT_RATIO) or ORIGIN line (it then uses 1 and 0).
+_VTK_NO_GEOMETRY = ("Not all meta data was read from the file.", "No spacing read.", "No origin read.")
+
+
+def _legacy_vtk_geometry_given(path: Path, missing: list[str], args: dict) -> None:
+    """A legacy STRUCTURED_POINTS file must give its spacing and origin (VTK complains of a missing SPACING or
+    ORIGIN line, and the built-in reader had taken 1 and 0 without a word), unless the caller gives them."""
+    lacking = [key for key in missing if args[key] is None]
+    if lacking:
+        lines = " and no ".join("SPACING (or ASPECT_RATIO)" if key == "spacing" else "ORIGIN" for key in lacking)
+        given = " and ".join(f"{key}=" for key in lacking)
+        options = ", ".join(f"--{key}" for key in lacking)
+        raise _fail(path, f"no {lines} line: the grid's geometry is unknown; pass {given} ({options}) to read it")
+
+
 #: Point data other than scalars, in a legacy VTK file.
 _VTK_NOT_SCALARS = ("VECTORS", "NORMALS", "TENSORS", "TENSORS6", "COLOR_SCALARS", "TEXTURE_COORDINATES")
 
@@ -157,9 +177,10 @@ _VTK_SECTIONS = {
 
 
 def _legacy_vtk_fallback(path: Path, for_vtk: bool = False) -> tuple[np.ndarray, dict, dict]:
-    """Read a legacy VTK STRUCTURED_POINTS file with one SCALARS point array (ASCII or big-endian BINARY).
-    ``for_vtk``: a check before VTK reads the file; what VTK reads and this reader does not (other point data
-    before the scalars, other types) raises `_NeedsVTK`."""
+    """Read a legacy VTK STRUCTURED_POINTS file with one SCALARS point array (ASCII or big-endian BINARY); the
+    geometry has no spacing (origin) when the file has no SPACING (ORIGIN) line. ``for_vtk``: a check before VTK
+    reads the file; what VTK reads and this reader does not (other point data before the scalars, other types)
+    raises `_NeedsVTK`."""
     with open(path, "rb") as fh:
         mode, fields, scalars = _legacy_vtk_header(path, fh, for_vtk)
         pos = fh.tell()
@@ -168,13 +189,12 @@ def _legacy_vtk_fallback(path: Path, for_vtk: bool = False) -> tuple[np.ndarray,
         fh.seek(pos)
         try:
             nx, ny, nz = (int(v) for v in fields["DIMENSIONS"])
-            spacing = tuple(float(v) for v in fields.get("SPACING", ["1", "1", "1"]))
-            origin = tuple(float(v) for v in fields.get("ORIGIN", ["0", "0", "0"]))
             npoints = int(fields["POINT_DATA"][0])
             name, vtype = scalars[0], scalars[1].lower()
             ncomp = int(scalars[2]) if len(scalars) > 2 else 1
         except (KeyError, IndexError, ValueError) as exc:
             raise _fail(path, f"malformed legacy VTK header ({_one_line(exc)} missing or bad)") from None
+        geometry = _legacy_vtk_geometry(path, fields)
         if min(nx, ny, nz) < 1:
             raise _fail(path, f"DIMENSIONS must be positive, got {nx} {ny} {nz}")
         if npoints != nx * ny * nz:
@@ -198,8 +218,24 @@ def _legacy_vtk_fallback(path: Path, for_vtk: bool = False) -> tuple[np.ndarray,
     if data.size != npoints:
         raise _fail(path, f"truncated: {data.size} of {npoints} {vtype} values present")
     _legacy_vtk_check_after(path, after, npoints, vtype, mode == b"BINARY")
-    geometry = {"spacing": spacing, "origin": origin, "orientation": None}
-    return data.reshape(nz, ny, nx), geometry, {"array_name": name}
+    return data.reshape(nz, ny, nx), {**geometry, "orientation": None}, {"array_name": name}
+
+
+def _legacy_vtk_geometry(path: Path, fields: dict[str, list[str]]) -> dict:
+    """Spacing and origin from the SPACING (or ASPECT_RATIO) and ORIGIN lines, 3 finite numbers each (VTK said
+    "Error reading spacing!" of 2, "Unrecognized keyword: 1" of 4). No default: a missing line is for the caller to
+    fill (`_legacy_vtk_geometry_given`)."""
+    geometry = {}
+    for key in ("SPACING", "ORIGIN"):
+        if key in fields:
+            try:
+                values = np.asarray(fields[key], dtype=np.float64)
+            except ValueError:
+                values = None
+            if values is None or values.shape != (3,) or not np.all(np.isfinite(values)):
+                raise _fail(path, f"{key} must be 3 finite numbers, got {' '.join(fields[key])!r}")
+            geometry[key.lower()] = tuple(float(v) for v in values)
+    return geometry
 
 
 def _legacy_vtk_check(path: Path) -> None:
