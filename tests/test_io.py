@@ -753,7 +753,7 @@ def test_nrrd_singleton_extra_axis(tmp_path):
 def test_legacy_vtk_fallback_bad_dimensions(tmp_path, no_vtk):
     text = "# vtk DataFile Version 3.0\nt\nASCII\nDATASET STRUCTURED_POINTS\nDIMENSIONS -4 -3 2\nPOINT_DATA 24\n"
     (tmp_path / "neg.vtk").write_text(text + "SCALARS v float 1\nLOOKUP_TABLE default\n" + " 1" * 24 + "\n")
-    with pytest.raises(VolumeFormatError, match=r"^neg\.vtk: DIMENSIONS must be positive"):
+    with pytest.raises(VolumeFormatError, match=r"^neg\.vtk: DIMENSIONS must be 3 positive integers, got '-4 -3 2'"):
         read_volume(tmp_path / "neg.vtk")
 
 

@@ -5,6 +5,7 @@ paths that are no readable file. Each test names what the old code did."""
 from __future__ import annotations
 
 import gzip
+import os
 import struct
 import zlib
 from pathlib import Path
@@ -215,3 +216,185 @@ def test_legacy_vtk_missing_geometry_given_by_the_caller(tmp_path, vtk_reader):
     vol = read_volume(legacy(tmp_path / "n.vtk", ""), spacing=2, origin=(0, 0, 1))
     assert (vol.spacing, vol.origin) == ((2.0, 2.0, 2.0), (0.0, 0.0, 1.0))
     refused(tmp_path / "n.vtk", r"no ORIGIN line", spacing=2)
+
+
+# ------------------------------------------------------------------------------------------------ fuzz, round 3
+
+NRRD_HEAD = "NRRD0004\ntype: uint16\nencoding: raw\ndimension: 3\nsizes: 4 3 2\n"
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        # pynrrd took these for custom fields, their values dropped: spacing 1, origin 0, little-endian
+        ("Spacings: 2 2 2\nendian: little\n", r"field 'Spacings' must be spelled 'spacings' \(lower case\)"),
+        ("Endian: big\n", r"field 'Endian' must be spelled 'endian'"),
+        ("space: RAS\nSpace Origin: (1,2,3)\nendian: little\n", r"field 'Space Origin' must be spelled 'space origin'"),
+    ],
+    ids=["Spacings", "Endian", "Space_Origin"],
+)
+def test_nrrd_field_names_lower_case(tmp_path, fields, message):
+    path = tmp_path / "c.nrrd"
+    path.write_bytes((NRRD_HEAD + fields + "\n").encode() + np.arange(24, dtype=">u2").tobytes())
+    refused(path, message)
+
+
+def test_nrrd_key_values_bom_and_folder_data_file(tmp_path):
+    """Key/value pairs (':=') are free text; a byte order mark before the magic had skipped the header checks and
+    read attached data 3 bytes early ("the data hold 27 values"); a data file that is a folder had been "malformed
+    NRRD: [Errno 21] Is a directory"."""
+    head = NRRD_HEAD + "endian: big\nSpacings:=note\n"
+    (tmp_path / "kv.nrrd").write_bytes((head + "\n").encode() + np.arange(24, dtype=">u2").tobytes())
+    np.testing.assert_array_equal(read_volume(tmp_path / "kv.nrrd").data.ravel(), np.arange(24))
+    (tmp_path / "bom.nrrd").write_bytes(b"\xef\xbb\xbf" + (tmp_path / "kv.nrrd").read_bytes())
+    refused(tmp_path / "bom.nrrd", r"a byte order mark \(BOM\) precedes the NRRD magic")
+    (tmp_path / "d.raw").mkdir()
+    (tmp_path / "d.nhdr").write_text(NRRD_HEAD + "endian: big\ndata file: d.raw\n")
+    refused(tmp_path / "d.nhdr", r"data file 'd\.raw' is a folder")
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ('Spacing="1 1 1"', 'spacing="2 2 2"', r"ImageData attribute 'spacing' must be spelled 'Spacing'"),
+        ('byte_order="LittleEndian"', 'Byte_Order="BigEndian"', r"VTKFile attribute 'Byte_Order' must be spelled"),
+    ],
+    ids=["spacing", "byte_order"],
+)
+def test_vti_attribute_names_case_sensitive(tmp_path, vtk_reader, old, new, message):
+    """Both readers, VTK too, had ignored the attribute: spacing 1, little-endian values."""
+    text = (
+        '<VTKFile type="ImageData" version="0.1" byte_order="LittleEndian"><ImageData WholeExtent="0 3 0 2 0 1" '
+        'Origin="0 0 0" Spacing="1 1 1"><Piece Extent="0 3 0 2 0 1"><PointData Scalars="v"><DataArray type="UInt8" '
+        'Name="v" format="ascii">' + " ".join(map(str, range(24))) + "</DataArray></PointData></Piece></ImageData>"
+        "</VTKFile>"
+    )
+    (tmp_path / "a.vti").write_text(text.replace(old, new))
+    refused(tmp_path / "a.vti", message)
+
+
+@pytest.mark.parametrize(
+    "lines, message",
+    [
+        ("DIMENSIONS 4 3 2.5\n", r"DIMENSIONS must be 3 positive integers, got '4 3 2\.5'"),  # "invalid literal"
+        ("DIMENSIONS 4 3 2 1\n", r"DIMENSIONS must be 3 positive integers, got '4 3 2 1'"),  # "too many values"
+    ],
+    ids=["float", "four"],
+)
+def test_legacy_vtk_dimensions_are_integers(tmp_path, vtk_reader, lines, message):
+    path = legacy(tmp_path / "d.vtk", "SPACING 1 1 1\nORIGIN 0 0 0\n")
+    path.write_text(path.read_text().replace("DIMENSIONS 4 3 2\n", lines))
+    refused(path, message)
+
+
+def test_raw_sidecar_not_a_file_or_misspelled(tmp_path):
+    """A sidecar that is a folder or a broken link, or a key in other letter case, had been ignored: the volume
+    read with spacing 1. A byte order mark had been "Unexpected UTF-8 BOM"."""
+    for stem in ("dir", "link", "case", "bom"):
+        (tmp_path / f"{stem}_4x3x2_uint8.raw").write_bytes(RAMP.tobytes())
+    (tmp_path / "dir_4x3x2_uint8.json").mkdir()
+    (tmp_path / "link_4x3x2_uint8.json").symlink_to(tmp_path / "gone.json")
+    (tmp_path / "case_4x3x2_uint8.json").write_text('{"Spacing_XYZ": [2, 2, 2]}')
+    (tmp_path / "bom_4x3x2_uint8.json").write_bytes(b'\xef\xbb\xbf{"spacing_xyz": [2, 3, 4]}')
+    for stem, what in [("dir", "a folder"), ("link", "a broken link")]:
+        with pytest.raises(VolumeFormatError, match=rf"^{stem}_4x3x2_uint8\.json: the JSON sidecar of .* is {what}$"):
+            read_volume(tmp_path / f"{stem}_4x3x2_uint8.raw")
+    with pytest.raises(VolumeFormatError, match=r"key 'Spacing_XYZ' must be spelled 'spacing_xyz'"):
+        read_volume(tmp_path / "case_4x3x2_uint8.raw")
+    assert read_volume(tmp_path / "bom_4x3x2_uint8.raw").spacing == (2.0, 3.0, 4.0)
+    (tmp_path / "zero_4x0x2_uint8.raw").write_bytes(RAMP.tobytes())  # had been "file has 24 bytes but ... needs 0"
+    refused(tmp_path / "zero_4x0x2_uint8.raw", r"dims 4x0x2 must be positive")
+
+
+def test_metaimage_byte_order_mark_skipped(tmp_path):
+    """A byte order mark before the first key had made it unknown: "the header has no NDims"."""
+    pytest.importorskip("metaimageio")
+    head = b"NDims = 3\nDimSize = 4 3 2\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n"
+    (tmp_path / "b.mha").write_bytes(b"\xef\xbb\xbf" + head + RAMP.tobytes())
+    np.testing.assert_array_equal(read_volume(tmp_path / "b.mha").data.ravel(), RAMP)
+
+
+def test_nifti_dim0_and_big_endian(tmp_path):
+    """dim[0] outside 1 to 7 had been "sizeof_hdr is 1543569408" (nibabel tells the byte order by dim[0]); a
+    big-endian file reads as it should."""
+    nib = pytest.importorskip("nibabel")
+    blob = bytearray(nii_bytes())
+    blob[40:42] = struct.pack("<h", 9)
+    (tmp_path / "d.nii").write_bytes(bytes(blob))
+    refused(tmp_path / "d.nii", r"dim\[0\] is 9, not a number of dimensions \(1 to 7\)")
+    header = nib.Nifti1Header(endianness=">")
+    img = nib.Nifti1Image(np.arange(24, dtype=">i2").reshape(2, 3, 4).T, np.diag([1.0, 2, 3, 1]), header)
+    (tmp_path / "be.nii.gz").write_bytes(gzip.compress(img.to_bytes()))
+    vol = read_volume(tmp_path / "be.nii.gz")
+    np.testing.assert_array_equal(vol.data.ravel(), np.arange(24))
+    assert vol.spacing == (1.0, 2.0, 3.0)
+
+
+def test_tiff_size_checked_before_allocating(tmp_path, monkeypatch):
+    """A TIFF header claiming a huge image had been allocated by tifffile first (then "failed to read ...")."""
+    tifffile = pytest.importorskip("tifffile")
+    tifffile.imwrite(tmp_path / "t.tif", RAMP.reshape(2, 3, 4))
+    blob = bytearray((tmp_path / "t.tif").read_bytes())
+    with tifffile.TiffFile(tmp_path / "t.tif") as tif:
+        tags = tif.pages[0].tags
+        for name in ("ImageWidth", "ImageLength"):
+            fmt = "<H" if tags[name].dtype == 3 else "<I"
+            blob[tags[name].valueoffset : tags[name].valueoffset + struct.calcsize(fmt)] = struct.pack(fmt, 1000)
+    (tmp_path / "big.tif").write_bytes(bytes(blob))
+    monkeypatch.setattr(wio._common, "_memory_bytes", lambda: 100_000)
+    refused(tmp_path / "big.tif", r"an image of shape 1000 x 1000 x 4 needs .* more than this machine's memory")
+
+
+def test_broken_link_and_unreadable_file(tmp_path, monkeypatch):
+    """A broken symbolic link says so. A file we may not read is a PermissionError naming it (checked with
+    os.access, replaced here: the tests may run as root, who may read anything)."""
+    (tmp_path / "l.nrrd").symlink_to(tmp_path / "gone.nrrd")
+    with pytest.raises(FileNotFoundError, match=r"l\.nrrd: no such file \(a broken link to .*gone\.nrrd\)"):
+        read_volume(tmp_path / "l.nrrd")
+    (tmp_path / "v.npy").write_bytes(b"x")
+    monkeypatch.setattr(wio.os, "access", lambda path, mode: False)
+    with pytest.raises(PermissionError, match=r"v\.npy: not readable \(permission denied\)"):
+        read_volume(tmp_path / "v.npy")
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0, reason="root may read files of mode 000")
+def test_unreadable_data_files(tmp_path):
+    """A detached data file we may not read had been 'malformed NRRD: [Errno 13] Permission denied'."""
+    (tmp_path / "d.raw").write_bytes(RAMP.tobytes())
+    (tmp_path / "d.nhdr").write_text(
+        "NRRD0004\ntype: uint8\nencoding: raw\ndimension: 3\nsizes: 4 3 2\ndata file: d.raw\n"
+    )
+    (tmp_path / "v.npy").write_bytes(b"x")
+    os.chmod(tmp_path / "d.raw", 0)
+    os.chmod(tmp_path / "v.npy", 0)
+    with pytest.raises(PermissionError, match=r"d\.nhdr: data file not readable \(permission denied\)"):
+        read_volume(tmp_path / "d.nhdr")
+    with pytest.raises(PermissionError, match=r"v\.npy: not readable"):
+        read_volume(tmp_path / "v.npy")
+
+
+@pytest.mark.parametrize("command", ["info", "histogram"])
+def test_cli_one_line_errors(tmp_path, command):
+    """The CLI prints one 'Error:' line naming the file and exits 1 for this round's files (the first two had been
+    read, with spacing 1)."""
+    from click.testing import CliRunner
+    from warpvh.cli.main import cli
+
+    (tmp_path / "c.nrrd").write_bytes((NRRD_HEAD + "Spacings: 2 2 2\nendian: little\n\n").encode() + bytes(48))
+    (tmp_path / "v_4x3x2_uint8.raw").write_bytes(RAMP.tobytes())
+    (tmp_path / "v_4x3x2_uint8.json").mkdir()
+    legacy(tmp_path / "s.vtk", "ORIGIN 0 0 0\n")
+    zmha(tmp_path / "z.mha", zlib.compress(RAMP.tobytes()), dims="4 3 3")
+    (tmp_path / "l.nrrd").symlink_to(tmp_path / "gone.nrrd")
+    output = ["-t", "ct-bone", "-o", str(tmp_path / "out.npz")] if command == "histogram" else []
+    for name, words in [
+        ("c.nrrd", "field 'Spacings'"),
+        ("v_4x3x2_uint8.raw", "v_4x3x2_uint8.json: the JSON sidecar"),
+        ("s.vtk", "s.vtk: no SPACING (or ASPECT_RATIO) line"),
+        ("z.mha", "z.mha: decompressed data have 24 bytes"),
+        ("l.nrrd", "l.nrrd: no such file (a broken link"),
+    ]:
+        result = CliRunner().invoke(cli, [command, str(tmp_path / name), *output], catch_exceptions=False)
+        lines = [line for line in result.stderr.splitlines() if line.strip() and not line.startswith("Warp")]
+        assert result.exit_code == 1 and len(lines) == 1 and words in lines[0], (name, lines)
+    assert not (tmp_path / "out.npz").exists()

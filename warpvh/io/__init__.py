@@ -12,8 +12,8 @@ Every reader returns a `Volume` with an extra attribute ``meta``, a dict with at
   it is kept for reports.
 
 Errors: `VolumeFormatError` (a ValueError) for anything wrong with the file, `MissingExtraError` (an
-ImportError) when a reader needs an optional package, FileNotFoundError for a missing file. Messages are one
-line and start with the file name.
+ImportError) when a reader needs an optional package, FileNotFoundError for a missing file, PermissionError for
+an unreadable one. Messages are one line and start with the file name.
 """
 
 from __future__ import annotations
@@ -129,14 +129,18 @@ def read_volume(
 
     Raises:
         FileNotFoundError: the file (or a detached data file) does not exist.
+        PermissionError: the file (or a detached data file) is not readable.
         VolumeFormatError: the file cannot be read as a scalar volume.
         MissingExtraError: the format needs an optional package that is not installed.
     """
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
+        broken = f" (a broken link to {os.readlink(path)})" if path.is_symlink() else ""
+        raise FileNotFoundError(f"{path}: no such file{broken}")
     if not path.is_file():
         raise _fail(path, "not a regular file")
+    if not os.access(path, os.R_OK):
+        raise PermissionError(f"{path}: not readable (permission denied)")
     ext = _ext(path)
     if ext not in SUPPORTED_EXTENSIONS:
         raise _fail(

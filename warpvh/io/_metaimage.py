@@ -39,6 +39,8 @@ def _read_metaimage(path: Path, args: dict) -> Volume:
             data, meta = _mha_read_parts(path, fields, mio.reader.TYPES, parts)
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"{path.name}: data file not found: {exc.filename}") from None
+    except PermissionError as exc:  # had been "malformed ...: [Errno 13] Permission denied"
+        raise PermissionError(f"{path.name}: data file not readable (permission denied): {exc.filename}") from None
     except VolumeFormatError:
         raise
     except (OSError, EOFError, zlib.error, ValueError, TypeError, KeyError, IndexError, AttributeError) as exc:
@@ -50,12 +52,14 @@ def _read_metaimage(path: Path, args: dict) -> Volume:
 
 def _mha_header(path: Path) -> tuple[dict, int]:
     """The ``key = value`` fields of a MetaImage header (keys in lower case) and the header's length in bytes
-    (where LOCAL data start). A key given twice is an error (metaimageio kept the last one)."""
+    (where LOCAL data start). A key given twice is an error (metaimageio kept the last one). A byte order mark
+    before the first key is skipped (it had made the key unknown: "the header has no NDims")."""
     fields, size = {}, 0
     with open(path, "rb") as fh:
         for line in fh:
+            text = line.decode("latin-1").removeprefix("\xef\xbb\xbf" if not size else "")  # a byte order mark
             size += len(line)
-            key, sep, value = line.decode("latin-1").partition("=")
+            key, sep, value = text.partition("=")
             if sep:
                 if key.strip().lower() in fields:
                     raise _fail(path, f"{key.strip()} appears more than once in the header")

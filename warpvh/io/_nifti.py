@@ -64,10 +64,15 @@ def _read_nifti(path: Path, args: dict) -> Volume:
 def _nifti_header(path: Path, nib, blob: bytes | None):
     """(image class, header as stored: nibabel's ``img.header`` is fixed); NIfTI-2 when sizeof_hdr says 540."""
     with open(path, "rb") if blob is None else io.BytesIO(blob) as fh:
-        first = fh.read(4)
+        head = fh.read(4)
         fh.seek(0)
-        klass = nib.Nifti2Image if first in (struct.pack("<i", 540), struct.pack(">i", 540)) else nib.Nifti1Image
-        return klass, klass.header_class.from_fileobj(fh, check=False)
+        klass = nib.Nifti2Image if head in (struct.pack("<i", 540), struct.pack(">i", 540)) else nib.Nifti1Image
+        raw = klass.header_class.from_fileobj(fh, check=False)
+    size = klass.header_class.sizeof_hdr
+    if int(raw["sizeof_hdr"]) != size and head in (struct.pack("<i", size), struct.pack(">i", size)):
+        # nibabel tells the byte order by dim[0] (1 to 7): it read this header swapped ("sizeof_hdr is 1543569408")
+        raise _fail(path, f"dim[0] is {int(raw['dim'][0].byteswap())}, not a number of dimensions (1 to 7)")
+    return klass, raw
 
 
 def _nifti_geometry(raw, affine: np.ndarray) -> tuple[dict, str]:

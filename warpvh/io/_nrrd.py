@@ -42,6 +42,10 @@ def _read_nrrd(path: Path, args: dict) -> Volume:
                 data = _nrrd_data(path, header, fh)
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"{path.name}: data file not found: {exc.filename}") from None
+    except PermissionError as exc:  # had been "malformed ...: [Errno 13] Permission denied"
+        raise PermissionError(f"{path.name}: data file not readable (permission denied): {exc.filename}") from None
+    except IsADirectoryError as exc:
+        raise _fail(path, f"data file {Path(exc.filename).name!r} is a folder") from None
     except VolumeFormatError:
         raise
     except (nrrd.NRRDError, OSError, EOFError, zlib.error, ValueError, TypeError, KeyError) as exc:
@@ -67,12 +71,28 @@ _NRRD_COMPRESSED = ("gzip", "gz", "bzip2", "bz2")
 _NRRD_ASCII = ("ASCII", "ascii", "text", "txt")
 
 
+#: The NRRD standard's field names, in the lower case teem reads and writes (both spellings of those with two).
+_NRRD_STANDARD_FIELDS = {
+    *("content", "number", "type", "block size", "blocksize", "dimension", "space", "space dimension", "sizes"),
+    *("spacings", "thicknesses", "axis mins", "axismins", "axis maxs", "axismaxs", "space directions", "centers"),
+    *("centerings", "kinds", "labels", "units", "min", "max", "old min", "oldmin", "old max", "oldmax", "endian"),
+    *("encoding", "line skip", "lineskip", "byte skip", "byteskip", "sample units", "space units", "space origin"),
+    *("measurement frame", "data file", "datafile"),
+}
+
+
 def _nrrd_fields(path: Path) -> dict[str, str]:
     """The header's fields as written (pynrrd parses some loosely), or {} when the magic line is not NRRD's
-    (pynrrd says so). A line that is not ``field: value`` is an error here, named."""
+    (pynrrd says so). A line that is not ``field: value`` is an error here, named, and so is a standard field
+    spelled in other letter case: pynrrd took 'Spacings' or 'Endian' for a field of its own, dropping its value
+    (spacing 1, little-endian) without a word. A byte order mark before the magic is refused: pynrrd counted the
+    header without it, reading attached data 3 bytes early, and the checks here were skipped."""
     fields: dict[str, str] = {}
     with open(path, "rb") as fh:
-        if not fh.readline().startswith(b"NRRD"):
+        first = fh.readline()
+        if first.startswith(b"\xef\xbb\xbfNRRD"):
+            raise _fail(path, "a byte order mark (BOM) precedes the NRRD magic: save the header without it")
+        if not first.startswith(b"NRRD"):
             return fields
         for number, line in enumerate(fh, start=2):
             text = line.decode("ascii", errors="ignore").rstrip()
@@ -80,12 +100,15 @@ def _nrrd_fields(path: Path) -> dict[str, str]:
                 break
             if text.startswith("#"):
                 continue
-            parts = re.split(r":=?", text, maxsplit=1)
-            if len(parts) != 2:
+            match = re.match(r"([^:]*):(=?)(.*)", text)
+            if match is None:
                 raise _fail(path, f"malformed NRRD: header line {number} is not 'field: value': {text[:40]!r}")
-            fields[parts[0].strip()] = parts[1].strip()
-            if parts[0].strip() in ("data file", "datafile"):
-                _nrrd_check_data_file(path, fields[parts[0].strip()])
+            name, pair, value = match[1].strip(), match[2], match[3].strip()
+            if not pair and name not in _NRRD_STANDARD_FIELDS and name.lower() in _NRRD_STANDARD_FIELDS:
+                raise _fail(path, f"malformed NRRD: field {name!r} must be spelled {name.lower()!r} (lower case)")
+            fields[name] = value
+            if name in ("data file", "datafile"):
+                _nrrd_check_data_file(path, value)
     return fields
 
 

@@ -108,10 +108,17 @@ def raw_name(stem: str, volume: Volume) -> str:
     return f"{stem}_{nx}x{ny}x{nz}_{volume.data.dtype.name}.raw"
 
 
+#: The keys of a raw JSON sidecar that `read_volume` reads.
+_SIDECAR_KEYS = ("dims_xyz", "dtype", "endianness", "spacing_xyz", "origin_xyz")
+
+
 def _read_sidecar(path: Path) -> dict:
     side = path.with_name(_bare_stem(path) + ".json")
-    if not side.is_file():
+    if not os.path.lexists(side):
         return {}
+    if not side.is_file():  # had been ignored: the volume read with spacing 1 and origin 0
+        what = "a folder" if side.is_dir() else "a broken link" if side.is_symlink() else "not a regular file"
+        raise VolumeFormatError(f"{side.name}: the JSON sidecar of {path.name} is {what}")
 
     def unique(pairs):  # json keeps the last of duplicated keys without a word
         keys = [key for key, _ in pairs]
@@ -120,12 +127,17 @@ def _read_sidecar(path: Path) -> dict:
                 raise VolumeFormatError(f"{side.name}: key {key!r} appears more than once in the JSON sidecar")
         return dict(pairs)
 
-    try:
-        info = json.loads(side.read_text(), object_pairs_hook=unique)
+    try:  # utf-8-sig: a byte order mark (as some editors write) had been "Unexpected UTF-8 BOM"
+        info = json.loads(side.read_text(encoding="utf-8-sig"), object_pairs_hook=unique)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise VolumeFormatError(f"{side.name}: unreadable JSON sidecar: {_one_line(exc)}") from None
     if not isinstance(info, dict):
         raise VolumeFormatError(f"{side.name}: JSON sidecar is not an object")
+    for key in info:  # other keys are notes; 'Spacing_XYZ' had been one, the volume read with spacing 1
+        if key not in _SIDECAR_KEYS and key.lower() in _SIDECAR_KEYS:
+            raise VolumeFormatError(
+                f"{side.name}: key {key!r} must be spelled {key.lower()!r} (keys are case-sensitive)"
+            )
     out = {"sidecar": str(side)}
     try:
         if "dims_xyz" in info:
@@ -225,6 +237,8 @@ def _read_raw(path: Path, fmt: str, dims, dtype, endian, args: dict) -> Volume:
         order = side.get("endian") or "<"
     dt = dt.newbyteorder(order)
     nx, ny, nz = dims
+    if min(dims) < 1:  # a name such as v_4x0x2_uint8.raw (arguments and sidecars are checked already)
+        raise _fail(path, f"dims {nx}x{ny}x{nz} must be positive")
     need = nx * ny * nz * dt.itemsize
     what = f"{nx}x{ny}x{nz} {dt.newbyteorder('=').name}"
 

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 
 from warpvh.io._common import (
+    VolumeFormatError,
     _bare_stem,
+    _check_memory,
     _fail,
     _make_volume,
     _need,
@@ -25,10 +28,14 @@ def _read_tiff(path: Path, args: dict) -> Volume:
         with _quiet("tifffile"), tifffile.TiffFile(str(path)) as tif:
             series = tif.series[0]
             pages = (len(tif.series), len(series), len(tif.pages))
+            shape = " x ".join(map(str, series.shape))  # refused before tifffile allocates it (a header may claim TBs)
+            _check_memory(path, math.prod(series.shape) * series.dtype.itemsize, f"an image of shape {shape}")
             # a series can count more pages than the file stores (ImageJ's contiguous "virtual" stacks), not fewer
             data = np.asarray(series.asarray()) if pages[0] == 1 and pages[1] >= pages[2] else None
             axes = series.axes
             geometry = _imagej_geometry(tif)
+    except VolumeFormatError:
+        raise
     except (OSError, EOFError, ValueError, TypeError, KeyError, IndexError, ArithmeticError, zlib.error) as exc:
         raise _fail(path, f"unreadable TIFF: {_one_line(exc)}") from None  # TiffFileError is a ValueError
     if data is None:  # tifffile's first series joins only the pages that match the first page

@@ -16,6 +16,7 @@ from warpvh.io._common import (
     _bare_stem,
     _check_memory,
     _fail,
+    _int_words,
     _make_volume,
     _one_line,
     _orientation,
@@ -187,16 +188,17 @@ def _legacy_vtk_fallback(path: Path, for_vtk: bool = False) -> tuple[np.ndarray,
         if fh.readline(4096).upper().split()[:1] == [b"LOOKUP_TABLE"]:
             pos = fh.tell()
         fh.seek(pos)
-        try:
-            nx, ny, nz = (int(v) for v in fields["DIMENSIONS"])
-            npoints = int(fields["POINT_DATA"][0])
-            name, vtype = scalars[0], scalars[1].lower()
-            ncomp = int(scalars[2]) if len(scalars) > 2 else 1
-        except (KeyError, IndexError, ValueError) as exc:
-            raise _fail(path, f"malformed legacy VTK header ({_one_line(exc)} missing or bad)") from None
+        for key in ("DIMENSIONS", "POINT_DATA"):
+            if key not in fields:
+                raise _fail(path, f"malformed legacy VTK header: no {key} line")
+        if len(scalars) < 2:
+            raise _fail(path, f"malformed legacy VTK header: 'SCALARS {' '.join(scalars)}' needs a name and a type")
+        # integers only ('2.5' and a fourth size had been Python's "invalid literal" or "too many values to unpack")
+        nx, ny, nz = _int_words(path, "DIMENSIONS", " ".join(fields["DIMENSIONS"]), 3)
+        npoints = _int_words(path, "POINT_DATA", " ".join(fields["POINT_DATA"]), 1)[0]
+        name, vtype = scalars[0], scalars[1].lower()
+        ncomp = _int_words(path, "SCALARS numComp", scalars[2], 1)[0] if len(scalars) > 2 else 1
         geometry = _legacy_vtk_geometry(path, fields)
-        if min(nx, ny, nz) < 1:
-            raise _fail(path, f"DIMENSIONS must be positive, got {nx} {ny} {nz}")
         if npoints != nx * ny * nz:
             raise _fail(path, f"POINT_DATA {npoints} does not match DIMENSIONS {nx} {ny} {nz}")
         if ncomp != 1:
@@ -325,6 +327,7 @@ def _vti_parse(path: Path) -> dict:
         root = ET.fromstring(raw)
     except ET.ParseError as exc:
         raise _fail(path, f"malformed XML: {_one_line(exc)}") from None
+    _vti_check_spelling(path, root)
     if root.tag != "VTKFile" or root.get("type") != "ImageData":
         raise _fail(path, f"not VTK XML ImageData (VTKFile type={root.get('type')!r})")
     order = ">" if root.get("byte_order", "LittleEndian") == "BigEndian" else "<"
@@ -344,6 +347,23 @@ def _vti_parse(path: Path) -> dict:
     info.update(_vti_geometry(path, image))
     info["pieces"] = _vti_pieces(path, image, info["whole"], order)
     return info
+
+
+#: The XML attributes the readers use; VTK spells them so (XML is case-sensitive).
+_VTI_ATTRIBUTES = {
+    *("type", "version", "byte_order", "header_type", "compressor", "WholeExtent", "Origin", "Spacing"),
+    *("Direction", "Extent", "Scalars", "Name", "NumberOfComponents", "format", "offset"),
+}
+_VTI_LOWER = {name.lower(): name for name in _VTI_ATTRIBUTES}
+
+
+def _vti_check_spelling(path: Path, root) -> None:
+    """An attribute we read spelled in other letter case is an error: both readers (and VTK) had ignored
+    'spacing' or 'Byte_Order', reading spacing 1 or little-endian values without a word."""
+    for element in root.iter():
+        for attr in element.attrib:
+            if attr not in _VTI_ATTRIBUTES and attr.lower() in _VTI_LOWER:
+                raise _fail(path, f"{element.tag} attribute {attr!r} must be spelled {_VTI_LOWER[attr.lower()]!r}")
 
 
 def _numbers(path: Path, element, attr: str, default: str, count: int, kind=float) -> list:
