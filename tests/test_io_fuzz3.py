@@ -287,6 +287,23 @@ def test_legacy_vtk_dimensions_are_integers(tmp_path, vtk_reader, lines, message
     refused(path, message)
 
 
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda t: t.replace("DATASET STRUCTURED_POINTS\n", ""), r"not a legacy VTK STRUCTURED_POINTS file \(no"),
+        (lambda t: t.replace("POINT_DATA 24\n", "").replace("DIMENSIONS", "POINT_DATA 24\nDIMENSIONS"),
+         r"malformed legacy VTK header: DIMENSIONS after POINT_DATA"),
+    ],
+    ids=["no_dataset", "point_data_first"],
+)  # fmt: skip
+def test_legacy_vtk_line_order(tmp_path, vtk_reader, edit, message):
+    """The built-in reader had read files VTK refuses: no DATASET line first ("not a legacy VTK STRUCTURED_POINTS
+    file"), POINT_DATA before DIMENSIONS ("Number of points don't match data values!")."""
+    path = legacy(tmp_path / "o.vtk", "SPACING 1 1 1\nORIGIN 0 0 0\n")
+    path.write_text(edit(path.read_text()))
+    refused(path, message)
+
+
 def test_raw_sidecar_not_a_file_or_misspelled(tmp_path):
     """A sidecar that is a folder or a broken link, or a key in other letter case, had been ignored: the volume
     read with spacing 1. A byte order mark had been "Unexpected UTF-8 BOM"."""
@@ -328,6 +345,17 @@ def test_nifti_dim0_and_big_endian(tmp_path):
     vol = read_volume(tmp_path / "be.nii.gz")
     np.testing.assert_array_equal(vol.data.ravel(), np.arange(24))
     assert vol.spacing == (1.0, 2.0, 3.0)
+
+
+@pytest.mark.parametrize("code, message", [(999, r"datatype 999 is not a NIfTI data type"),
+                                           (32, r"datatype 32 \(complex64\) is not supported")])  # fmt: skip
+def test_nifti_datatype_checked(tmp_path, code, message):
+    """An unknown datatype had been a KeyError traceback (after the header checks moved before nibabel's load), a
+    complex one "file has 376 bytes but ... complex64 needs 544"."""
+    blob = bytearray(nii_bytes())
+    blob[70:72] = struct.pack("<h", code)
+    (tmp_path / "t.nii").write_bytes(bytes(blob))
+    refused(tmp_path / "t.nii", message)
 
 
 def test_tiff_size_checked_before_allocating(tmp_path, monkeypatch):

@@ -111,7 +111,13 @@ def _nifti_check_header(path: Path, nib, raw, size: int) -> None:
     pixdim = np.asarray(raw["pixdim"][1:4], dtype=np.float64)
     if int(raw["sform_code"]) == 0 and not (np.all(np.isfinite(pixdim)) and np.all(pixdim > 0)):
         raise _fail(path, f"pixdim voxel sizes must be positive, got {pixdim.tolist()}")
+    code = int(raw["datatype"])
+    if code not in nib.nifti1.data_type_codes.value_set():  # had been a KeyError from nibabel
+        raise _fail(path, f"datatype {code} is not a NIfTI data type")
     shape, dtype = raw.get_data_shape(), raw.get_data_dtype()
+    if dtype.kind not in "biuf" or dtype.fields:
+        label = nib.nifti1.data_type_codes.label[code]
+        raise _fail(path, f"datatype {code} ({label}) is not supported: integer or float voxels only")
     if min(shape, default=0) < 1:
         raise _fail(path, f"dim must be positive sizes, got {list(shape)}")
     need = raw.get_data_offset() + math.prod(shape) * dtype.itemsize

@@ -251,7 +251,8 @@ def _legacy_vtk_check(path: Path) -> None:
 
 def _legacy_vtk_header(path: Path, fh, for_vtk: bool = False) -> tuple[bytes, dict[str, list[str]], list[str]]:
     """(ASCII or BINARY, the fields before SCALARS, the SCALARS words); ``fh`` is left after the SCALARS line.
-    A field given twice (SPACING and ASPECT_RATIO are one) is an error: VTK refuses it, the last one had won."""
+    A field given twice (SPACING and ASPECT_RATIO are one) is an error: VTK refuses it, the last one had won. So is
+    a first field other than DATASET, or a grid line after POINT_DATA, as VTK has it."""
     first = fh.readline()
     if not first.startswith(b"# vtk DataFile"):
         raise _fail(path, "not a legacy VTK file (no '# vtk DataFile' first line)")
@@ -273,6 +274,10 @@ def _legacy_vtk_header(path: Path, fh, for_vtk: bool = False) -> tuple[bytes, di
         if not words:
             continue
         key = "SPACING" if words[0].upper() == "ASPECT_RATIO" else words[0].upper()
+        if not fields and key != "DATASET":  # VTK's IsFileStructuredPoints() says no: the built-in reader had read it
+            raise _fail(path, "not a legacy VTK STRUCTURED_POINTS file (no DATASET line after ASCII or BINARY)")
+        if "POINT_DATA" in fields and key in ("DIMENSIONS", "SPACING", "ORIGIN"):  # VTK had "Number of points don't
+            raise _fail(path, f"malformed legacy VTK header: {key} after POINT_DATA")  # match data values!"
         if key == "DATASET" and (len(words) < 2 or words[1].upper() != "STRUCTURED_POINTS"):
             raise _fail(path, f"dataset {' '.join(words[1:2])} is not a regular grid (STRUCTURED_POINTS)")
         if key in _VTK_NOT_SCALARS:
