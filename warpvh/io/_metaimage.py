@@ -262,10 +262,8 @@ def _mha_inflate(path: Path, fields: dict, part: tuple[Path, int], need: int, np
         fh.seek(offset)
         blob = _decompress_whole(path, fh.read(), "zlib")
     if len(blob) != need:
-        of = f" of {datafile.name}" if nparts > 1 else ""
-        what = (
-            f"{'its slice of ' if nparts > 1 else ''}DimSize {fields['dimsize']} {fields['elementtype']} needs {need}"
-        )
+        of, share = (f" of {datafile.name}", "its slice of ") if nparts > 1 else ("", "")
+        what = f"{share}DimSize {fields['dimsize']} {fields['elementtype']} needs {need}"
         raise _fail(path, f"decompressed data{of} have {len(blob)} bytes but {what}")
     return blob
 

@@ -44,7 +44,6 @@ def _read_nifti(path: Path, args: dict) -> Volume:
             klass, raw = _nifti_header(path, nib, blob)
             _nifti_check_header(path, nib, raw, path.stat().st_size if blob is None else len(blob))
             img = klass.from_filename(str(path)) if blob is None else klass.from_bytes(blob)
-            del blob
             data = np.asanyarray(img.dataobj)  # keeps the stored dtype unless a scale slope is set
             affine = np.asarray(img.affine, dtype=np.float64)
     except VolumeFormatError:
