@@ -36,6 +36,10 @@ then clipped to 1, in both passes); pass 2 adds ``dE/dM = dE/da * S (g / g_max)^
 the four nodes of each sample's cell in ``node2d_acc`` (one row per CPU worker, or ray % rows on CUDA), and
 `warpvh.energy` applies the chain rule to the widget parameters on the host.
 
+With ``AdjointFlags.skip`` both passes jump over the bricks that ``bricks`` marks 0 (`warpvh.energy` marks those with
+no important value beyond every Gaussian's or widget's reach: their samples have w = 0, alpha = 0 and no parameter
+derivative, so skipping them changes no sum); without it the kernel carries no brick test.
+
 Outputs (float64, one row per CPU worker or CUDA replica) are laid out as
 ``[E_raw, D_raw, rays, dE/da (n), dE/dmu (n), dE/dsigma (n), dE/dk (0, 1 or n), dE/d(widgets) (5 nw, left 0 here),
 V (nb, target only, from ``AdjointParams.vh_col``), dE/dS (nodes, table only)]`` with
@@ -98,6 +102,7 @@ class AdjointFlags:
     table: bool = False  # the mixture S(x) from a node table; pass 2 then splats dE/dS onto the nodes
     tf_2d: bool = False  # the user TF's fixed 2D table over (x, g / g_max) multiplies the opacity
     widgets: bool = False  # with tf_2d: the table holds optimised 2D widgets; pass 2 splats dE/dM onto its nodes
+    skip: bool = True  # skip the bricks the mask marks 0 (no important value, no opacity in reach); else no brick test
 
 
 @wp.struct
@@ -166,6 +171,7 @@ def adjoint_kernel(flags: AdjointFlags):
     # per-thread parameter accumulators: the table kernel needs them only for K(x)'s knots (fewer registers)
     PARAM_VECS = not TABLE or flags.modulation == K_PER_GAUSSIAN
     RAYS = flags.rays
+    SKIP = flags.skip
     SPHERICAL = int(RAYS == RAYS_SPHERICAL)
     if BINNED and VIS != VIS_CONTRIBUTION:
         raise ValueError("AdjointFlags: target needs visibility=VIS_CONTRIBUTION")
@@ -233,13 +239,14 @@ def adjoint_kernel(flags: AdjointFlags):
             ta = t[0] + float(i) * ds
             seg = wp.min(ds, t[1] - ta)
             f = f0 + df * (ta + 0.5 * seg)
-            cb = brick_of(f, p, bricks)
-            if bricks[cb[2], cb[1], cb[0]] == wp.uint8(0):
-                tb = brick_span(o, d, cb, p)
-                # as the march kernel: SKIP_MARGIN short of the exit (the round-to-nearest jump, floor(s + 0.5), had
-                # skipped a sample on the exit face untested, one that float32 put inside the next brick)
-                i = wp.max(i + 1, int(wp.ceil((tb[1] - t[0]) / ds - 0.5 - SKIP_MARGIN)))
-                continue
+            if wp.static(SKIP):
+                cb = brick_of(f, p, bricks)
+                if bricks[cb[2], cb[1], cb[0]] == wp.uint8(0):
+                    tb = brick_span(o, d, cb, p)
+                    # as the march kernel: SKIP_MARGIN short of the exit (the round-to-nearest jump, floor(s + 0.5),
+                    # had skipped a sample on the exit face untested, one that float32 put inside the next brick)
+                    i = wp.max(i + 1, int(wp.ceil((tb[1] - t[0]) / ds - 0.5 - SKIP_MARGIN)))
+                    continue
             x = wp.clamp((trilinear(vol, f) - p.value_lo) * p.value_scale, 0.0, 1.0)
             r = seg * p.inv_unit
             xb = int(0)
@@ -331,11 +338,12 @@ def adjoint_kernel(flags: AdjointFlags):
             ta = t[0] + float(i) * ds
             seg = wp.min(ds, t[1] - ta)
             f = f0 + df * (ta + 0.5 * seg)
-            cb = brick_of(f, p, bricks)
-            if bricks[cb[2], cb[1], cb[0]] == wp.uint8(0):
-                tb = brick_span(o, d, cb, p)
-                i = wp.min(i - 1, int(wp.ceil((tb[0] - t[0]) / ds - 0.5 + SKIP_MARGIN)) - 1)
-                continue
+            if wp.static(SKIP):
+                cb = brick_of(f, p, bricks)
+                if bricks[cb[2], cb[1], cb[0]] == wp.uint8(0):
+                    tb = brick_span(o, d, cb, p)
+                    i = wp.min(i - 1, int(wp.ceil((tb[0] - t[0]) / ds - 0.5 + SKIP_MARGIN)) - 1)
+                    continue
             i -= 1
             x = wp.clamp((trilinear(vol, f) - p.value_lo) * p.value_scale, 0.0, 1.0)
             r = seg * p.inv_unit

@@ -362,8 +362,10 @@ class VisibilityEnergy:
         boxes: {parameter spec: (lo, hi)} for E_C (see `Layout.select`).
         freeze: parameter specs kept at their initial values.
         gaussians: fit this many Gaussians to a non-Gaussian TF as the starting point.
-        settings: `MarchSettings`: step, early termination and ``tf_eval`` (sampling is "array"). With "table" the
-            mixture is looked up in ``table_size`` nodes and the gradient is the exact one of that table model
+        settings: `MarchSettings`: step, early termination, ``skip_empty`` (skip the bricks that hold no important
+            value and lie beyond every Gaussian's or widget's reach: the same energy and gradient, bit for bit on the
+            CPU; off, the kernel is compiled without brick tests) and ``tf_eval`` (sampling is "array"). With "table"
+            the mixture is looked up in ``table_size`` nodes and the gradient is the exact one of that table model
             (dE/dS at the nodes, then the chain rule to the parameters: pass 2 evaluates no Gaussian); "auto"
             takes the table at every theta where its error, measured on the device as `warpvh.engine.table_error`
             measures it, is below ``TABLE_RTOL`` of the peak (as the forward march decides), "analytic" never.
@@ -522,7 +524,7 @@ class VisibilityEnergy:
         target = self.target is not None
         self.flags = ak.AdjointFlags(vol_dtype=res.array.dtype, modulation=kmode, visibility=vmode, n_max=n_max,
                                      target=target, rays=RAYS[self.rays], tf_2d=t2 is not None,
-                                     widgets=lay.nw > 0)  # fmt: skip
+                                     widgets=lay.nw > 0, skip=self.settings.skip_empty)  # fmt: skip
         self._kernels = {}
         nb = self.target.size if target else 0
         self._node_col = ak.COL_PARAMS + lay.size + nb
@@ -551,22 +553,10 @@ class VisibilityEnergy:
         else:
             self._node2d = _dummy(dev, wp.float64, 2)
         self._array = res.array
-        # bricks: value ranges in x, and where the importance is non-zero (fixed)
-        rng = res.brick_ranges
-        brick_lo = np.clip((rng[..., 0] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
-        brick_hi = np.clip((rng[..., 1] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
-        self._brick_x = wp.array(np.stack([brick_lo, brick_hi], axis=-1).astype(np.float32), dtype=wp.vec2, device=dev)
-        self._mask_key = None
-        self._mask = wp.empty(brick_lo.shape, dtype=wp.uint8, device=dev)
         self._norm_d = self._norm_rays = 1.0
-        if target:  # a sample outside every Gaussian's reach has alpha = 0: no VH mass, no derivative
-            self._w_bricks = wp.zeros(brick_lo.shape, dtype=wp.uint8, device=dev)
+        self._setup_bricks()
+        if target:
             return
-        m = IMPORTANCE_SIZE - 1
-        cnt = np.concatenate([[0], np.cumsum(self.importance > 0)])
-        i_lo = np.clip(np.floor(brick_lo * m).astype(np.int64), 0, m)
-        i_hi = np.clip(np.ceil(brick_hi * m).astype(np.int64), 0, m)
-        self._w_bricks = wp.array((cnt[i_hi + 1] - cnt[i_lo] > 0).astype(np.uint8), dtype=wp.uint8, device=dev)
         # the normalisation: the energy terms of a transparent TF (one launch, no early termination can happen)
         zero = self.theta0.copy()
         zero[lay.group("a")] = zero[lay.group("wa")] = 0.0
@@ -575,6 +565,28 @@ class VisibilityEnergy:
         self._norm_rays = raw[ak.COL_RAYS] if raw[ak.COL_RAYS] > 0 else 1.0
         if not raw[ak.COL_NORM] > 0:
             raise ValueError("importance: no ray meets any important value from these views")
+
+    def _setup_bricks(self):
+        """The bricks' value ranges in x and where the importance is non-zero (fixed), for `_brick_mask`; with
+        ``settings.skip_empty`` off the kernel tests no brick and reads a dummy mask."""
+        dev = self.device
+        if not self.settings.skip_empty:
+            self._mask = _dummy(dev, wp.uint8, 3)
+            return
+        vol, rng = self.classified, self.res.brick_ranges
+        brick_lo = np.clip((rng[..., 0] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
+        brick_hi = np.clip((rng[..., 1] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
+        self._brick_x = wp.array(np.stack([brick_lo, brick_hi], axis=-1).astype(np.float32), dtype=wp.vec2, device=dev)
+        self._mask_key = None
+        self._mask = wp.empty(brick_lo.shape, dtype=wp.uint8, device=dev)
+        if self.target is not None:  # a sample outside every Gaussian's reach has alpha = 0: no VH mass, no derivative
+            self._w_bricks = wp.zeros(brick_lo.shape, dtype=wp.uint8, device=dev)
+            return
+        m = IMPORTANCE_SIZE - 1
+        cnt = np.concatenate([[0], np.cumsum(self.importance > 0)])
+        i_lo = np.clip(np.floor(brick_lo * m).astype(np.int64), 0, m)
+        i_hi = np.clip(np.ceil(brick_hi * m).astype(np.int64), 0, m)
+        self._w_bricks = wp.array((cnt[i_hi + 1] - cnt[i_lo] > 0).astype(np.uint8), dtype=wp.uint8, device=dev)
 
     def _setup_satisfaction(self):
         """E_S's quadrature: one point per occupied (value[, gradient]) bin. "data": at the mean of the bin's
@@ -648,7 +660,9 @@ class VisibilityEnergy:
     def _brick_mask(self, theta: np.ndarray, table: bool, gauss: wp.array) -> wp.array:
         """The bricks the adjoint marches: those with important values or within some Gaussian's (or, with
         widgets, some widget's) reach in x (its amplitude may grow from 0), made on the device when the centres or
-        widths change."""
+        widths change; a dummy where ``settings.skip_empty`` is off (the kernel then tests no brick)."""
+        if not self.flags.skip:
+            return self._mask
         lay = self.layout
         n = lay.n
         if lay.nw:  # A = S M is 0 outside the widgets' reach in x (the node table spreads it by one cell)
@@ -868,7 +882,8 @@ class VisibilityEnergy:
              "free": int(self.free.sum()), "views": len(self.views), "rays": [self.width, self.height],
              "ray_kind": self.rays, "step": self.settings.step, "tf_eval": self.settings.tf_eval,
              "table_size": self.settings.table_size, "early_termination": self.settings.early_termination,
-             "steps_capped": steps_capped(self.volume, self.settings), "device": str(self.device)}  # fmt: skip
+             "skip_empty": self.settings.skip_empty, "steps_capped": steps_capped(self.volume, self.settings),
+             "device": str(self.device)}  # fmt: skip
         if self.target is not None:
             d["target"] = {"bins": int(self.target.size), "eps": TARGET_EPS, "q": self.target.tolist()}
         return d
