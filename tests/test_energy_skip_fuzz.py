@@ -24,6 +24,8 @@ import numpy as np
 import pytest
 import warp as wp
 from test_skip_fuzz import critical_xs, random_data, random_piecewise, random_view, random_widgets
+from warpvh.kernels.march import gaussian_mixture, table_lookup
+from warpvh.kernels.sampling import trilinear
 
 import warpvh as vh
 from warpvh import energy as en
@@ -260,6 +262,49 @@ def test_energy_skipping_changes_nothing(device, monkeypatch, variant):
 
 
 # --- regressions ----------------------------------------------------------------------------------------------------
+
+
+@wp.kernel(enable_backward=False)
+def sample_classes_kernel(vol: wp.array3d(dtype=wp.int16), f: wp.array(dtype=wp.vec3), value_lo: float,
+                          value_scale: float, importance: wp.array(dtype=float), gauss: wp.array(dtype=wp.vec3),
+                          out: wp.array(dtype=wp.vec2)):  # fmt: skip
+    """One thread: the importance and the opacity that the adjoint kernel gives a sample at voxel index f[i]."""
+    i = wp.tid()
+    x = wp.clamp((trilinear(vol, f[i]) - value_lo) * value_scale, 0.0, 1.0)
+    out[i] = wp.vec2(table_lookup(importance, x), gaussian_mixture(gauss, x))
+
+
+def test_mask_holds_what_trilinear_rounding_reaches(device):
+    """A brick of int16 values -32768, -3024 and 39 (all <= 39) samples 39.002 where float32 rounds past its corners
+    (a lerp between -16000 and 39): with x = v / 1023 that meets an importance rising from 40 (its table's node 40),
+    over (0, 80) a Gaussian whose cut lies 1e-5 above x(39). The mask, from the brick's float32 range (1e-6 of pad for
+    the Gaussians, none for the importance), had skipped the brick: its samples' importance and opacity lost (a
+    tiny but real change of E_V and its gradient where a ray meets such a sample)."""
+    rng = np.random.default_rng(2)
+    data = rng.choice(np.array([-32768, -3024, 39], np.int16), (9, 9, 17))
+    data[:, :, 9:] = rng.integers(40, 81, (9, 9, 8))  # brick (0, 0, 1): voxels 8 to 16 along x
+    sigma = 1e-3
+    cases = [((0.0, 1023.0), [(40.0, 80.0)], GaussianMixture([0.5], [0.9], [0.01])),
+             ((0.0, 80.0), [(60.0, 80.0)], GaussianMixture([0.5], [39 / 80 + 6 * sigma + 1e-5], [sigma]))]  # fmt: skip
+    # positions in brick 0 on and next to voxel planes, where the lerps' fractions are 0 or 1
+    cells = rng.integers(0, 8, (400_000, 3)).astype(np.float64)
+    f = (cells + rng.choice([0.0, 1e-4, 1 - 1e-4, 1.0, 0.5], cells.shape)).astype(np.float32)
+    dev = wp.get_device(device)
+    for window, importance, mix in cases:
+        vol = vh.Volume(data, value_range=window)
+        view = vh.Camera(azimuth=30, elevation=20).place(vol, 8, 8)
+        e = VisibilityEnergy(vol, TransferFunction(mix), [view], 8, 8, weights=(0.0, 1.0, 0.0), device=device,
+                             satisfaction="uniform", importance=importance,
+                             settings=MarchSettings(tf_eval="analytic"))  # fmt: skip
+        gauss = e._gauss(e.theta0)
+        mask = e._brick_mask(e.theta0, False, gauss).numpy()
+        out = wp.zeros(len(f), dtype=wp.vec2, device=dev)
+        wp.launch(sample_classes_kernel, dim=len(f), device=dev,
+                  inputs=[e._array, wp.array(f, dtype=wp.vec3, device=dev), e.params.value_lo, e.params.value_scale,
+                          e._importance, gauss], outputs=[out])  # fmt: skip
+        reached = (out.numpy() > 0).any(axis=1)
+        assert reached.any(), f"{window}: no sample rounds past the brick's range (the case shows nothing)"
+        assert mask[0, 0, 0] == 1, f"{window}: brick 0 skipped, but {int(reached.sum())} of its samples count"
 
 
 def test_skip_empty_off_tests_no_brick(device):

@@ -46,6 +46,7 @@ from warpvh._checks import is_int
 from warpvh._resources import BRICK, add_rows, read_back, resolve_device, volume_resources
 from warpvh.camera import View
 from warpvh.engine import (
+    MASK_ROUNDING,
     MAX_STEPS,
     RAYS,
     TABLE_RTOL,
@@ -327,6 +328,23 @@ def model(theta: np.ndarray, lay: Layout, x: np.ndarray, gn: np.ndarray | None, 
     return A, J
 
 
+def brick_x_ranges(brick_ranges: np.ndarray, vol: Volume) -> tuple[np.ndarray, np.ndarray]:
+    """Each brick's [lo, hi] in x (float64, in [0, 1]) from its (min, max) data values, shape (..., 2): the kernels'
+    float32 classification of those values, ``(v - lo) * scale``, exact for a plateau (a constant brick samples its
+    value exactly), widened elsewhere by `warpvh.engine.MASK_ROUNDING` of the values' magnitude (as the forward mask):
+    a trilinear sample can round past its corners' range by an ulp of the largest. int16 corners of -32768, -3024 and
+    39 had sampled 39.002, so with x = v / 1023 a brick of values <= 39 met an importance rising from 40 (node 40 of
+    its table), and over (0, 80) a Gaussian whose cut lay 1e-5 above x(39), where the mask (the bare float32 range, 1e-6
+    of pad for the Gaussians, none for the importance) had skipped it."""
+    f32 = np.float32
+    rng = brick_ranges.astype(f32)
+    lo_v, scale = vol.value_range[0], vol.value_scale
+    x = np.clip((rng - f32(lo_v)) * f32(scale), f32(0.0), f32(1.0)).astype(np.float64)
+    magnitude = np.abs(rng).max(axis=-1).astype(np.float64) + abs(lo_v)
+    pad = np.where(rng[..., 0] < rng[..., 1], MASK_ROUNDING * (magnitude * scale + 1.0), 0.0)
+    return np.clip(x[..., 0] - pad, 0.0, 1.0), np.clip(x[..., 1] + pad, 0.0, 1.0)
+
+
 def _knots(theta: np.ndarray, lay: Layout):
     """K(x) knots (sorted centres, their K, the Gaussian of each knot) for per-Gaussian exponents."""
     n = lay.n
@@ -573,9 +591,7 @@ class VisibilityEnergy:
         if not self.settings.skip_empty:
             self._mask = _dummy(dev, wp.uint8, 3)
             return
-        vol, rng = self.classified, self.res.brick_ranges
-        brick_lo = np.clip((rng[..., 0] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
-        brick_hi = np.clip((rng[..., 1] - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
+        brick_lo, brick_hi = brick_x_ranges(self.res.brick_ranges, self.classified)
         self._brick_x = wp.array(np.stack([brick_lo, brick_hi], axis=-1).astype(np.float32), dtype=wp.vec2, device=dev)
         self._mask_key = None
         self._mask = wp.empty(brick_lo.shape, dtype=wp.uint8, device=dev)
