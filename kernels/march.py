@@ -55,6 +55,7 @@ class MarchFlags:
     hist_2d: bool = False
     hist_mode: int = HIST_POST
     render: bool = False
+    color_analytic: bool = False  # render: the colour from its points (piecewise linear), not its table
     shading: bool = False
     skip: bool = False
     rays: int = RAYS_CAMERA  # camera rays, or radial rays towards a centre (spherical) or an axis (cylindrical)
@@ -252,7 +253,9 @@ def gaussian_mixture(g: wp.array(dtype=wp.vec3), x: float) -> float:
 
 
 @wp.func
-def piecewise_linear(px: wp.array(dtype=float), py: wp.array(dtype=float), x: float) -> float:
+def piecewise_linear(px: wp.array(dtype=float), py: Any, x: float):
+    """The piecewise-linear function through (px[i], py[i]) (py float: an opacity; vec3: a colour), constant beyond
+    the ends."""
     n = px.shape[0]
     if x < px[0]:  # at x = px[0] the loop takes a step there (px[1] == px[0]) as np.interp does: its later value
         return py[0]
@@ -336,6 +339,7 @@ def march_kernel(flags: MarchFlags):
     H2 = flags.hist_2d
     MODE = flags.hist_mode
     RENDER = flags.render
+    COLOR_ANALYTIC = flags.color_analytic
     SHADE = flags.shading
     SKIP = flags.skip
     STEP_TABLE = OPACITY == OPACITY_STEP_TABLE
@@ -371,6 +375,7 @@ def march_kernel(flags: MarchFlags):
         k_table: wp.array(dtype=float),
         tf2d: wp.array2d(dtype=float),
         color_table: wp.array(dtype=wp.vec3),
+        color_x: wp.array(dtype=float),
         out_hist: wp.array2d(dtype=HIST_T),
         out_hist2d: wp.array2d(dtype=HIST_T),
         out_rgba: wp.array(dtype=wp.vec4),
@@ -543,7 +548,10 @@ def march_kernel(flags: MarchFlags):
                             run_val2 = float(0.0)
                         run_val2 += vis
             if wp.static(RENDER):
-                c = color_lookup(color_table, x)
+                if wp.static(COLOR_ANALYTIC):  # color_table holds the colour's points, color_x their x
+                    c = piecewise_linear(color_x, color_table, x)
+                else:
+                    c = color_lookup(color_table, x)
                 if wp.static(SHADE):
                     gv3 = sample_grad(grad, f)
                     gl = wp.length(gv3)

@@ -12,7 +12,7 @@ from support import l1
 from warpvh.data_gen import make
 
 import warpvh as vh
-from warpvh import reference
+from warpvh import engine, reference
 from warpvh.tf import PiecewiseLinear, Widgets2D
 from warpvh.tf_io import paraview_preset, tf_from_dict, tf_from_paraview
 
@@ -27,6 +27,13 @@ def blocks() -> vh.Volume:
     data[2:6, 2:6, 2:6] = 200
     data[3:5, 3:5, 3:5] = 255
     return vh.Volume(data)
+
+
+def plateau() -> tuple[vh.Volume, float]:
+    """A plateau of 200 (the 8^3 voxels inside) in a background of 0, and its x (200 / 255)."""
+    data = np.zeros((10, 10, 10), np.uint8)
+    data[1:9, 1:9, 1:9] = 200
+    return vh.Volume(data, value_range=(0, 255)), 200 / 255
 
 
 def against_reference(vol, tf, rays=4, bins=16, gradient_bins=0, **kw):
@@ -184,6 +191,46 @@ def test_paraview_preset_of_points_beyond_the_range(tf):
     assert pts[0, 0] == lo and pts[-1, 0] == hi
 
 
+@pytest.mark.parametrize("tf_eval", ["auto", "analytic"])
+def test_a_colour_step_at_a_plateau_value_matches_the_reference(tf_eval):
+    """Renders took the colour from a 1024-entry table whatever tf_eval (only the opacity was analytic): a colour step
+    at the plateau's x was smeared over one cell, the centre pixel's rgba 0.52 off the reference. The colour is
+    evaluated from its points now where tf_eval is "analytic", or "auto" and the table's error is above TABLE_RTOL
+    (the opacity, a smooth ramp, stays tabulated there)."""
+    vol, s = plateau()
+    red, blue = [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]
+    tf = vh.TransferFunction(vh.PiecewiseLinear([0, 1], [0, 0.6]), vh.ColorMap([0, s, s, 1], [red, red, blue, blue]))
+    kw = dict(size=8, shading=False, jitter=0, early_termination=0.0, device="cpu")
+    ref = reference.march(vol, tf, CAM.place(vol, 8, 8), 8, 8, render=True, early_termination=0.0)
+    img = vh.render(vol, tf, CAM, tf_eval=tf_eval, **kw)
+    np.testing.assert_allclose(img.rgba, ref["rgba"], atol=1e-5)
+    assert ref["rgba"][4, 4, 2] > 0.7  # blue, the colour at the plateau's x
+    assert img.settings["color_eval"] == "analytic" and img.settings["color_table_error"] is None
+    assert img.settings["tf_eval"] == ("table" if tf_eval == "auto" else "analytic")
+    table = vh.render(vol, tf, CAM, tf_eval="table", **kw)  # asked for: the table's error is reported
+    assert table.settings["color_eval"] == "table" and table.settings["color_table_error"] > 0.4
+    assert np.abs(table.rgba - ref["rgba"]).max() > 0.4
+
+
+def test_a_colour_table_within_tolerance_is_kept():
+    """With tf_eval "auto" a render keeps the colour table where its error, of the colour emitted per unit distance
+    (c * A, relative to the peak opacity), is within TABLE_RTOL: a linear colour map, or a colour step where the TF
+    is transparent. A histogram has no colour."""
+    opacity = vh.GaussianMixture([0.8], [0.5], [0.05])  # zero beyond its cut at 0.5 -+ 0.3
+    ramp = vh.ColorMap([0, 1], [[1, 0, 0], [0, 0, 1]])
+    hidden = vh.ColorMap([0, 0.9, 0.9, 1], [[1, 0, 0], [1, 0, 0], [0, 0, 1], [0, 0, 1]])
+    shown = vh.ColorMap([0, 0.5, 0.5, 1], [[1, 0, 0], [1, 0, 0], [0, 0, 1], [0, 0, 1]])
+    for color in (ramp, hidden):
+        tf = vh.TransferFunction(opacity, color)
+        img = vh.render(SHELLS, tf, CAM, size=6, device="cpu")
+        assert img.settings["color_eval"] == "table" and img.settings["color_table_error"] <= engine.TABLE_RTOL
+        assert img.settings["color_table_error"] == engine.color_table_error(tf)
+    assert engine.color_table_error(vh.TransferFunction(opacity, hidden)) == 0.0
+    assert engine.color_table_error(vh.TransferFunction(opacity, shown)) > 0.1
+    h = vh.visibility_histogram(SHELLS, vh.TransferFunction(opacity, shown), rays=4, device="cpu")
+    assert h.settings["color_eval"] is None and h.settings["color_table_error"] is None
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # cases that were fine: the kernels against the float64 reference
 
@@ -236,9 +283,7 @@ def test_constant_volume_with_gradient_terms():
 def test_a_step_at_a_plateau_value_matches_the_reference():
     """The reference interpolated as a weighted sum of the 8 corners, off by ~1e-13 on a plateau, so a TF step at
     the plateau's value flipped at random there (VH L1 0.02-0.08); it lerps as the kernels do now."""
-    data = np.zeros((10, 10, 10), np.uint8)
-    data[1:9, 1:9, 1:9] = 200
-    vol, s = vh.Volume(data, value_range=(0, 255)), 200 / 255
+    vol, s = plateau()
     for points in ([(0, 0), (s, 0), (s, 0.5), (1, 0.5)], [(0, 0), (s, 0.5), (s, 0.2), (1, 0.2)]):
         h, ref = against_reference(vol, vh.piecewise(points), rays=6)
         assert ref["vh"].sum() > 1.0 and l1(h.vh, ref["vh"]) < 1e-5

@@ -13,7 +13,8 @@ Conventions (followed everywhere):
   ``[value_bin, gradient_bin]`` with gradient magnitude in data units per world unit, binned over
   ``[0, g_max]`` (default a robust maximum, reported).
 - A TF is evaluated analytically or from a ``table_size`` table; ``tf_eval="auto"`` (default) takes the table
-  only where its measured error is below 1e-4 of the peak opacity, and results report which and its error. A
+  only where its measured error is below 1e-4 of the peak opacity, and results report which and its error (a
+  render's colour, from a 1024-entry table, alike). A
   TF without gradient modulation or 2D part is tabulated as the opacity and transparency of one full step
   where that table is as accurate (no log or exp per sample; ``table_form``).
 - Per view, ``vh.sum() + exit_transmittance + dropped_visibility == rays_hit`` (early ray termination drops at

@@ -21,7 +21,7 @@ from warpvh.camera import MAX_EXTENT, Camera, View
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import ALPHA_MAX, FIXED_SCALE, GAUSS_CUTOFF_SIGMAS
 from warpvh.kernels.tally import TALLY_ROWS, ray_tally_kernel
-from warpvh.tf import TABLE_SIZE, GaussianMixture, PiecewiseLinear, TransferFunction
+from warpvh.tf import COLOR_TABLE_SIZE, TABLE_SIZE, GaussianMixture, PiecewiseLinear, TransferFunction
 from warpvh.volume import Volume
 
 Mode = Literal["post", "fractional", "nearest"]
@@ -60,7 +60,8 @@ class MarchSettings:
         tf_eval: "analytic" evaluates the TF exactly per sample; "table" looks it up in ``table_size`` entries
             (linear interpolation); "auto" (default) takes the table where its error is below ``TABLE_RTOL`` of
             the peak opacity (smooth TFs: the table is ~1.4x faster on CUDA), else the analytic TF (narrow peaks,
-            steps). The result's settings say which was used and the table's measured error.
+            steps). A render's colour is decided alike, from its `COLOR_TABLE_SIZE`-entry table's error (see
+            `color_table_error`). The result's settings say which was used and the tables' measured errors.
         table_form: what a table holds. "opacity": the opacity per unit distance, clipped to 1 after the lookup;
             "step": the opacity and transparency of one full step, ``1 - (1 - a)^(ds / unit)`` and ``(1 - a)^(ds /
             unit)``, so that a full step needs no log or exp (only the first and last segment of a ray are
@@ -391,6 +392,7 @@ class Marcher:
             hist_2d=gradient_bins > 0,
             hist_mode=MODES[mode],
             render=render,
+            color_analytic=render and _color_analytic(tf, settings),
             shading=render and shading,
             skip=settings.skip_empty,
             rays=RAYS[rays],
@@ -462,11 +464,13 @@ class Marcher:
             self.out_state,
         ]
         self.shape = (len(views), height, width)
+        color = ("analytic" if flags.color_analytic else "table") if render else None
         self.settings = {**vars(settings), "tf_eval": "table" if tabulated else "analytic",
                          "table_form": ("opacity" if table_step is None else "step") if tabulated else None,
                          "table_error": table_error(tf, settings.table_size, table_step) if tabulated else None,
                          "modulation_table_error": modulation_table_error(tf, settings.table_size)
                          if flags.modulation == mk.MOD_TABLE else None,
+                         "color_eval": color, "color_table_error": color_table_error(tf) if color == "table" else None,
                          "unit_distance": unit, "step_world": ds, "gradient_max": gmax, "device": str(dev),
                          "max_steps": MAX_STEPS, "steps_capped": steps_capped(volume, settings),
                          "warpvh": __version__}  # fmt: skip
@@ -663,6 +667,29 @@ def modulation_table_error(tf: TransferFunction, n: int) -> float:
     return cached(_TABLE_ERRORS, (tf.digest, n, "modulation"), measure, 64)
 
 
+def _color_analytic(tf: TransferFunction, settings: MarchSettings) -> bool:
+    """Whether a render evaluates the colour from its points instead of its table (see `MarchSettings.tf_eval`)."""
+    return settings.tf_eval == "analytic" or (settings.tf_eval == "auto" and color_table_error(tf) > TABLE_RTOL)
+
+
+def color_table_error(tf: TransferFunction, n: int = COLOR_TABLE_SIZE) -> float:
+    """Largest |table lookup - colour| (any channel) of the colour table of ``n`` entries, times the opacity there,
+    relative to the peak opacity: the error the table adds to the colour emitted per unit distance, c * A, as
+    `table_error` measures A's (where the TF is transparent its colour does not count; the 1D opacity bounds A at
+    any gradient). Measured at the `_probe_points` of the colour's and a piecewise opacity's knots."""
+
+    def measure() -> float:
+        o, c = tf.opacity, tf.color
+        x = _probe_points(n, np.concatenate([c.xs, o.xs]) if isinstance(o, PiecewiseLinear) else c.xs)
+        grid, nodes = np.linspace(0.0, 1.0, n), tf.color_table(n).astype(np.float64)
+        looked_up = np.stack([np.interp(x, grid, nodes[:, k]) for k in range(3)], axis=-1)
+        a = o(x)
+        peak = float(a.max())
+        return float((np.abs(looked_up - c(x)).max(axis=1) * a).max()) / peak if peak > 0 else 0.0
+
+    return cached(_TABLE_ERRORS, (tf.digest, n, "color"), measure, 64)
+
+
 #: The step table keeps a full step's transparency at least this (float32 normal, so its log is finite).
 TRANSPARENCY_FLOOR = 1e-30
 
@@ -687,7 +714,8 @@ def _tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchSettin
     """Device arrays of the TF for the kernel variant (dummies for what it does not read), cached for the last
     few TFs: an optimiser or a view sweep reuses them instead of tabulating and uploading again. ``step``: a full
     step in unit distances (the step table's; None for other kinds)."""
-    key = (tf.digest, flags.opacity, flags.modulation, flags.tf_2d, flags.render, settings.table_size, step, str(dev))
+    kinds = (flags.opacity, flags.modulation, flags.tf_2d, flags.render, flags.color_analytic)
+    key = (tf.digest, kinds, settings.table_size, step, str(dev))
     return cached(_TF_ARRAYS, key, lambda: _make_tf_arrays(tf, flags, settings, step, dev), 16)
 
 
@@ -716,8 +744,13 @@ def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchS
         else dummy(dev, f32)
     )
     tf2d = wp.array(tf.table_2d().astype(np.float32), dtype=f32, device=dev) if flags.tf_2d else dummy(dev, f32, 2)
-    colors = wp.array(tf.color_table(), dtype=wp.vec3, device=dev) if flags.render else dummy(dev, wp.vec3)
-    return [table, gauss, pw_x, pw_y, k_table, tf2d, colors]
+    if flags.color_analytic:  # the colour's points: their rgb where the table would be, and their x
+        colors = wp.array(tf.color.rgb.astype(np.float32), dtype=wp.vec3, device=dev)
+        color_x = wp.array(tf.color.xs.astype(np.float32), dtype=f32, device=dev)
+    else:
+        colors = wp.array(tf.color_table(), dtype=wp.vec3, device=dev) if flags.render else dummy(dev, wp.vec3)
+        color_x = dummy(dev, f32)
+    return [table, gauss, pw_x, pw_y, k_table, tf2d, colors, color_x]
 
 
 #: Relative float32 rounding that the mask of empty bricks allows the kernels' classification and TF (16 roundings

@@ -37,6 +37,9 @@ COORD_MAX = float(np.finfo(np.float32).max) / 4
 #: its distance from 0, e.g. [1000, 1000.01] or 1e6 + [0, 1)) warns: the kernels classify and interpolate in
 #: float32; 16 values per bin of a 256-bin histogram.
 FLOAT32_MIN_LEVELS = 4096
+#: Entries of the colour table that renders look the colour up in (unless evaluated analytically, see
+#: `warpvh.MarchSettings.tf_eval`).
+COLOR_TABLE_SIZE = 1024
 #: Nodes (x, g / g_max) of the table that the kernels look 2D widgets up in; a widget narrower than two cells
 #: (sigma_x < 2 / 511, sigma_g < 2 / 255) is unresolved (see `widget_table_error`).
 WIDGET_TABLE = (512, 256)
@@ -447,7 +450,8 @@ class TransferFunction:
                           "(sigma_x < 2 / 511 or sigma_g < 2 / 255) are not resolved by it", stacklevel=2)  # fmt: skip
         return t.nodes()
 
-    def color_table(self, n: int = 1024) -> np.ndarray:
+    def color_table(self, n: int = COLOR_TABLE_SIZE) -> np.ndarray:
+        """RGB sampled at n points x = i / (n - 1), float32, shape (n, 3)."""
         return self.color(np.linspace(0.0, 1.0, n)).astype(np.float32)
 
     def to_dict(self) -> dict:
