@@ -13,7 +13,7 @@ from warpvh.data_gen import make
 
 import warpvh as vh
 from warpvh import engine, reference
-from warpvh.tf import PiecewiseLinear, Widgets2D
+from warpvh.tf import PiecewiseLinear, Widgets2D, widget_table_error
 from warpvh.tf_io import paraview_preset, tf_from_dict, tf_from_paraview
 
 SHELLS = vh.Volume(make("nested_shells", 8))
@@ -229,6 +229,25 @@ def test_a_colour_table_within_tolerance_is_kept():
     assert engine.color_table_error(vh.TransferFunction(opacity, shown)) > 0.1
     h = vh.visibility_histogram(SHELLS, vh.TransferFunction(opacity, shown), rays=4, device="cpu")
     assert h.settings["color_eval"] is None and h.settings["color_table_error"] is None
+
+
+def test_the_widget_table_reports_its_error():
+    """2D widgets are always looked up in a 512 x 256 node table, whose error was not reported (the 1D opacity
+    table's and K(x)'s are): relative to the widgets' peak, at least the error at the cells' centres
+    (`widget_table_error`, absolute), inf for a widget narrower than two cells. A 2D table is the TF itself."""
+    base = vh.PiecewiseLinear([0, 1], [0.5, 0.5])
+    errors = []
+    for sx in (0.1, 0.005):
+        w = Widgets2D([0.9], [0.5], [0.0], [sx], [0.1])
+        h = against_reference(SHELLS, vh.TransferFunction(base, opacity_2d=w), gradient_bins=4)[0]
+        errors.append(h.settings["table_2d_error"])
+        np.testing.assert_allclose(errors[-1], widget_table_error(w) / 0.9, rtol=0.05)  # the peak: 0.9 at (0.5, 0)
+    assert errors[0] < 1e-3 < 1e-2 < errors[1] < 0.1
+    with pytest.warns(UserWarning, match="not resolved"):
+        narrow = vh.TransferFunction(base, opacity_2d=Widgets2D([0.9], [0.5], [0.0], [0.001], [0.1]))
+        assert against_reference(SHELLS, narrow, gradient_bins=4)[0].settings["table_2d_error"] == np.inf
+    for tf in (vh.TransferFunction(base, opacity_2d=np.full((3, 3), 0.5)), vh.TransferFunction(base)):
+        assert against_reference(SHELLS, tf, gradient_bins=4)[0].settings["table_2d_error"] is None
 
 
 # ---------------------------------------------------------------------------------------------------------------

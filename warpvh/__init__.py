@@ -14,7 +14,7 @@ Conventions (followed everywhere):
   ``[0, g_max]`` (default a robust maximum, reported).
 - A TF is evaluated analytically or from a ``table_size`` table; ``tf_eval="auto"`` (default) takes the table
   only where its measured error is below 1e-4 of the peak opacity, and results report which and its error (a
-  render's colour, from a 1024-entry table, alike). A
+  render's colour, from a 1024-entry table, alike; 2D widgets always come from a table, whose error is reported). A
   TF without gradient modulation or 2D part is tabulated as the opacity and transparency of one full step
   where that table is as accurate (no log or exp per sample; ``table_form``).
 - Per view, ``vh.sum() + exit_transmittance + dropped_visibility == rays_hit`` (early ray termination drops at

@@ -21,7 +21,7 @@ from warpvh.camera import MAX_EXTENT, Camera, View
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import ALPHA_MAX, FIXED_SCALE, GAUSS_CUTOFF_SIGMAS
 from warpvh.kernels.tally import TALLY_ROWS, ray_tally_kernel
-from warpvh.tf import COLOR_TABLE_SIZE, TABLE_SIZE, GaussianMixture, PiecewiseLinear, TransferFunction
+from warpvh.tf import COLOR_TABLE_SIZE, TABLE_SIZE, WIDGET_TABLE, GaussianMixture, PiecewiseLinear, TransferFunction
 from warpvh.volume import Volume
 
 Mode = Literal["post", "fractional", "nearest"]
@@ -470,6 +470,7 @@ class Marcher:
                          "table_error": table_error(tf, settings.table_size, table_step) if tabulated else None,
                          "modulation_table_error": modulation_table_error(tf, settings.table_size)
                          if flags.modulation == mk.MOD_TABLE else None,
+                         "table_2d_error": table_2d_error(tf) if tf.widgets is not None else None,
                          "color_eval": color, "color_table_error": color_table_error(tf) if color == "table" else None,
                          "unit_distance": unit, "step_world": ds, "gradient_max": gmax, "device": str(dev),
                          "max_steps": MAX_STEPS, "steps_capped": steps_capped(volume, settings),
@@ -665,6 +666,45 @@ def modulation_table_error(tf: TransferFunction, n: int) -> float:
         return float(np.abs(np.interp(x, grid, nodes) - exact).max()) / peak if peak > 0 else 0.0
 
     return cached(_TABLE_ERRORS, (tf.digest, n, "modulation"), measure, 64)
+
+
+def table_2d_error(tf: TransferFunction) -> float:
+    """Largest |bilinear lookup - M| of 2D widgets M, which the kernels look up in a table of `WIDGET_TABLE` nodes
+    (`TransferFunction.table_2d`, float32, clipped to 1 after the lookup), relative to M's largest value; measured at
+    the `_probe_points` of each axis (widgets have no knots); inf where a widget is narrower than two cells
+    (`Widgets2D.unresolved`), as `table_error` counts a Gaussian. ~75 ms on the host, once per TF."""
+
+    def measure() -> float:
+        w = tf.widgets
+        if w.unresolved(WIDGET_TABLE):
+            return np.inf
+        nodes = w.nodes(WIDGET_TABLE).astype(np.float32).astype(np.float64)
+        x, g = _probe_points(WIDGET_TABLE[0]), _probe_points(WIDGET_TABLE[1])
+        rows = _lerp_nodes(nodes, x)  # bilinear is separable: along x here, along g per block of rows below
+        j, v = _cells(WIDGET_TABLE[1], g)
+        gx, gg = w.factors(x, w.mx, w.sx)[0] * w.a, w.factors(g, w.mg, w.sg)[0]
+        error = peak = 0.0
+        for i in range(0, x.size, 32):  # blocks of 32 x 1785 probes stay in cache (all of them: 51 MB an array)
+            exact = np.minimum(gx[i : i + 32] @ gg.T, 1.0)
+            r = rows[i : i + 32]
+            looked_up = np.minimum(r[:, j] + (r[:, j + 1] - r[:, j]) * v, 1.0)
+            error, peak = max(error, float(np.abs(looked_up - exact).max())), max(peak, float(exact.max()))
+        return error / peak if peak > 0 else 0.0
+
+    return cached(_TABLE_ERRORS, (tf.digest, "2d"), measure, 64)
+
+
+def _cells(n: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The cells (index i, fraction u) of x in [0, 1] in a table of n nodes at x = i / (n - 1), as the kernels'."""
+    u = x * (n - 1)
+    i = np.minimum(u.astype(np.int64), n - 2)
+    return i, u - i
+
+
+def _lerp_nodes(nodes: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Rows of ``nodes`` (sampled at x = i / (n - 1) along axis 0) linearly interpolated at ``x`` in [0, 1]."""
+    i, u = _cells(nodes.shape[0], x)
+    return nodes[i] + (nodes[i + 1] - nodes[i]) * u[:, None]
 
 
 def _color_analytic(tf: TransferFunction, settings: MarchSettings) -> bool:
