@@ -250,6 +250,48 @@ def test_the_widget_table_reports_its_error():
         assert against_reference(SHELLS, tf, gradient_bins=4)[0].settings["table_2d_error"] is None
 
 
+def test_a_delta_like_feature_between_plateaus_is_reported():
+    """A Gaussian far narrower than the change of x over one step is hit or missed at random (here: missed, an empty
+    VH), and nothing said so. It is reported now (settings, a warning) where the voxel edges that reach it mostly step
+    over it: the blocks' edges 0 -> 200 (x 0 -> 0.78 in one voxel, 0.39 in a step of 0.5); one at the plateau's value
+    is seen on the plateau, one beyond x = 1 never (the kernels clamp x), neither a broad one; a scene that needs no
+    gradients does not compute them for the report."""
+    vol = blocks()
+    with pytest.warns(engine.UndersamplingWarning, match=r"x in \[0.449999, 0.450001\]"):
+        h, ref = against_reference(vol, vh.gaussians([(1.0, 0.45, 1e-6)]))
+    assert ref["vh"].sum() == 0.0 and h.settings["undersampled"]
+    ((x0, x1, dx),) = h.settings["undersampled_features"]
+    assert (x0, x1) == (0.45 - 1e-6, 0.45 + 1e-6) and dx == pytest.approx(100 / 255)
+    assert "gradients" not in engine.volume_resources(vol, "cpu")._cache
+    box = vh.piecewise([(0.3, 0.0), (0.3, 0.8), (0.31, 0.8), (0.31, 0.0)])
+    with pytest.warns(engine.UndersamplingWarning, match=r"x in \[0.3, 0.31\]"):
+        assert against_reference(vol, box)[0].settings["undersampled"]
+    pvol, s = plateau()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        beyond = vh.piecewise([(1.2, 0.0), (1.2, 0.8), (1.21, 0.8), (1.21, 0.0)], value_range=(0, 100))  # x <= 1
+        for v, tf in ((vol, vh.gaussians([(1.0, 0.45, 0.3)])), (pvol, vh.gaussians([(1.0, s, 1e-6)])), (vol, beyond),
+                      (vol, vh.piecewise([(0.3, 0.0), (0.31, 0.8), (1.0, 0.8)]))):  # fmt: skip
+            h, ref = against_reference(v, tf)
+            assert not h.settings["undersampled"] and h.settings["undersampled_features"] == []
+    assert ref["vh"].sum() > 1.0  # the ramp up to a plateau: a step between plateaus, seen on them
+
+
+def test_a_tf_lists_its_features():
+    """`TransferFunction.features`: the x intervals samples must land in for a feature to be seen."""
+    features = [
+        (vh.piecewise([(0.2, 0.0), (0.3, 1.0), (0.4, 0.0), (0.5, 1.0), (0.55, 0.0)]), [[0.2, 0.4], [0.4, 0.55]]),
+        (vh.piecewise([(0.2, 0.0), (0.3, 0.5), (0.3, 0.9), (0.4, 0.0)]), [[0.2, 0.4]]),  # a step inside a peak
+        (vh.piecewise([(0.3, 0.0), (0.3001, 0.5), (1.0, 0.5)]), []),  # up to a plateau to the end: not a feature
+        (vh.piecewise([(0.0, 0.0), (1.0, 0.0)]), []),
+        (vh.gaussians([(0.5, 0.5, 0.1), (0.0, 0.3, 0.01), (0.5, 3.0, 0.1)]), [[0.4, 0.6]]),  # a = 0; cut beyond 1
+        (vh.TransferFunction(vh.PiecewiseLinear([0, 1], [1, 1]), opacity_2d=Widgets2D([0.5], [0.2], [0], [0.1], [1])),
+         [[0.1, 0.3]]),
+    ]  # fmt: skip
+    for tf, expected in features:
+        np.testing.assert_allclose(tf.features(), np.reshape(expected, (-1, 2)))
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # cases that were fine: the kernels against the float64 reference
 
@@ -285,7 +327,8 @@ def test_edge_tfs_match_the_reference(tf, tf_eval):
     total = h.vh.sum() + h.exit_transmittance + h.dropped_visibility
     assert np.isclose(total, h.rays_hit, rtol=2e-5, atol=1e-4)
     if isinstance(tf.opacity, vh.GaussianMixture) and tf.opacity.sigma.min() < 1e-4:
-        assert h.settings["tf_eval"] == "analytic" and ref["vh"].sum() == 0.0  # missed between samples, unreported
+        assert h.settings["tf_eval"] == "analytic" and ref["vh"].sum() == 0.0  # missed between samples, and
+        assert h.settings["undersampled"]  # reported (`test_a_delta_like_feature_between_plateaus_is_reported`)
 
 
 def test_constant_volume_with_gradient_terms():

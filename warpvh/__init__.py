@@ -19,6 +19,8 @@ Conventions (followed everywhere):
   where that table is as accurate (no log or exp per sample; ``table_form``).
 - Per view, ``vh.sum() + exit_transmittance + dropped_visibility == rays_hit`` (early ray termination drops at
   most the final transmittance of the rays it stops).
+- Results report TF features narrower than the change of x over one step where the data reach them
+  (``settings["undersampled"]``, with a warning): samples hit or miss them at random.
 - A ray takes at most ``max_steps`` (2^20) samples; a longer one is marched with longer steps, and results say
   where that can happen (``settings["steps_capped"]``).
 - Named views give the viewing direction (ParaView's convention: "+z" looks along +z).

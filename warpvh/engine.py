@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import threading
+import warnings
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -472,6 +473,7 @@ class Marcher:
                          if flags.modulation == mk.MOD_TABLE else None,
                          "table_2d_error": table_2d_error(tf) if tf.widgets is not None else None,
                          "color_eval": color, "color_table_error": color_table_error(tf) if color == "table" else None,
+                         **undersampling(res, vol, tf, ds),
                          "unit_distance": unit, "step_world": ds, "gradient_max": gmax, "device": str(dev),
                          "max_steps": MAX_STEPS, "steps_capped": steps_capped(volume, settings),
                          "warpvh": __version__}  # fmt: skip
@@ -728,6 +730,63 @@ def color_table_error(tf: TransferFunction, n: int = COLOR_TABLE_SIZE) -> float:
         return float((np.abs(looked_up - c(x)).max(axis=1) * a).max()) / peak if peak > 0 else 0.0
 
     return cached(_TABLE_ERRORS, (tf.digest, n, "color"), measure, 64)
+
+
+class UndersamplingWarning(UserWarning):
+    """A TF feature is narrower than the change of the sampled value over one step (see `undersampling`)."""
+
+
+#: `undersampling` looks at the edges of about this many voxels (a strided subsample, on the host).
+EDGE_SAMPLES = 1 << 17
+
+
+def voxel_edges(volume: Volume) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The edges between neighbouring voxels along each axis, over a strided subsample of about `EDGE_SAMPLES`
+    voxels: the values at either end (lower, upper; data units), between which the trilinear interpolant runs along
+    the edge, and its length (world units); float64, on the host (no gradient volume)."""
+    d = volume.data
+    s = max(1, int(np.ceil((d.size / EDGE_SAMPLES) ** (1.0 / 3.0))))
+    base = d[:-1:s, :-1:s, :-1:s].astype(np.float64).ravel()
+    ends = [b.astype(np.float64).ravel() for b in (d[1::s, :-1:s, :-1:s], d[:-1:s, 1::s, :-1:s], d[:-1:s, :-1:s, 1::s])]
+    lo = np.concatenate([np.minimum(base, e) for e in ends])
+    hi = np.concatenate([np.maximum(base, e) for e in ends])
+    length = np.repeat(np.asarray(volume.spacing[::-1], dtype=np.float64), base.size)  # +z, +y, +x
+    return lo, hi, length
+
+
+def undersampling(res, vol: Volume, tf: TransferFunction, ds: float) -> dict:
+    """Report of the TF features that samples hit or miss at random (a report only: results do not change; cached
+    per TF, value range and step).
+
+    A feature (`TransferFunction.features` within [0, 1]: a Gaussian's mu -+ sigma, a piecewise peak's non-zero
+    interval) is undersampled where the voxel edges whose x (clamped to [0, 1], as the kernels') reach it
+    (`voxel_edges`: on a plateau at its value, or across it) mostly step over it: their median rate of x times the
+    step ``ds`` (world units) is more than its width. A feature at a plateau's value is seen on the plateau however
+    steep the plateau's edges. Returns ``undersampled`` (bool; it also warns) and ``undersampled_features``, ``[x0, x1,
+    change of x over one step]`` each.
+    """
+
+    def make() -> dict:
+        lo_v, scale = vol.value_range[0], vol.value_scale
+        lo, hi, length = voxel_edges(res.volume)
+        lo, hi = (np.clip((v - lo_v) * scale, 0.0, 1.0) for v in (lo, hi))
+        rate = (hi - lo) / length
+        found = []
+        for x0, x1 in np.clip(tf.features(), 0.0, 1.0):
+            reach = (lo <= x1) & (hi >= x0)
+            dx = float(np.median(rate[reach])) * ds if x1 > x0 and reach.any() else 0.0
+            if dx > x1 - x0:
+                found.append([float(x0), float(x1), dx])
+        return {"undersampled": bool(found), "undersampled_features": found}
+
+    report = cached(res._get("undersampling", OrderedDict), (tf.digest, vol.value_range, ds), make, 8)
+    if report["undersampled"]:
+        x0, x1, dx = min(report["undersampled_features"], key=lambda f: f[1] - f[0])
+        warnings.warn(f"the TF's opacity feature over x in [{x0:.6g}, {x1:.6g}] is narrower than the change of x over "
+                      f"one step where the volume's values reach it ({dx:.3g}): samples hit or miss it at random "
+                      f"(settings['undersampled_features']; a step ~{(x1 - x0) / dx:.2g} times as long resolves it)",
+                      UndersamplingWarning, stacklevel=5)  # fmt: skip
+    return {**report, "undersampled_features": [list(f) for f in report["undersampled_features"]]}  # the caller's
 
 
 #: The step table keeps a full step's transparency at least this (float32 normal, so its log is finite).

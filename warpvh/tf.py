@@ -149,6 +149,22 @@ class PiecewiseLinear(_ByValue):
         knot_max = np.where(inside, self.ys[None, :], 0.0).max(axis=1)
         return np.maximum(out, knot_max.reshape(lo.shape))
 
+    def features(self) -> np.ndarray:
+        """(n, 2) float64 x intervals of finite width on which the function is non-zero (peaks, boxes): runs of
+        segments carrying some value, ended where it touches 0. A steep ramp up to a plateau is part of the plateau's
+        run (samples that skip the ramp still see the plateau); runs reaching past an end are not features."""
+        xs = np.concatenate([[-np.inf], self.xs, [np.inf]])  # constant beyond the ends
+        ys = np.concatenate([self.ys[:1], self.ys, self.ys[-1:]])
+        runs, start, end_y = [], None, 0.0
+        for i in np.nonzero(np.diff(xs) > 0)[0]:  # segments (xs[i], xs[i + 1]) of positive width, steps between
+            if start is not None and not (end_y > 0.0 and ys[i] > 0.0):  # the run ends at xs[i]
+                runs.append((start, xs[i]))
+                start = None
+            if start is None and max(ys[i], ys[i + 1]) > 0.0:
+                start = xs[i]
+            end_y = ys[i + 1]
+        return np.array([r for r in runs if np.isfinite(r[0])], dtype=np.float64).reshape(-1, 2)
+
     def to_dict(self) -> dict:
         return {"type": "piecewise", "points": [[_plain(x), _plain(y)] for x, y in zip(self.xs, self.ys)]}
 
@@ -217,6 +233,11 @@ class GaussianMixture(_ByValue):
         z = np.abs(nearest - self.mu) / self.sigma
         peak = np.where(z <= GAUSS_CUTOFF_SIGMAS, self.a * np.exp(-0.5 * z * z), 0.0)
         return np.minimum(peak.sum(axis=-1), 1.0)
+
+    def features(self) -> np.ndarray:
+        """(n, 2) float64 x intervals mu -+ sigma of the Gaussians of non-zero amplitude whose cut reaches [0, 1]."""
+        live = (self.a > 0.0) & (np.abs(np.clip(self.mu, 0.0, 1.0) - self.mu) <= GAUSS_CUTOFF_SIGMAS * self.sigma)
+        return np.stack([self.mu[live] - self.sigma[live], self.mu[live] + self.sigma[live]], axis=1)
 
     def to_dict(self) -> dict:
         return {
@@ -434,6 +455,14 @@ class TransferFunction:
         x = np.linspace(0.0, 1.0, n)
         o = self.opacity
         return (o.total(x) if isinstance(o, GaussianMixture) else o(x)).astype(np.float32)
+
+    def features(self) -> np.ndarray:
+        """(n, 2) float64 x intervals of the opacity's features (`PiecewiseLinear.features`,
+        `GaussianMixture.features`) and of the 2D widgets of non-zero amplitude along x (mx -+ sx): where samples must
+        land for a feature to be seen (see `warpvh.engine.undersampling`)."""
+        w = self.widgets
+        along_x = np.stack([w.mx - w.sx, w.mx + w.sx], axis=1)[w.a > 0.0] if w is not None else np.zeros((0, 2))
+        return np.concatenate([self.opacity.features(), along_x])
 
     @property
     def widgets(self) -> Widgets2D | None:
