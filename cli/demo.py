@@ -23,6 +23,9 @@ SCENE, PRESET = "head_phantom", "ct-skin-muscle-bone"
 CAMERA = {"azimuth": 35.0, "elevation": 25.0, "zoom": 1.4}
 IMAGE_SIZE, RAYS, BINS, GRADIENT_BINS = (256, 256), (128, 128), 128, 64
 BACKGROUND = (0.02, 0.02, 0.03, 1.0)
+#: Sample spacing in voxels: the TF's narrowest feature (x 0.258-0.264, the skin-muscle ramp's top) needs < 0.32 at
+#: the default 96^3 (`warpvh.engine.undersampling`); the library default, 0.5, hits or misses it at random.
+STEP = 0.25
 #: CT value intervals reported in the summary (the phantom's tissues, `warpvh.data_gen.STRUCTURE`).
 TISSUES = {"skin and muscle": (1000.0, 1250.0), "vessels": (1250.0, 1650.0), "bone": (1650.0, 4096.0)}
 
@@ -89,13 +92,16 @@ def demo(ctx, output, size, device, overwrite, as_json):
         vol = warpvh.Volume(make(SCENE, size, seed=0, dtype="uint16"), name=SCENE)
         tf = get_tf(PRESET)
         camera = warpvh.Camera(**CAMERA)
+        settings = warpvh.MarchSettings(step=STEP)
         bar.step("phantom")
         t0 = time.perf_counter()
-        image = warpvh.render(vol, tf, camera, size=IMAGE_SIZE, background=BACKGROUND, device=dev)
+        image = warpvh.render(vol, tf, camera, size=IMAGE_SIZE, background=BACKGROUND, settings=settings, device=dev)
         t_render = time.perf_counter() - t0
         bar.step("rendered")
         t0 = time.perf_counter()
-        h = warpvh.visibility_histogram(vol, tf, camera, rays=RAYS, bins=BINS, gradient_bins=GRADIENT_BINS, device=dev)
+        h = warpvh.visibility_histogram(
+            vol, tf, camera, rays=RAYS, bins=BINS, gradient_bins=GRADIENT_BINS, settings=settings, device=dev
+        )
         t_vh = time.perf_counter() - t0
         bar.step("histograms")
         shares = _shares(h)
@@ -104,9 +110,9 @@ def demo(ctx, output, size, device, overwrite, as_json):
         fig2 = plot_vh2d(h, tf, title=f"2D visibility histogram — {label}", value_label="CT value")
         bar.step("plots")
         summary = {
-            "command": "demo", "output": str(output), "scene": SCENE, "size": size, "tf": PRESET, "device": dev,
-            "files": {k: str(p) for k, p in paths.items()}, "render_seconds": t_render, "histogram_seconds": t_vh,
-            "rays_hit": h.rays_hit, "vh_sum": float(h.vh.sum()), "tissues": shares,
+            "command": "demo", "output": str(output), "scene": SCENE, "size": size, "tf": PRESET, "step": STEP,
+            "device": dev, "files": {k: str(p) for k, p in paths.items()}, "render_seconds": t_render,
+            "histogram_seconds": t_vh, "rays_hit": h.rays_hit, "vh_sum": float(h.vh.sum()), "tissues": shares,
         }  # fmt: skip
         import json
 

@@ -26,9 +26,19 @@ class _ClickHandler(logging.Handler):
             self.handleError(record)
 
 
-def _log_warning(message, category, filename, lineno, file=None, line=None):
-    """Library warnings (e.g. what a ParaView preset cannot hold) as one ``warpvh:`` line, not Python's two."""
-    logging.getLogger("warpvh").warning(" ".join(str(message).split()))
+def _warning_logger():
+    """A `warnings.showwarning` that logs library warnings (e.g. what a ParaView preset cannot hold) as one
+    ``warpvh:`` line, not Python's two, and each text once per command (a render and a histogram of one scene
+    raise the same warning from two call sites)."""
+    seen = set()
+
+    def log(message, category, filename, lineno, file=None, line=None):
+        text = " ".join(str(message).split())
+        if text not in seen:
+            seen.add(text)
+            logging.getLogger("warpvh").warning(text)
+
+    return log
 
 
 def _version() -> str:
@@ -63,7 +73,7 @@ def cli(ctx, verbose, quiet):
         logger.addHandler(handler)
         logger.propagate = False
     ctx.with_resource(warnings.catch_warnings())  # restored when the command ends
-    warnings.showwarning = _log_warning
+    warnings.showwarning = _warning_logger()
     ctx.obj = {"verbosity": verbosity}
 
 

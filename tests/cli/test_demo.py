@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from cli_util import listing, one_line_error
 from warpvh.cli.demo import FILES
 
@@ -42,3 +43,13 @@ def test_failed_write_leaves_no_directory(run, tmp_path, monkeypatch):
     r = run("demo", "-o", tmp_path / "demo", "--size", "16")
     assert r.exit_code == 1 and "disk full" in one_line_error(r)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.filterwarnings("always")  # not the suite's ignore of this one
+def test_a_warning_is_logged_once(run, tmp_path):
+    """The render and the histogram of one scene raise the same library warning (here the TF's narrowest feature,
+    undersampled on a 24^3 phantom) from two call sites: the command logs it once, as one line."""
+    r = run("demo", "-o", tmp_path / "demo", "--size", "24")
+    assert r.exit_code == 0, r.output
+    lines = [s for s in r.stderr.splitlines() if "narrower than the change of x over one step" in s]
+    assert len(lines) == 1 and lines[0].startswith("warpvh: ")
