@@ -106,7 +106,8 @@ class MarchParams:
     box_hi: wp.vec3
     value_lo: float  # x = clamp((v - value_lo) * value_scale, 0, 1)
     value_scale: float
-    tex_scale: float  # texture sample -> data units
+    tex_scale: float  # texture sample -> x: clamp(sample * tex_scale + tex_offset, 0, 1) (_resources.texture_mapping)
+    tex_offset: float
     gmag_scale: float  # gradient magnitude -> g / g_max
     ds: float  # step in world units
     inv_unit: float  # 1 / opacity unit distance
@@ -469,10 +470,13 @@ def march_kernel(flags: MarchFlags):
             elif wp.static(MODE == HIST_NEAREST):
                 val = nearest(vol_array, f)
             elif wp.static(TEX):
-                val = texture_value(vol, f, p.tex_scale)
+                val = texture_value(vol, f)
             else:
                 val = sample_array(vol_array, f)
-            x = wp.clamp((val - p.value_lo) * p.value_scale, 0.0, 1.0)
+            if wp.static(TEX and MODE != HIST_NEAREST):  # the sample's units and the value range in one FMA
+                x = wp.clamp(val * p.tex_scale + p.tex_offset, 0.0, 1.0)
+            else:
+                x = wp.clamp((val - p.value_lo) * p.value_scale, 0.0, 1.0)
             if wp.static(NEED_GMAG_VALUE and not PAIR):
                 if wp.static(MODE == HIST_NEAREST):
                     g = nearest(gmag_array, f)

@@ -170,6 +170,6 @@ def nearest(vol: Any, f: wp.vec3) -> float:
 
 
 @wp.func
-def texture_value(tex: wp.Texture3D, f: wp.vec3, scale: float) -> float:
-    """Hardware-filtered value at index f; ``scale`` undoes the texture's integer normalisation."""
-    return wp.texture_sample(tex, wp.vec3(f[0] + 0.5, f[1] + 0.5, f[2] + 0.5), dtype=float) * scale
+def texture_value(tex: wp.Texture3D, f: wp.vec3) -> float:
+    """Hardware-filtered sample at index f, in the texture's units (normalised for integer data)."""
+    return wp.texture_sample(tex, wp.vec3(f[0] + 0.5, f[1] + 0.5, f[2] + 0.5), dtype=float)

@@ -189,3 +189,29 @@ def test_post_samples_of_a_plateau_on_an_edge_keep_its_bin():
     vol = vh.Volume(np.full((6, 6, 6), 1020, np.uint16), value_range=(1000, 1400))
     h = vh.visibility_histogram(vol, TF, CAMERA, rays=16, bins=100, gradient_bins=None, step=0.37, device="cpu")
     assert h.vh[5] > 0 and h.vh[5] == h.vh.sum()
+
+
+#: (dtype, value range, bins): windows far from 0, where a texture sample's rounding is many times that of its x
+TEXTURE_CASES = [
+    ("uint8", (200, 240), 40),
+    ("uint16", (1000, 1400), 100),  # the fuzz's 1020
+    ("int16", (-3000, -2600), 400),
+    ("float32", (1000, 1400), 400),
+]
+
+
+@pytest.mark.parametrize("gradient_bins", [None, 8], ids=["value", "pair"])
+@pytest.mark.parametrize("dtype, value_range, nb", TEXTURE_CASES, ids=lambda c: str(c).replace(" ", ""))
+def test_texture_samples_of_a_plateau_on_an_edge_keep_its_bin(dtype, value_range, nb, gradient_bins, device):
+    """Plateaus of edge values sampled through the texture (with a 2D VH: the (value, |gradient|) texture): every
+    sample in the plateau's bin, as on the array path. The normalised sample had been scaled back to data units, less
+    lo, in float32: its rounding, 51 times x's own at 1020 over (1000, 1400), put 36 % of the samples one bin low."""
+    lo, hi = value_range
+    on = lo + np.arange(nb + 1) * (hi - lo) // nb
+    on = on[(np.arange(nb + 1) * (hi - lo)) % nb == 0]
+    for v in on[:: -(-len(on) // 8)]:  # 8 of them, from lo to hi
+        vol = vh.Volume(np.full((6, 6, 6), v, dtype), value_range=value_range)
+        h = vh.visibility_histogram(vol, TF, CAMERA, rays=12, bins=nb, gradient_bins=gradient_bins, step=0.37,
+                                    sampling="texture", device=device)  # fmt: skip
+        want = exact_bins([v], lo, hi, nb)[0]
+        assert h.vh[want] > 0 and h.vh[want] == h.vh.sum(), f"{v}: {1 - h.vh[want] / h.vh.sum():.3f} of the VH off"

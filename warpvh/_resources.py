@@ -25,13 +25,23 @@ _WP_DTYPES = {
     np.dtype(np.int16): wp.int16,
     np.dtype(np.float32): wp.float32,
 }
-#: Texture reads of integer data come back normalised; this undoes it (data units = sample * scale).
+#: Texture reads of integer data come back normalised (CUDA: texel / (2^n - 1), rounded to float32; int16 as
+#: max(v / 32767, -1), so -32768 reads as -32767, as on the CPU): data units = sample * scale.
 TEXTURE_SCALE = {
     np.dtype(np.uint8): 255.0,
     np.dtype(np.uint16): 65535.0,
     np.dtype(np.int16): 32767.0,
     np.dtype(np.float32): 1.0,
 }
+#: Margin of a texture sample's classification value, relative to the largest |value| of the value range (8 float32
+#: roundings). A plateau's sample is rounded by its normalisation (half an ulp), its filtering (the CPU's three nested
+#: a (1 - t) + b t, by up to ~4 ulps; CUDA's 8-bit weights sum to 1 exactly) and the multiply-add's float32 scale and
+#: offset (half an ulp each): a few ulps of the value, which (v - lo) / (hi - lo) turns into an error of x that a range
+#: far from 0 makes large against x (uint16 1020 over (1000, 1400): ~51 times x's own rounding), past `value_bin`'s
+#: relative margin: 36 % of a plateau's samples on an edge had gone one bin low. Every x is raised by the margin, so
+#: that plateaus on an edge keep their bin; for integer data it is below 1/32 of a data unit (2^-21 * 65535), so that
+#: integers off an edge keep theirs where a bin is wider than that.
+TEXTURE_MARGIN = 2.0**-21
 
 
 def resolve_device(device) -> wp.context.Device:
@@ -71,6 +81,19 @@ class VolumeResources:
     @property
     def texture(self) -> wp.Texture3D:
         return self._get("texture", lambda: _texture(self.volume.data, self.device))
+
+    def texture_mapping(self, value_range: tuple[float, float], pair: bool = False) -> tuple[float, float]:
+        """(a, b) of the classification value x = sample * a + b (clamped to [0, 1] by the kernel) of a `texture`
+        sample, or with ``pair`` of a `value_gradient_texture` value (in data units): the sample's units
+        (`TEXTURE_SCALE`) and the value range's (v - lo) / (hi - lo) folded into one multiply-add, made in float64
+        (a plateau's float32 sample, times 65535, less lo, had rounded thrice), b raised by `TEXTURE_MARGIN`. A
+        zero-width range maps every sample to 0."""
+        lo, hi = (float(v) for v in value_range)
+        if not hi > lo:
+            return 0.0, 0.0
+        inv = 1.0 / (hi - lo)
+        scale = 1.0 if pair else TEXTURE_SCALE[self.volume.data.dtype]
+        return scale * inv, (TEXTURE_MARGIN * max(abs(lo), abs(hi)) - lo) * inv
 
     def _gradients(self):
         def make():

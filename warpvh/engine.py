@@ -17,7 +17,7 @@ import warp as wp
 
 from warpvh import __version__
 from warpvh._checks import is_real
-from warpvh._resources import BRICK, TEXTURE_SCALE, add_rows, cached, dummy, read_back, resolve_device, volume_resources
+from warpvh._resources import BRICK, add_rows, cached, dummy, read_back, resolve_device, volume_resources
 from warpvh.camera import MAX_EXTENT, Camera, View
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import ALPHA_MAX, FIXED_SCALE, GAUSS_CUTOFF_SIGMAS
@@ -414,7 +414,6 @@ class Marcher:
         set_geometry(p, volume)
         p.value_lo = vol.value_range[0]
         p.value_scale = vol.value_scale
-        p.tex_scale = TEXTURE_SCALE[volume.data.dtype]
         p.gmag_scale = 1.0 / (gmax * res.gradient_scale)
         p.ds = ds
         p.inv_unit = 1.0 / unit
@@ -444,11 +443,11 @@ class Marcher:
         table = settings.table_size if tabulated else 0
         bricks = _brick_mask(res, vol, tf, dev, table) if flags.skip else dummy(dev, wp.uint8, 3)
         gmag = res.gradient_magnitude if flags.needs_gmag else dummy(dev, f32, 3)
-        if flags.pair:
-            p.tex_scale = 1.0
+        if flags.pair:  # the pair texture holds values in data units
             source = res.value_gradient_texture if texture else res.value_gradient
         else:
             source = res.texture if texture else res.array
+        p.tex_scale, p.tex_offset = res.texture_mapping(vol.value_range, pair=flags.pair)
         self.inputs = [
             views_wp, p,
             source, res.array,
@@ -852,11 +851,12 @@ def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchS
     return [table, gauss, pw_x, pw_y, k_table, tf2d, colors, color_x]
 
 
-#: Relative float32 rounding that the mask of empty bricks allows the kernels' classification and TF (16 roundings
+#: Relative float32 rounding that the mask of empty bricks allows the kernels' classification and TF (32 roundings
 #: of 2^-24): x = (v - lo) * scale comes out of a sample (three nested lerps, or a texture's filtering, each of which
-#: can round past its corners' range), a subtraction and a product in float32, and a Gaussian's cut
-#: |x - mu| / sigma <= 6 is tested in float32 on float32 mu and 1 / sigma.
-MASK_ROUNDING = 2.0**-20
+#: can round past its corners' range), a subtraction and a product in float32 (16), the texture path raises it by
+#: `TEXTURE_MARGIN` of max(|lo|, |hi|) * scale <= |lo| * scale + 1 (8 more), and a Gaussian's cut |x - mu| / sigma <= 6
+#: is tested in float32 on float32 mu and 1 / sigma.
+MASK_ROUNDING = 2.0**-19
 
 
 def _brick_mask(res, vol: Volume, tf: TransferFunction, dev, table_size: int = 0) -> wp.array:
