@@ -107,7 +107,6 @@ class MarchParams:
     value_lo: float  # x = clamp((v - value_lo) * value_scale, 0, 1)
     value_scale: float
     tex_scale: float  # texture sample -> x: clamp(sample * tex_scale + tex_offset, 0, 1) (_resources.texture_mapping)
-    tex_offset: float
     gmag_scale: float  # gradient magnitude -> g / g_max
     ds: float  # step in world units
     inv_unit: float  # 1 / opacity unit distance
@@ -129,6 +128,7 @@ class MarchParams:
     specular: float
     shininess: float
     background: wp.vec4  # premultiplied RGBA composited behind each ray: rgba + T * background
+    tex_offset: float  # last: inserted after tex_scale, it moved the other fields and the 2D VH's loop grew by one
 
 
 @wp.func
