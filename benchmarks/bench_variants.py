@@ -8,9 +8,11 @@ own target and put it first on PYTHONPATH):
 
 Cases (`bench_engine.py`'s scene: nested shells 256^3, dense TF, 512^2 orthographic rays, step 0.5, no early
 termination, no skipping; the render as there: 1024^2 shaded, azimuth 30, elevation 20, skipping on):
-vh1d2d (256 x 64 bins), vh1d, noscatter (the floor), render, render_noskip, and the first three with the volume's
-shape compiled in (``*_dims``, `MarchSettings.shape_constants`). Prints one line a case (the march
-kernel's median GPU ms and, on CUDA, its registers per thread) and writes them to ``--out`` as JSON.
+vh1d2d (256 x 64 bins), vh1d, noscatter (the floor), render, render_noskip, the first three with the volume's
+shape compiled in (``*_dims``, `MarchSettings.shape_constants`), vh1d_piecewise (an analytic piecewise-linear
+opacity of 14 points, tents at the dense TF's peaks: a loop over the points in the sample loop) and the 1D and 2D VH
+through textures (vh1d_texture, vh1d2d_texture). Prints one line a case (the march kernel's median GPU ms and, on
+CUDA, its registers per thread) and writes them to ``--out`` as JSON.
 """
 
 from __future__ import annotations
@@ -33,7 +35,11 @@ import warpvh
 from warpvh._resources import resolve_device
 from warpvh.engine import Marcher, MarchSettings
 
-CASES = ("vh1d2d", "vh1d", "noscatter", "render", "render_noskip", "vh1d2d_dims", "vh1d_dims", "noscatter_dims")
+CASES = ("vh1d2d", "vh1d", "noscatter", "render", "render_noskip", "vh1d2d_dims", "vh1d_dims", "noscatter_dims",
+         "vh1d_piecewise", "vh1d_texture", "vh1d2d_texture")  # fmt: skip
+#: The piecewise case's opacity: a floor of 0.003 and tents of 0.01 (half-width 0.06) at the dense TF's peaks.
+TENTS = ((0.0, 0.003), *((x + dx, 0.003 + 0.01 * (dx == 0)) for x in (0.25, 0.45, 0.65, 0.85)
+                         for dx in (-0.06, 0.0, 0.06)), (1.0, 0.003))  # fmt: skip
 CU_FUNC_ATTRIBUTE_NUM_REGS = 4
 
 
@@ -54,6 +60,8 @@ def marchers(n: int, device) -> dict:
     view = B.ortho_z(vol, 2 * n)
     dense = MarchSettings(step=B.STEP, early_termination=0.0, sampling="array", skip_empty=False)
     dims = replace(dense, shape_constants=True)
+    texture = replace(dense, sampling="texture")
+    ptf = warpvh.piecewise(TENTS, value_range=(0.0, 1.0), name="tents")
     rview = warpvh.Camera(azimuth=30.0, elevation=20.0).place(vol, 4 * n, 4 * n)
     peaks = [(a, v, s) for v, a, s in suggested_tf("nested_shells")]
     rtf = warpvh.gaussians(peaks, value_range=(0.0, 1.0), color=B.SHELL_COLORS, name="shells")
@@ -65,6 +73,9 @@ def marchers(n: int, device) -> dict:
         "vh1d2d_dims": (tf, view, 2 * n, dims, dict(bins=B.BINS, gradient_bins=B.GBINS)),
         "vh1d_dims": (tf, view, 2 * n, dims, dict(bins=B.BINS)),
         "noscatter_dims": (tf, view, 2 * n, dims, {}),
+        "vh1d_piecewise": (ptf, view, 2 * n, replace(dense, tf_eval="analytic"), dict(bins=B.BINS)),
+        "vh1d_texture": (tf, view, 2 * n, texture, dict(bins=B.BINS)),
+        "vh1d2d_texture": (tf, view, 2 * n, texture, dict(bins=B.BINS, gradient_bins=B.GBINS)),
         "render": (rtf, rview, 4 * n, MarchSettings(step=B.STEP), shaded),
         "render_noskip": (rtf, rview, 4 * n, MarchSettings(step=B.STEP, skip_empty=False), shaded),
     }
