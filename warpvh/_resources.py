@@ -86,14 +86,19 @@ class VolumeResources:
         """(a, b) of the classification value x = sample * a + b (clamped to [0, 1] by the kernel) of a `texture`
         sample, or with ``pair`` of a `value_gradient_texture` value (in data units): the sample's units
         (`TEXTURE_SCALE`) and the value range's (v - lo) / (hi - lo) folded into one multiply-add, made in float64
-        (a plateau's float32 sample, times 65535, less lo, had rounded thrice), b raised by `TEXTURE_MARGIN`. A
+        (a plateau's float32 sample, times 65535, less lo, had rounded thrice), b raised by `texture_margin`. A
         zero-width range maps every sample to 0."""
         lo, hi = (float(v) for v in value_range)
         if not hi > lo:
             return 0.0, 0.0
-        inv = 1.0 / (hi - lo)
         scale = 1.0 if pair else TEXTURE_SCALE[self.volume.data.dtype]
-        return scale * inv, (TEXTURE_MARGIN * max(abs(lo), abs(hi)) - lo) * inv
+        return scale / (hi - lo), self.texture_margin(value_range) - lo / (hi - lo)
+
+    @staticmethod
+    def texture_margin(value_range: tuple[float, float]) -> float:
+        """The rise of a texture sample's x: `TEXTURE_MARGIN` of max(|lo|, |hi|), in x (0 for a zero-width range)."""
+        lo, hi = (float(v) for v in value_range)
+        return TEXTURE_MARGIN * max(abs(lo), abs(hi)) / (hi - lo) if hi > lo else 0.0
 
     def _gradients(self):
         def make():

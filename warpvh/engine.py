@@ -441,7 +441,7 @@ class Marcher:
         self.out_state = wp.empty(n_rays, dtype=wp.uint8, device=dev)
         tabulated = flags.opacity in mk.TABULATED
         table = settings.table_size if tabulated else 0
-        bricks = _brick_mask(res, vol, tf, dev, table) if flags.skip else dummy(dev, wp.uint8, 3)
+        bricks = _brick_mask(res, vol, tf, dev, table, texture) if flags.skip else dummy(dev, wp.uint8, 3)
         gmag = res.gradient_magnitude if flags.needs_gmag else dummy(dev, f32, 3)
         if flags.pair:  # the pair texture holds values in data units
             source = res.value_gradient_texture if texture else res.value_gradient
@@ -851,28 +851,29 @@ def _make_tf_arrays(tf: TransferFunction, flags: mk.MarchFlags, settings: MarchS
     return [table, gauss, pw_x, pw_y, k_table, tf2d, colors, color_x]
 
 
-#: Relative float32 rounding that the mask of empty bricks allows the kernels' classification and TF (32 roundings
+#: Relative float32 rounding that the mask of empty bricks allows the kernels' classification and TF (16 roundings
 #: of 2^-24): x = (v - lo) * scale comes out of a sample (three nested lerps, or a texture's filtering, each of which
-#: can round past its corners' range), a subtraction and a product in float32 (16), the texture path raises it by
-#: `TEXTURE_MARGIN` of max(|lo|, |hi|) * scale <= |lo| * scale + 1 (8 more), and a Gaussian's cut |x - mu| / sigma <= 6
-#: is tested in float32 on float32 mu and 1 / sigma.
-MASK_ROUNDING = 2.0**-19
+#: can round past its corners' range), a subtraction and a product in float32, and a Gaussian's cut
+#: |x - mu| / sigma <= 6 is tested in float32 on float32 mu and 1 / sigma.
+MASK_ROUNDING = 2.0**-20
 
 
-def _brick_mask(res, vol: Volume, tf: TransferFunction, dev, table_size: int = 0) -> wp.array:
+def _brick_mask(res, vol: Volume, tf: TransferFunction, dev, table_size: int = 0, texture: bool = False) -> wp.array:
     """uint8 per brick: 1 where the TF gives some value in the brick's range a non-zero opacity (cached per TF).
 
     Conservative to float32: each brick's x range is made in float64 (the float32 brick ranges with a float scalar
     had been classified in float32 under NumPy 2, and a TF step at the x of a plateau's value, 0.12625 for -495 over
     (-1000, 3000), had come out one float32 below it: the plateau skipped, though the kernels see the step), widened by
-    the kernels' rounding (`MASK_ROUNDING`), also past [0, 1], and a table's cell; a Gaussian's reach by its float32
-    cut's."""
+    the kernels' rounding (`MASK_ROUNDING`) and with ``texture`` the texture path's margin (`texture_margin`), also
+    past [0, 1], and a table's cell; a Gaussian's reach by its float32 cut's."""
 
     def make():
         rng = res.brick_ranges.astype(np.float64)
         lo_v, scale = vol.value_range[0], vol.value_scale
         magnitude = np.maximum(np.abs(rng[..., 0]), np.abs(rng[..., 1])) + abs(lo_v)
         pad = MASK_ROUNDING * (magnitude * scale + 1.0)
+        if texture:  # the kernels raise a texture sample's x by the margin
+            pad = pad + res.texture_margin(vol.value_range)
         if table_size:  # a table spreads non-zero entries by one cell
             pad = pad + 1.0 / (table_size - 1)
         # the kernels clamp x to [0, 1] (the interval keeps the clamped values), and float32 rounds a TF knot within
@@ -889,4 +890,4 @@ def _brick_mask(res, vol: Volume, tf: TransferFunction, dev, table_size: int = 0
         return wp.array(visible.astype(np.uint8), dtype=wp.uint8, device=dev)
 
     masks = res._get("brick_masks", OrderedDict)  # the last few TFs (an optimiser changes it every step)
-    return cached(masks, (tf.digest, vol.value_range, table_size), make, 8)
+    return cached(masks, (tf.digest, vol.value_range, table_size, texture), make, 8)
