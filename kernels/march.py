@@ -30,8 +30,6 @@ RAYS_CAMERA, RAYS_SPHERICAL, RAYS_CYLINDRICAL = 0, 1, 2
 RAY_MISSED, RAY_EXITED, RAY_TERMINATED = 0, 1, 2
 #: Direction components smaller than this are treated as parallel to the slab.
 PARALLEL_EPS = wp.constant(1e-12)
-#: Gradient lengths below this give unshaded (ambient + diffuse = 1) samples.
-NORMAL_EPS = wp.constant(1e-12)
 #: Accumulated opacity at which the depth channel records a surface.
 DEPTH_OPACITY = wp.constant(0.5)
 #: A skip over an empty brick lands this many steps (a fraction of one) short of the brick's exit as the ray parameter
@@ -127,6 +125,7 @@ class MarchParams:
     diffuse: float
     specular: float
     shininess: float
+    inv_shade_gradient: float  # 1 / the gradient length (device units) over which shading fades in from none
     background: wp.vec4  # premultiplied RGBA composited behind each ray: rgba + T * background
     tex_offset: float  # last: inserted after tex_scale, it moved the other fields and the 2D VH's loop grew by one
 
@@ -561,10 +560,11 @@ def march_kernel(flags: MarchFlags):
                     gl = wp.length(gv3)
                     lit = float(1.0)
                     spec = float(0.0)
-                    if gl > NORMAL_EPS:
+                    if gl > 0.0:  # faded in with the gradient's length: a vanishing gradient's normal is noise
+                        fade = wp.min(gl * p.inv_shade_gradient, 1.0)
                         ndl = wp.abs(wp.dot(gv3, d)) / gl  # headlight: light and viewer along -d
-                        lit = p.ambient + p.diffuse * ndl
-                        spec = p.specular * wp.pow(ndl, p.shininess)
+                        lit = 1.0 + fade * (p.ambient + p.diffuse * ndl - 1.0)
+                        spec = fade * p.specular * wp.pow(ndl, p.shininess)
                     c = c * lit + wp.vec3(spec)
                 rgb = rgb + c * vis
                 if depth == 0.0 and 1.0 - T * at[1] >= DEPTH_OPACITY:

@@ -46,6 +46,13 @@ CUDA_REPLICAS_2D = 32
 #: Threads per block of the march on CUDA.
 CUDA_BLOCK_DIM = 256
 MAX_BINS = 1 << 16
+#: Blinn-Phong headlight of renders: ambient, diffuse, specular, shininess.
+AMBIENT, DIFFUSE, SPECULAR, SHININESS = 0.25, 0.75, 0.35, 24.0
+#: Shading fades in linearly over gradient lengths up to this fraction of the data's range per smallest voxel spacing
+#: (none where the gradient vanishes, full above): the normal of a gradient ulps from zero is noise, and a sample on a
+#: plateau's boundary plane (the middle ray of an axis view) had been lit at random by the rounding of its trilinear
+#: weights, up to 0.3 of its colour off the reference (which cut at 1e-12, the kernels at 1e-12 of another scale).
+SHADE_GRADIENT = 2.0**-10
 MAX_BINS_2D = 1 << 22
 
 
@@ -338,6 +345,13 @@ def steps_capped(volume: Volume, settings: MarchSettings) -> bool:
     return step_world(volume, settings) > settings.step * float(np.min(volume.spacing))
 
 
+def shade_gradient(volume: Volume) -> float:
+    """The gradient length (data units per world unit) above which renders are fully shaded: `SHADE_GRADIENT` of the
+    data's range (1 where it is constant) per smallest voxel spacing."""
+    lo, hi = volume.data_range
+    return SHADE_GRADIENT * ((hi - lo) if hi > lo else 1.0) / float(np.min(volume.spacing))
+
+
 def step_world(volume: Volume, settings: MarchSettings) -> float:
     """A full step in world units: ``settings.step`` smallest spacings, but no shorter than the diagonal over
     `MAX_STEPS`, where the longest rays are stretched anyway (far below it 1 / step leaves float32)."""
@@ -425,7 +439,8 @@ class Marcher:
         p.n_rep, p.n_rep2 = n_rep, n_rep2
         p.k_global = float(tf.gradient_exponent) if modulation == mk.MOD_GLOBAL else 0.0
         p.brick = BRICK
-        p.ambient, p.diffuse, p.specular, p.shininess = 0.25, 0.75, 0.35, 24.0
+        p.ambient, p.diffuse, p.specular, p.shininess = AMBIENT, DIFFUSE, SPECULAR, SHININESS
+        p.inv_shade_gradient = 1.0 / (shade_gradient(volume) * res.gradient_scale)
         p.background = wp.vec4(*(float(c) for c in background))
 
         views_wp = view_table(views, volume, dev, camera=rays == "camera")

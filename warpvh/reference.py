@@ -11,11 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from warpvh.camera import View
-from warpvh.engine import EARLY_TERMINATION
+from warpvh.engine import AMBIENT, DIFFUSE, EARLY_TERMINATION, SHININESS, SPECULAR, shade_gradient
 from warpvh.tf import TransferFunction
 from warpvh.volume import Volume
-
-AMBIENT, DIFFUSE, SPECULAR, SHININESS = 0.25, 0.75, 0.35, 24.0
 
 
 def gradient(volume: Volume, dtype=np.float64) -> np.ndarray:
@@ -97,9 +95,11 @@ def march(
     early_termination: float = EARLY_TERMINATION,
     render: bool = False,
     shading: bool = False,
+    depth_opacity: float = 0.5,
     dtype=np.float64,
 ) -> dict:
-    """March every ray of ``view``; returns vh, vh2d, transmittance, state (and rgba, depth when rendering)."""
+    """March every ray of ``view``; returns vh, vh2d, transmittance, state (and rgba, depth when rendering: depth is
+    the first sample's midpoint where the accumulated opacity reaches ``depth_opacity``, 0 where none does)."""
     vol = volume.with_value_range(tf.value_range) if tf.value_range is not None else volume
     data = volume.data.astype(dtype)
     (lo_v, hi_v), scale = vol.value_range, vol.value_scale
@@ -187,13 +187,13 @@ def march(
             if shading:
                 gv = _trilinear(grad, f)
                 gl = np.linalg.norm(gv, axis=1)
-                ndl = np.abs((gv * d[r]).sum(axis=1)) / np.where(gl > 1e-12, gl, 1.0)
-                lit = np.where(gl > 1e-12, AMBIENT + DIFFUSE * ndl, 1.0)
-                spec = np.where(gl > 1e-12, SPECULAR * ndl**SHININESS, 0.0)
-                c = c * lit[:, None] + spec[:, None]
+                fade = np.minimum(gl / shade_gradient(volume), 1.0)  # shading fades in with the gradient's length
+                ndl = np.abs((gv * d[r]).sum(axis=1)) / np.where(gl > 0, gl, 1.0)
+                lit = 1.0 + fade * (AMBIENT + DIFFUSE * ndl - 1.0)
+                c = c * lit[:, None] + (fade * SPECULAR * ndl**SHININESS)[:, None]
             rgb[r] += c * vis[:, None]
             after = T[r] * np.exp(lt)
-            first = (depth[r] == 0) & (1 - after >= 0.5)
+            first = (depth[r] == 0) & (1 - after >= depth_opacity)
             depth[r[first]] = tm[first]
         T[r] = T[r] * np.exp(lt)
         stop = T[r] < early_termination

@@ -45,7 +45,9 @@ def render(
 
     Args:
         size: image size, an int (square) or (width, height).
-        shading: Blinn-Phong shading from gradient normals (headlight).
+        shading: Blinn-Phong shading from gradient normals (headlight), faded in over gradient lengths up to
+            `warpvh.engine.SHADE_GRADIENT` of the data's range per smallest voxel spacing (unshaded where the
+            gradient vanishes: plateaus, constant volumes).
         background: straight (not premultiplied) RGBA behind the volume; the result is premultiplied,
             ``rgb + T * a_bg * rgb_bg``.
         settings, device, setting_overrides: as for `visibility_histogram`; unless ``settings`` is given, rays
