@@ -1002,36 +1002,34 @@ def _dummy(dev, dtype, ndim: int = 1):
 # float64 reference
 
 
-def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
-    """An independent float64 NumPy evaluation of the energy of ``energy`` at theta (no early termination).
+@dataclass(frozen=True)
+class ReferenceSamples:
+    """The samples of `reference_energy` (float64, independent of theta): one entry per view and step, the rays
+    still marching, their value x, clipped g / g_max (None where the energy reads no gradient), segment length in
+    unit distances and Jacobian weight (1 for camera rays)."""
 
-    Samples, trilinear values, gradient magnitudes, the importance table, value bins, radial rays and their
-    Jacobian follow the kernels' conventions; nothing is shared with them. Slow: for tiny scenes in tests.
-    """
+    steps: list  # [(view index, ray indices, x, gn, rr, jw)]
+    rays: int  # rays per view
+
+
+def reference_samples(energy: VisibilityEnergy) -> ReferenceSamples:
+    """Every ray sample of the views of ``energy`` (float64, no early termination), as the kernels place them."""
     from warpvh.reference import _trilinear, gradient, view_rays
 
-    theta = np.asarray(theta, dtype=np.float64)
     lay = energy.layout
     volume = energy.volume
     vol = energy.classified
     data = volume.data.astype(np.float64)
-    t2 = energy.tf0.opacity_2d
-    gmag = np.linalg.norm(gradient(volume), axis=-1) if lay.nk or t2 is not None else None
+    gmag = np.linalg.norm(gradient(volume), axis=-1) if lay.nk or energy.tf0.opacity_2d is not None else None
     spacing = np.asarray(volume.spacing, np.float64)
     origin = np.asarray(volume.origin, np.float64)
     lo_b, hi_b = volume.box
-    table_x = np.linspace(0.0, 1.0, IMPORTANCE_SIZE)
-    table = energy.settings.table_size if energy.uses_table(theta) else 0
-    target = energy.visibility == "target"
-    nb = energy.target.size if target else 0
-    vh = np.zeros(nb)
-    e_raw = 0.0
-    for view in energy.views:
+    steps = []
+    for iv, view in enumerate(energy.views):
         o, d, t0, t1, jac = view_rays(view, energy.rays, energy.width, energy.height, lo_b, hi_b)
         length = t1 - t0
         hit = length > 0
         n = np.where(hit, np.ceil(np.where(hit, length, 0) / energy.ds), 0).astype(np.int64)
-        T = np.ones(o.shape[0])
         for k in range(int(n.max()) if n.size else 0):
             r = np.nonzero(k < n)[0]
             ta = t0[r] + k * energy.ds
@@ -1040,23 +1038,45 @@ def reference_energy(energy: VisibilityEnergy, theta: np.ndarray) -> Parts:
             f = (o[r] + tm[:, None] * d[r] - origin) / spacing
             x = np.clip((_trilinear(data, f) - vol.value_range[0]) * vol.value_scale, 0.0, 1.0)
             gn = np.clip(_trilinear(gmag, f) / energy.gmax, 0.0, 1.0) if gmag is not None else None
-            a = np.clip(model(theta, lay, x, gn, table=table, tf0=energy.tf0, widget_nodes=True), 0.0, _F32_ALPHA_MAX)
-            jw = 1.0
+            jw = np.ones(r.size)
             if energy.rays != "camera":
                 rho = 1.0 - tm / view.half_width  # r / R
                 jw = jac[r] * rho * rho if energy.rays == "spherical" else rho
-            rr = seg / energy.unit
-            lt = rr * np.log1p(-a)
-            if target:
-                b = np.minimum((x * nb).astype(np.int64), nb - 1)
-                np.add.at(vh, b, jw * T[r] * -np.expm1(lt))
+            steps.append((iv, r, x, gn, seg / energy.unit, jw))
+    return ReferenceSamples(steps, energy.width * energy.height)
+
+
+def reference_energy(energy: VisibilityEnergy, theta: np.ndarray, samples: ReferenceSamples | None = None) -> Parts:
+    """An independent float64 NumPy evaluation of the energy of ``energy`` at theta (no early termination).
+
+    Samples, trilinear values, gradient magnitudes, the importance table, value bins, radial rays and their
+    Jacobian follow the kernels' conventions; nothing is shared with them. Slow: for tiny scenes in tests.
+    ``samples``: `reference_samples` of ``energy`` (made here if not given; reuse them across thetas).
+    """
+    theta = np.asarray(theta, dtype=np.float64)
+    samples = reference_samples(energy) if samples is None else samples
+    lay = energy.layout
+    table_x = np.linspace(0.0, 1.0, IMPORTANCE_SIZE)
+    table = energy.settings.table_size if energy.uses_table(theta) else 0
+    target = energy.visibility == "target"
+    nb = energy.target.size if target else 0
+    vh = np.zeros(nb)
+    e_raw = 0.0
+    T = np.ones((len(energy.views), samples.rays))
+    for iv, r, x, gn, rr, jw in samples.steps:
+        a = np.clip(model(theta, lay, x, gn, table=table, tf0=energy.tf0, widget_nodes=True), 0.0, _F32_ALPHA_MAX)
+        lt = rr * np.log1p(-a)
+        Tr = T[iv, r]
+        if target:
+            b = np.minimum((x * nb).astype(np.int64), nb - 1)
+            np.add.at(vh, b, jw * Tr * -np.expm1(lt))
+        else:
+            w = np.interp(x, table_x, energy.importance) * jw
+            if energy.visibility == "transmittance":
+                e_raw -= float((w * rr * Tr).sum())
             else:
-                w = np.interp(x, table_x, energy.importance) * jw
-                if energy.visibility == "transmittance":
-                    e_raw -= float((w * rr * T[r]).sum())
-                else:
-                    e_raw -= float((w * T[r] * -np.expm1(lt)).sum())
-            T[r] = T[r] * np.exp(lt)
+                e_raw -= float((w * Tr * -np.expm1(lt)).sum())
+        T[iv, r] = Tr * np.exp(lt)
     if target:  # KL(q || p), p = (V / S + eps) / (1 + nb eps), V / S = 0 for S = 0
         q, eps, total = energy.target, TARGET_EPS, vh.sum()
         pn = (vh / total if total > 0 else np.zeros(nb)) + eps
