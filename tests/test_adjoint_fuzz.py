@@ -14,14 +14,18 @@ Asserted at every theta:
 1. the energy equals `reference_energy` within float32's reach (`float32_tolerance`);
 2. each free parameter's gradient equals central differences of the float64 reference, except where the FD step
    straddles a kink of the model (`kinks`: a Gaussian's cut at GAUSS_CUTOFF_SIGMAS, the mixture's or the widgets'
-   clip at 1, the alpha clamp, a knot of K(x) crossing a sample, the k = 0 hold, a switch of "auto"'s model);
+   clip at 1, the alpha clamp, a knot of K(x) crossing a sample, the k = 0 hold, a switch of "auto"'s model), read
+   from the model's discrete state over every sample at the FD points (`fd_scheme`); one-sided differences where
+   theta sits on a kink (an amplitude at 0) or a bound, and a step cut tenfold where the FD has not converged;
 3. energy and gradient are finite.
 
 Float32 tolerance: the kernels see theta and the sample values in float32. The reference is evaluated once more at
 theta rounded to float32 with every sample's x (and g / g_max) moved by the kernels' rounding bound (`x_rounding`),
 and the difference, a few times over, is added to a float32 floor: where the model is sensitive (delta-like
 Gaussians, alpha near 1, where 1 - a itself rounds) the tolerance widens exactly as much as float32 noise can move the
-result, and no further.
+result, and no further. The target term adds the cancellation of its amplitude derivatives (KL is invariant to the
+VH's scale, so at a near-transparent TF they are the remainder of terms 1 / a larger), and thetas whose VH mass
+underflows float32 are not compared (`VH_UNDERFLOW`).
 """
 
 from __future__ import annotations
