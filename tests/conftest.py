@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import warp as wp
 
@@ -15,3 +17,13 @@ DEVICES = ["cpu"] + [pytest.param(d.alias, marks=pytest.mark.cuda) for d in wp.g
 @pytest.fixture(params=DEVICES)
 def device(request):
     return request.param
+
+
+def pytest_collection_modifyitems(config, items):
+    """``slow`` tests (long seeded sweeps) run only with WARPVH_SLOW=1: the default suite stays a few minutes."""
+    if os.environ.get("WARPVH_SLOW"):
+        return
+    skip = pytest.mark.skip(reason="a long sweep: set WARPVH_SLOW=1 to run it")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)

@@ -31,7 +31,6 @@ underflows float32 are not compared (`VH_UNDERFLOW`).
 from __future__ import annotations
 
 import dataclasses
-import os
 
 import numpy as np
 import pytest
@@ -487,7 +486,6 @@ def test_energy_and_gradient_match_the_reference(device, variant):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("WARPVH_SLOW"), reason="the long sweep: set WARPVH_SLOW=1 (~2 min on 2 cores)")
 @pytest.mark.filterwarnings("ignore:value_range .* float32 values")
 @pytest.mark.parametrize("variant", list(VARIANTS) + list(SLOW_VARIANTS))
 def test_energy_and_gradient_sweep(device, variant):
