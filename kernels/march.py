@@ -73,6 +73,12 @@ class MarchFlags:
         return self.hist_mode != HIST_NEAREST and self.needs_gmag
 
     @property
+    def reads_array(self) -> bool:
+        """Whether the kernel reads the volume's own array (``vol_array``): to sample it, or for nearest
+        classification or fractional bins (a texture or the pairs sample the others)."""
+        return (not self.texture and not self.pair) or self.hist_mode != HIST_POST
+
+    @property
     def needs_grad(self) -> bool:
         return self.render and self.shading
 

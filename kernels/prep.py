@@ -21,19 +21,25 @@ def central_difference(vol: Any, k: int, j: int, i: int, axis: int) -> float:
 def gradient_kernel(
     vol: wp.array3d(dtype=Any),
     inv_spacing: wp.vec3,
+    store_grad: int,
+    store_gmag: int,
     out_grad: wp.array3d(dtype=wp.vec3),
     out_gmag: wp.array3d(dtype=float),
 ):
-    """One thread: the world-space gradient (data units per world unit) and its length at voxel [k, j, i]."""
+    """One thread: the world-space gradient (data units per world unit) and its length at voxel [k, j, i], each
+    stored where asked for (the other output may be a placeholder): one kernel, so the lengths are the same bits
+    whichever are stored."""
     k, j, i = wp.tid()
     g = wp.vec3(
         central_difference(vol, k, j, i, 0) * inv_spacing[0],
         central_difference(vol, k, j, i, 1) * inv_spacing[1],
         central_difference(vol, k, j, i, 2) * inv_spacing[2],
     )
-    out_grad[k, j, i] = g
-    m = wp.max(wp.abs(g[0]), wp.max(wp.abs(g[1]), wp.abs(g[2])))  # its squares over- or underflow far sooner
-    out_gmag[k, j, i] = wp.where(m > 0.0, m * wp.length(g / m), 0.0)
+    if store_grad != 0:
+        out_grad[k, j, i] = g
+    if store_gmag != 0:
+        m = wp.max(wp.abs(g[0]), wp.max(wp.abs(g[1]), wp.abs(g[2])))  # its squares over- or underflow far sooner
+        out_gmag[k, j, i] = wp.where(m > 0.0, m * wp.length(g / m), 0.0)
 
 
 @wp.kernel(enable_backward=False)

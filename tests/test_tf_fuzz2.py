@@ -262,7 +262,7 @@ def test_a_delta_like_feature_between_plateaus_is_reported():
     assert ref["vh"].sum() == 0.0 and h.settings["undersampled"]
     ((x0, x1, dx),) = h.settings["undersampled_features"]
     assert (x0, x1) == (0.45 - 1e-6, 0.45 + 1e-6) and dx == pytest.approx(100 / 255)
-    assert "gradients" not in engine.volume_resources(vol, "cpu")._cache
+    assert not {"gradient", "gradient_magnitude"} & set(engine.volume_resources(vol, "cpu")._cache)
     box = vh.piecewise([(0.3, 0.0), (0.3, 0.8), (0.31, 0.8), (0.31, 0.0)])
     with pytest.warns(engine.UndersamplingWarning, match=r"x in \[0.3, 0.31\]"):
         assert against_reference(vol, box)[0].settings["undersampled"]

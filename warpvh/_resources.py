@@ -100,16 +100,22 @@ class VolumeResources:
         lo, hi = (float(v) for v in value_range)
         return TEXTURE_MARGIN * max(abs(lo), abs(hi)) / (hi - lo) if hi > lo else 0.0
 
-    def _gradients(self):
-        def make():
-            shape = self.volume.shape
-            grad = wp.empty(shape, dtype=wp.vec3, device=self.device)
-            gmag = wp.empty(shape, dtype=float, device=self.device)
-            inv = wp.vec3(*(self.gradient_scale / s for s in self.volume.spacing))
-            wp.launch(gradient_kernel, dim=shape, inputs=[self.array, inv], outputs=[grad, gmag], device=self.device)
-            return grad, gmag
+    def _gradient_field(self, key: str) -> wp.array:
+        """``"gradient"`` (vec3) or ``"gradient_magnitude"`` (float), each made by its own launch of
+        `gradient_kernel` when first asked for: a 2D histogram or a gradient-modulated TF reads only the lengths (the
+        vectors had been made with them, 12 bytes a voxel unread), a shaded render only the vectors."""
 
-        return self._get("gradients", make)
+        def make():
+            shape, dev = self.volume.shape, self.device
+            vector = key == "gradient"
+            out = wp.empty(shape, dtype=wp.vec3 if vector else float, device=dev)
+            grad, gmag = (out, dummy(dev, float, 3)) if vector else (dummy(dev, wp.vec3, 3), out)
+            inv = wp.vec3(*(self.gradient_scale / s for s in self.volume.spacing))
+            wp.launch(gradient_kernel, dim=shape, inputs=[self.array, inv, int(vector), int(not vector)],
+                      outputs=[grad, gmag], device=dev)  # fmt: skip
+            return out
+
+        return self._get(key, make)
 
     @property
     def gradient_scale(self) -> float:
@@ -123,32 +129,33 @@ class VolumeResources:
     @property
     def gradient(self) -> wp.array:
         """World-space gradient vectors times `gradient_scale` (data units per world unit), shape [z, y, x]."""
-        return self._gradients()[0]
+        return self._gradient_field("gradient")
 
     @property
     def gradient_magnitude(self) -> wp.array:
         """Their lengths (times `gradient_scale`)."""
-        return self._gradients()[1]
+        return self._gradient_field("gradient_magnitude")
 
     @property
     def value_gradient(self) -> wp.array:
         """(value in data units, gradient magnitude) as a vec2 array3d: one load per corner gives both."""
 
-        def make():
-            out = wp.empty(self.volume.shape, dtype=wp.vec2, device=self.device)
-            wp.launch(value_gradient_kernel, dim=out.shape, inputs=[self.array, self.gradient_magnitude],
-                      outputs=[out], device=self.device)  # fmt: skip
-            return out
+        return self._get("value_gmag", self._value_gradient_pairs)
 
-        return self._get("value_gmag", make)
+    def _value_gradient_pairs(self) -> wp.array:
+        out = wp.empty(self.volume.shape, dtype=wp.vec2, device=self.device)
+        wp.launch(value_gradient_kernel, dim=out.shape, inputs=[self.array, self.gradient_magnitude],
+                  outputs=[out], device=self.device)  # fmt: skip
+        return out
 
     @property
     def value_gradient_texture(self) -> wp.Texture3D:
-        """The same as a two-channel float texture, copied from `value_gradient` on the device (as float channels:
-        the CPU texture's copy does not take vec2)."""
+        """The same as a two-channel float texture, copied on the device from `value_gradient`'s pairs (as float
+        channels: the CPU texture's copy does not take vec2), which are not kept unless an array-sampled scene has
+        made them (8 bytes a voxel that texture sampling never reads)."""
 
         def make():
-            pairs = self.value_gradient
+            pairs = self._cache["value_gmag"] if "value_gmag" in self._cache else self._value_gradient_pairs()
             channels = wp.array(ptr=pairs.ptr, shape=(*pairs.shape, 2), dtype=float, device=self.device)
             return _texture(channels, self.device)
 

@@ -17,7 +17,7 @@ import warp as wp
 
 from warpvh import __version__
 from warpvh._checks import is_real
-from warpvh._resources import BRICK, add_rows, cached, dummy, read_back, resolve_device, volume_resources
+from warpvh._resources import BRICK, add_rows, cached, dummy, read_back, resolve_device, volume_resources, wp_dtype
 from warpvh.camera import MAX_EXTENT, Camera, View
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import ALPHA_MAX, FIXED_SCALE, GAUSS_CUTOFF_SIGMAS
@@ -398,7 +398,7 @@ class Marcher:
         modulation = _modulation(tf)
         self.vh_from_2d = vh_from_2d(bins, gradient_bins)
         self.flags = flags = mk.MarchFlags(
-            vol_dtype=res.array.dtype,
+            vol_dtype=wp_dtype(volume),
             texture=texture,
             opacity=_opacity_kind(tf, settings, step),
             modulation=modulation,
@@ -414,7 +414,7 @@ class Marcher:
             deterministic=settings.deterministic,
             hist_f64=not dev.is_cuda,
             fast_math=settings.fast_math and dev.is_cuda,
-            dims=tuple(res.array.shape) if settings.shape_constants and not texture else None,
+            dims=tuple(volume.shape) if settings.shape_constants and not texture else None,
         )
         self.kernel = mk.march_kernel(flags)
         table_step = step if flags.opacity == mk.OPACITY_STEP_TABLE else None
@@ -465,7 +465,7 @@ class Marcher:
         p.tex_scale, p.tex_offset = res.texture_mapping(vol.value_range, pair=flags.pair)
         self.inputs = [
             views_wp, p,
-            source, res.array,
+            source, res.array if flags.reads_array else dummy(dev, flags.vol_dtype, 3),
             gmag,
             res.gradient if flags.needs_grad else dummy(dev, vec3, 3),
             bricks, *_tf_arrays(tf, flags, settings, table_step, dev),

@@ -1,0 +1,121 @@
+"""A scene pays nothing for what it does not use: the device resources a scene builds are exactly those its kernel
+variant reads, and the TF tables and reports it does not need are never made."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import pytest
+from support import scene_tf
+from warpvh.data_gen import make
+
+import warpvh as vh
+from warpvh import engine
+from warpvh._resources import VolumeResources, resolve_device, volume_resources
+from warpvh.energy import VisibilityEnergy
+from warpvh.tf import TransferFunction, Widgets2D
+
+TF = scene_tf("nested_shells")
+MODULATED = TransferFunction(TF.opacity, gradient_exponent=1.0)
+WIDGETS = TransferFunction(TF.opacity, opacity_2d=Widgets2D([0.9], [0.5], [0.5], [0.1], [0.3]))
+#: Built by every scene: the undersampling report (per TF), on the host.
+REPORT = {"undersampling"}
+SKIP = {"brick_ranges", "brick_masks"}
+PAIRS = {"gradient_magnitude", "gmax", "value_gmag"}  # value and |gradient| sampled together
+PAIR_TEXTURE = {"gradient_magnitude", "gmax", "value_gmag_texture"}
+TEXTURE_RENDER = dict(size=8, shading=False, sampling="texture")
+VH = dict(rays=8, gradient_bins=None)
+VH2 = dict(rays=8, gradient_bins=4)
+SCENES = {  # name: (call, TF, keyword arguments, the resources built besides REPORT)
+    "vh1d": (vh.visibility_histogram, TF, VH, {"array", *SKIP}),
+    "vh1d_noskip": (vh.visibility_histogram, TF, dict(VH, skip_empty=False), {"array"}),
+    "vh1d_nearest": (vh.visibility_histogram, TF, dict(VH, mode="nearest"), {"array", *SKIP}),
+    "vh1d_texture": (vh.visibility_histogram, TF, dict(VH, sampling="texture"), {"array", "texture", *SKIP}),
+    "vh2d": (vh.visibility_histogram, TF, VH2, {"array", *SKIP, *PAIRS}),
+    "vh2d_fractional": (vh.visibility_histogram, TF, dict(VH2, mode="fractional"), {"array", *SKIP, *PAIRS}),
+    # the pairs' texture is copied from pairs that are then dropped: texture sampling never reads them
+    "vh2d_texture": (vh.visibility_histogram, TF, dict(VH2, sampling="texture"), {"array", *SKIP, *PAIR_TEXTURE}),
+    "vh1d_modulated": (vh.visibility_histogram, MODULATED, VH, {"array", *SKIP, *PAIRS}),
+    "vh1d_widgets": (vh.visibility_histogram, WIDGETS, VH, {"array", *SKIP, *PAIRS}),
+    "render": (vh.render, TF, dict(size=8, shading=False), {"array", *SKIP}),
+    "render_shaded": (vh.render, TF, dict(size=8), {"array", *SKIP, "gradient"}),  # no magnitudes: shading
+    "render_shaded_modulated": (vh.render, MODULATED, dict(size=8), {"array", *SKIP, *PAIRS, "gradient"}),
+    "render_texture_noskip": (vh.render, TF, dict(TEXTURE_RENDER, skip_empty=False), {"texture"}),
+}
+
+
+def built(volume: vh.Volume, device) -> set:
+    """The named device resources of ``volume`` (the data histograms' keys are tuples: per binning)."""
+    return {k for k in volume_resources(volume, resolve_device(device))._cache if isinstance(k, str)}
+
+
+def shells() -> vh.Volume:
+    return vh.Volume(make("nested_shells", 16))  # a new one: its own device resources
+
+
+@pytest.mark.parametrize("scene", SCENES)
+def test_a_scene_builds_only_the_device_resources_it_reads(device, scene):
+    """No gradient vectors for a 2D histogram or a gradient-modulated TF (12 bytes a voxel, only shading reads them)
+    and no magnitudes for a shaded render; no brick ranges without empty-space skipping; no (value, |gradient|)
+    array behind its texture, no volume array for a texture render without bins or bricks."""
+    call, tf, kw, want = SCENES[scene]
+    vol = shells()
+    call(vol, tf, device=device, **kw)
+    assert built(vol, device) == want | REPORT
+
+
+def test_gradient_vectors_and_magnitudes_are_made_apart_and_agree(device):
+    """The two are made by separate launches of one kernel, in either order, and still agree."""
+    for first in ("gradient", "gradient_magnitude"):
+        res = VolumeResources(vh.Volume(make("nested_shells", 12)), resolve_device(device))
+        getattr(res, first)
+        assert set(res._cache) == {"array", first}
+        g, m = res.gradient.numpy(), res.gradient_magnitude.numpy()
+        assert m.max() > 0 and np.allclose(m, np.linalg.norm(g.astype(np.float64), axis=-1), rtol=1e-6, atol=0)
+
+
+def fail(name):
+    def raise_(*args, **kwargs):
+        raise AssertionError(f"{name} was called")
+
+    return raise_
+
+
+@pytest.fixture
+def fresh_tf_caches(monkeypatch):
+    """Empty TF caches (tables, errors, device arrays): nothing is found made by an earlier test."""
+    for name in ("_TF_ARRAYS", "_TABLE_ERRORS"):
+        monkeypatch.setattr(engine, name, OrderedDict())
+
+
+def test_what_a_scene_does_not_use_is_never_tabulated(device, monkeypatch, fresh_tf_caches):
+    """A VH makes no colour table nor its report; an analytic TF no opacity table nor its error; a TF without 2D part
+    or K(x) no 2D or K(x) table nor their reports; skip_empty=False no brick mask."""
+    for name in ("color_table_error", "table_2d_error", "modulation_table_error"):
+        monkeypatch.setattr(engine, name, fail(name))
+    for name in ("color_table", "table_2d"):
+        monkeypatch.setattr(TransferFunction, name, fail(name))
+    h = vh.visibility_histogram(shells(), TF, device=device, **VH2)
+    assert h.settings["color_eval"] is None and h.settings["tf_eval"] == "table"
+    monkeypatch.setattr(engine, "table_error", fail("table_error"))
+    monkeypatch.setattr(TransferFunction, "table", fail("table"))
+    monkeypatch.setattr(engine, "_brick_mask", fail("_brick_mask"))
+    monkeypatch.setattr(VolumeResources, "brick_ranges", property(fail("brick_ranges")))
+    h = vh.visibility_histogram(shells(), TF, tf_eval="analytic", skip_empty=False, device=device, **VH2)
+    assert h.settings["table_error"] is None and h.vh.sum() > 0
+
+
+def test_a_render_with_analytic_colour_makes_no_colour_table(device, monkeypatch, fresh_tf_caches):
+    monkeypatch.setattr(TransferFunction, "color_table", fail("color_table"))
+    monkeypatch.setattr(engine, "color_table_error", fail("color_table_error"))
+    img = vh.render(shells(), TF, size=8, shading=False, tf_eval="analytic", device=device)
+    assert img.settings["color_eval"] == "analytic" and img.rgba[..., 3].max() > 0
+
+
+def test_an_energy_reads_gradient_magnitudes_only(device):
+    """The adjoint of a gradient-modulated TF reads |gradient|, never the vectors."""
+    vol = vh.Volume(make("nested_shells", 16))
+    view = vh.Camera(azimuth=30, elevation=20).place(vol, 8, 8)
+    VisibilityEnergy(vol, TF, [view], 8, 8, modulation="global", weights=(0.0, 1.0, 0.0), device=device)
+    assert "gradient_magnitude" in built(vol, device) and "gradient" not in built(vol, device)
