@@ -1,5 +1,6 @@
 """A scene pays nothing for what it does not use: the device resources a scene builds are exactly those its kernel
-variant reads, and the TF tables and reports it does not need are never made."""
+variant reads, the TF tables and reports it does not need are never made, and what does not change from call to call
+(the probes of the table checks, the voxel edges of the undersampling report) is made once."""
 
 from __future__ import annotations
 
@@ -14,13 +15,13 @@ import warpvh as vh
 from warpvh import engine
 from warpvh._resources import VolumeResources, resolve_device, volume_resources
 from warpvh.energy import VisibilityEnergy
-from warpvh.tf import TransferFunction, Widgets2D
+from warpvh.tf import GaussianMixture, TransferFunction, Widgets2D
 
 TF = scene_tf("nested_shells")
 MODULATED = TransferFunction(TF.opacity, gradient_exponent=1.0)
 WIDGETS = TransferFunction(TF.opacity, opacity_2d=Widgets2D([0.9], [0.5], [0.5], [0.1], [0.3]))
-#: Built by every scene: the undersampling report (per TF), on the host.
-REPORT = {"undersampling"}
+#: Built by every scene: the undersampling report (per TF) and its voxel edges (per value range), on the host.
+REPORT = {"undersampling", "edge_rates"}
 SKIP = {"brick_ranges", "brick_masks"}
 PAIRS = {"gradient_magnitude", "gmax", "value_gmag"}  # value and |gradient| sampled together
 PAIR_TEXTURE = {"gradient_magnitude", "gmax", "value_gmag_texture"}
@@ -85,7 +86,7 @@ def fail(name):
 @pytest.fixture
 def fresh_tf_caches(monkeypatch):
     """Empty TF caches (tables, errors, device arrays): nothing is found made by an earlier test."""
-    for name in ("_TF_ARRAYS", "_TABLE_ERRORS"):
+    for name in ("_TF_ARRAYS", "_TABLE_ERRORS", "_TABLE_PROBES"):
         monkeypatch.setattr(engine, name, OrderedDict())
 
 
@@ -111,6 +112,49 @@ def test_a_render_with_analytic_colour_makes_no_colour_table(device, monkeypatch
     monkeypatch.setattr(engine, "color_table_error", fail("color_table_error"))
     img = vh.render(shells(), TF, size=8, shading=False, tf_eval="analytic", device=device)
     assert img.settings["color_eval"] == "analytic" and img.rgba[..., 3].max() > 0
+
+
+def counting(monkeypatch, owner, name: str) -> list:
+    """Count the calls of ``owner.name`` (still calling it) in the returned one-item list."""
+    calls, original = [0], getattr(owner, name)
+
+    def counted(*args, **kwargs):
+        calls[0] += 1
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, counted)
+    return calls
+
+
+def test_auto_evaluates_the_tf_at_the_table_probes_once(device, monkeypatch, fresh_tf_caches):
+    """ "auto" decides on the opacity table's and the step table's errors: one evaluation of the TF at the probe
+    points serves both, and another step's (a settings sweep) too (it had been one per measure: ~1.8 ms of host time
+    per new TF)."""
+    calls = counting(monkeypatch, GaussianMixture, "__call__")
+    vol = shells()
+    for step in (0.5, 0.3):
+        h = vh.visibility_histogram(vol, TF, step=step, device=device, **VH)
+        assert h.settings["table_form"] == "step" and 0 < h.settings["table_error"] < engine.TABLE_RTOL
+    assert calls[0] == 1
+    monkeypatch.setattr(engine, "_TABLE_PROBES", OrderedDict())  # the errors do not depend on the sharing
+    for step in (None, engine.step_world(vol, vh.MarchSettings()) / min(vol.spacing)):
+        measured = engine._TABLE_ERRORS.pop((TF.digest, engine.TABLE_SIZE, step))
+        assert engine.table_error(TF, engine.TABLE_SIZE, step) == measured
+
+
+def test_the_voxel_edges_are_made_once_per_volume(device, monkeypatch):
+    """The undersampling report is made per TF from the voxel edges, which depend only on the volume and the value
+    range: made once for a sweep of TFs (per TF, they had cost ~5 ms of host time per call at 128^3)."""
+    calls = counting(monkeypatch, engine, "voxel_edges")
+    vol, narrow = shells(), vh.gaussians([(1.0, 0.45, 1e-5)])
+    reports = []
+    with pytest.warns(engine.UndersamplingWarning):
+        for tf in (vh.gaussians([(0.5, 0.5, 0.3)]), narrow, vh.gaussians([(1.0, 0.45, 1e-5), (0.5, 0.7, 0.3)])):
+            reports.append(vh.visibility_histogram(vol, tf, device=device, **VH).settings["undersampled_features"])
+    assert calls[0] == 1 and reports[0] == [] and len(reports[1]) == 1 and reports[2] == reports[1]
+    with pytest.warns(engine.UndersamplingWarning):  # a new volume: the same report made from scratch
+        again = vh.visibility_histogram(shells(), narrow, device=device, **VH).settings["undersampled_features"]
+    assert again == reports[1] and calls[0] == 2
 
 
 def test_an_energy_reads_gradient_magnitudes_only(device):

@@ -639,8 +639,8 @@ def table_error(tf: TransferFunction, n: int, step: float | None = None) -> floa
         h = 1.0 / (n - 1)
         if isinstance(o, GaussianMixture) and np.any((o.a > 0) & (o.sigma < 2.0 * h)):
             return np.inf
-        x = _probe_points(n, o.xs if isinstance(o, PiecewiseLinear) else None)
-        exact, grid, nodes = o(x), np.linspace(0.0, 1.0, n), tf.table(n).astype(np.float64)
+        x, exact, nodes = _table_probes(tf, n)
+        grid = np.linspace(0.0, 1.0, n)
         t_error = 0.0
         if step is None:  # as the kernels
             looked_up = np.minimum(np.interp(x, grid, nodes), 1.0)
@@ -657,6 +657,22 @@ def table_error(tf: TransferFunction, n: int, step: float | None = None) -> floa
         return max(float(np.abs(looked_up - exact).max()), t_error) / peak if peak > 0 else 0.0
 
     return cached(_TABLE_ERRORS, (tf.digest, n, step), measure, 64)
+
+
+_TABLE_PROBES: OrderedDict = OrderedDict()
+
+
+def _table_probes(tf: TransferFunction, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`table_error`'s probe points, the opacity there and the table's nodes (float64), made once per TF and size
+    for the last few TFs: "auto" measures the opacity and the step tables on them (the TF had been evaluated at the
+    57k points twice per new TF, ~1.8 ms of the ~5.5 ms that deciding "auto" costs)."""
+
+    def make():
+        o = tf.opacity
+        x = _probe_points(n, o.xs if isinstance(o, PiecewiseLinear) else None)
+        return x, o(x), tf.table(n).astype(np.float64)
+
+    return cached(_TABLE_PROBES, (tf.digest, n), make, 4)
 
 
 def _probe_points(n: int, knots: np.ndarray | None = None) -> np.ndarray:
@@ -768,6 +784,20 @@ def voxel_edges(volume: Volume) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return lo, hi, length
 
 
+def _edge_rates(res, vol: Volume) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The `voxel_edges` in x (their ends, clamped to [0, 1], and the rate of x along them), cached per value range
+    for the last two: they do not depend on the TF (made per TF, they had been ~5 ms of host time per call at 128^3
+    when an optimiser or a sweep changes the TF every call)."""
+
+    def make():
+        lo_v, scale = vol.value_range[0], vol.value_scale
+        lo, hi, length = voxel_edges(res.volume)
+        lo, hi = (np.clip((v - lo_v) * scale, 0.0, 1.0) for v in (lo, hi))
+        return lo, hi, (hi - lo) / length
+
+    return cached(res._get("edge_rates", OrderedDict), vol.value_range, make, 2)
+
+
 def undersampling(res, vol: Volume, tf: TransferFunction, ds: float) -> dict:
     """Report of the TF features that samples hit or miss at random (a report only: results do not change; cached
     per TF, value range and step).
@@ -781,10 +811,7 @@ def undersampling(res, vol: Volume, tf: TransferFunction, ds: float) -> dict:
     """
 
     def make() -> dict:
-        lo_v, scale = vol.value_range[0], vol.value_scale
-        lo, hi, length = voxel_edges(res.volume)
-        lo, hi = (np.clip((v - lo_v) * scale, 0.0, 1.0) for v in (lo, hi))
-        rate = (hi - lo) / length
+        lo, hi, rate = _edge_rates(res, vol)
         found = []
         for x0, x1 in np.clip(tf.features(), 0.0, 1.0):
             reach = (lo <= x1) & (hi >= x0)
