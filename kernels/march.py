@@ -67,10 +67,18 @@ class MarchFlags:
         return self.hist_2d or self.modulation != MOD_NONE or self.tf_2d
 
     @property
+    def needs_gmag_value(self) -> bool:
+        """Whether a sample needs its gradient magnitude: for the TF, or for the 2D bins (fractional bins take the
+        corners' own)."""
+        return self.modulation != MOD_NONE or self.tf_2d or (self.hist_2d and self.hist_mode != HIST_FRACTIONAL)
+
+    @property
     def pair(self) -> bool:
         """Value and gradient magnitude come from one (value, |gradient|) float32 vec2 array or 2-channel
-        texture: one fetch per corner instead of two (the 2D histogram's main cost)."""
-        return self.hist_mode != HIST_NEAREST and self.needs_gmag
+        texture: one fetch per corner instead of two (the 2D histogram's main cost). Only where a sample needs its
+        magnitude: the fractional 2D VH had sampled the pairs for values alone (8 bytes a corner, not 1 to 4, and
+        37 more SASS instructions in its sample loop)."""
+        return self.hist_mode != HIST_NEAREST and self.needs_gmag_value
 
     @property
     def reads_array(self) -> bool:
@@ -349,7 +357,7 @@ def march_kernel(flags: MarchFlags):
     SHADE = flags.shading
     SKIP = flags.skip
     STEP_TABLE = OPACITY == OPACITY_STEP_TABLE
-    NEED_GMAG_VALUE = MOD != MOD_NONE or TF2D or (H2 and MODE != HIST_FRACTIONAL)
+    NEED_GMAG_VALUE = flags.needs_gmag_value
     HIST = H1 or H2
     RAYS = flags.rays
     SPHERICAL = int(RAYS == RAYS_SPHERICAL)

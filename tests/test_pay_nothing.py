@@ -23,8 +23,9 @@ WIDGETS = TransferFunction(TF.opacity, opacity_2d=Widgets2D([0.9], [0.5], [0.5],
 #: Built by every scene: the undersampling report (per TF) and its voxel edges (per value range), on the host.
 REPORT = {"undersampling", "edge_rates"}
 SKIP = {"brick_ranges", "brick_masks"}
-PAIRS = {"gradient_magnitude", "gmax", "value_gmag"}  # value and |gradient| sampled together
-PAIR_TEXTURE = {"gradient_magnitude", "gmax", "value_gmag_texture"}
+MAGNITUDES = {"gradient_magnitude", "gmax"}
+PAIRS = {*MAGNITUDES, "value_gmag"}  # value and |gradient| sampled together
+PAIR_TEXTURE = {*MAGNITUDES, "value_gmag_texture"}
 TEXTURE_RENDER = dict(size=8, shading=False, sampling="texture")
 VH = dict(rays=8, gradient_bins=None)
 VH2 = dict(rays=8, gradient_bins=4)
@@ -34,7 +35,8 @@ SCENES = {  # name: (call, TF, keyword arguments, the resources built besides RE
     "vh1d_nearest": (vh.visibility_histogram, TF, dict(VH, mode="nearest"), {"array", *SKIP}),
     "vh1d_texture": (vh.visibility_histogram, TF, dict(VH, sampling="texture"), {"array", "texture", *SKIP}),
     "vh2d": (vh.visibility_histogram, TF, VH2, {"array", *SKIP, *PAIRS}),
-    "vh2d_fractional": (vh.visibility_histogram, TF, dict(VH2, mode="fractional"), {"array", *SKIP, *PAIRS}),
+    # fractional bins take the corners' magnitudes: the samples need values alone, no pairs
+    "vh2d_fractional": (vh.visibility_histogram, TF, dict(VH2, mode="fractional"), {"array", *SKIP, *MAGNITUDES}),
     # the pairs' texture is copied from pairs that are then dropped: texture sampling never reads them
     "vh2d_texture": (vh.visibility_histogram, TF, dict(VH2, sampling="texture"), {"array", *SKIP, *PAIR_TEXTURE}),
     "vh1d_modulated": (vh.visibility_histogram, MODULATED, VH, {"array", *SKIP, *PAIRS}),
