@@ -18,6 +18,7 @@ from typing import Any
 import warp as wp
 
 from .numerics import GAUSS_CUTOFF, accumulate, log_transparency, segment_opacity, step_log_transparency, value_bin
+from .prep import BRICK
 from .sampling import cell_axis, lerp_at, nearest, texture_value, trilinear, trilinear_fixed
 
 OPACITY_TABLE, OPACITY_GAUSSIANS, OPACITY_PIECEWISE, OPACITY_STEP_TABLE = 0, 1, 2, 3
@@ -134,7 +135,6 @@ class MarchParams:
     n_rep2: int
     rep_base: int
     k_global: float
-    brick: int  # brick edge in cells
     ambient: float
     diffuse: float
     specular: float
@@ -194,18 +194,18 @@ def ray_start(view: ViewParams, p: MarchParams, ray: int):
 @wp.func
 def brick_of(f: wp.vec3, p: MarchParams, bricks: wp.array3d(dtype=wp.uint8)) -> wp.vec3i:
     return wp.vec3i(
-        wp.clamp(int(f[0]) // p.brick, 0, bricks.shape[2] - 1),
-        wp.clamp(int(f[1]) // p.brick, 0, bricks.shape[1] - 1),
-        wp.clamp(int(f[2]) // p.brick, 0, bricks.shape[0] - 1),
+        wp.clamp(int(f[0]) // BRICK, 0, bricks.shape[2] - 1),
+        wp.clamp(int(f[1]) // BRICK, 0, bricks.shape[1] - 1),
+        wp.clamp(int(f[2]) // BRICK, 0, bricks.shape[0] - 1),
     )
 
 
 @wp.func
 def brick_span(o: wp.vec3, d: wp.vec3, cb: wp.vec3i, p: MarchParams) -> wp.vec2:
     """Ray parameters (entry, exit) of brick cb."""
-    bcorner = wp.vec3(float(cb[0]), float(cb[1]), float(cb[2])) * float(p.brick)
+    bcorner = wp.vec3(float(cb[0]), float(cb[1]), float(cb[2])) * float(BRICK)
     blo = p.origin + wp.cw_div(bcorner, p.inv_spacing)
-    bhi = blo + wp.cw_div(wp.vec3(float(p.brick)), p.inv_spacing)
+    bhi = blo + wp.cw_div(wp.vec3(float(BRICK)), p.inv_spacing)
     tb = wp.vec2(-3.4e38, 3.4e38)
     tb = slab(o[0], d[0], blo[0], bhi[0], tb)
     tb = slab(o[1], d[1], blo[1], bhi[1], tb)

@@ -165,3 +165,16 @@ def test_an_energy_reads_gradient_magnitudes_only(device):
     view = vh.Camera(azimuth=30, elevation=20).place(vol, 8, 8)
     VisibilityEnergy(vol, TF, [view], 8, 8, modulation="global", weights=(0.0, 1.0, 0.0), device=device)
     assert "gradient_magnitude" in built(vol, device) and "gradient" not in built(vol, device)
+
+
+def test_the_brick_edge_is_compiled_in():
+    """Skipping kernels find a sample's brick by the compile-time edge, a shift (as the launch parameter
+    ``MarchParams.brick`` it had cost three integer divisions a sample: 55 of the 763 SASS instructions of the
+    shaded render's sample loop), which is the edge the brick ranges are made over."""
+    from warpvh.kernels import march as mk
+    from warpvh.kernels.prep import BRICK
+
+    assert "brick" not in mk.MarchParams.vars and mk.BRICK is BRICK == 8
+    vol = vh.Volume(np.arange(2 * 17 * 9, dtype=np.float32).reshape(2, 17, 9))
+    ranges = volume_resources(vol, resolve_device("cpu")).brick_ranges
+    assert ranges.shape == (1, 2, 1, 2) and ranges[0, 0, 0].tolist() == [0.0, vol.data[:, :9, :].max()]

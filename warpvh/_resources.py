@@ -9,13 +9,11 @@ from functools import cache
 import numpy as np
 import warp as wp
 
-from warpvh.kernels.prep import brick_range_kernel, gradient_kernel, sum_replicas_kernel, value_gradient_kernel
+from warpvh.kernels.prep import BRICK, brick_range_kernel, gradient_kernel, sum_replicas_kernel, value_gradient_kernel
 from warpvh.kernels.tally import add_rows_i64_kernel
 
 #: Percentile of the voxel gradient magnitudes used as the default top of the gradient bins.
 GRADIENT_PERCENTILE = 99.5
-#: Edge of an empty-space-skipping brick, in cells.
-BRICK = 8
 #: Rows per thread of the column sums on CUDA (a serial loop over 1024 replicas is latency-bound).
 ROW_CHUNK = 32
 

@@ -43,7 +43,7 @@ import numpy as np
 import warp as wp
 
 from warpvh._checks import is_int
-from warpvh._resources import BRICK, add_rows, read_back, resolve_device, volume_resources
+from warpvh._resources import add_rows, read_back, resolve_device, volume_resources
 from warpvh.camera import View
 from warpvh.engine import (
     MASK_ROUNDING,
@@ -533,7 +533,7 @@ class VisibilityEnergy:
         p.ds, p.inv_unit = self.ds, 1.0 / self.unit
         p.ert, p.max_steps = self.settings.early_termination, MAX_STEPS
         p.width, p.height = self.width, self.height
-        p.n_rep, p.brick = n_rep, BRICK
+        p.n_rep = n_rep
         self._views = view_table(self.views, volume, dev, camera=self.rays == "camera")
         self._worker = worker_params(p, n_rays, self.workers, dev.is_cuda)
         n_max = max(8, 1 << (lay.n - 1).bit_length())

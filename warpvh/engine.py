@@ -17,7 +17,7 @@ import warp as wp
 
 from warpvh import __version__
 from warpvh._checks import is_real
-from warpvh._resources import BRICK, add_rows, cached, dummy, read_back, resolve_device, volume_resources, wp_dtype
+from warpvh._resources import add_rows, cached, dummy, read_back, resolve_device, volume_resources, wp_dtype
 from warpvh.camera import MAX_EXTENT, Camera, View
 from warpvh.kernels import march as mk
 from warpvh.kernels.numerics import ALPHA_MAX, FIXED_SCALE, GAUSS_CUTOFF_SIGMAS
@@ -438,7 +438,6 @@ class Marcher:
         p.nbins, p.gbins = max(bins, 1), max(gradient_bins, 1)
         p.n_rep, p.n_rep2 = n_rep, n_rep2
         p.k_global = float(tf.gradient_exponent) if modulation == mk.MOD_GLOBAL else 0.0
-        p.brick = BRICK
         p.ambient, p.diffuse, p.specular, p.shininess = AMBIENT, DIFFUSE, SPECULAR, SHININESS
         p.inv_shade_gradient = 1.0 / (shade_gradient(volume) * res.gradient_scale)
         p.background = wp.vec4(*(float(c) for c in background))
