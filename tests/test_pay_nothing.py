@@ -20,8 +20,8 @@ from warpvh.tf import GaussianMixture, TransferFunction, Widgets2D
 TF = scene_tf("nested_shells")
 MODULATED = TransferFunction(TF.opacity, gradient_exponent=1.0)
 WIDGETS = TransferFunction(TF.opacity, opacity_2d=Widgets2D([0.9], [0.5], [0.5], [0.1], [0.3]))
-#: Built by every scene: the undersampling report (per TF) and its voxel edges (per value range), on the host.
-REPORT = {"undersampling", "edge_rates"}
+#: Built by every scene: the undersampling report (per TF), on the host.
+REPORT = {"undersampling"}
 SKIP = {"brick_ranges", "brick_masks"}
 MAGNITUDES = {"gradient_magnitude", "gmax"}
 PAIRS = {*MAGNITUDES, "value_gmag"}  # value and |gradient| sampled together
@@ -89,7 +89,7 @@ def fail(name):
 def fresh_tf_caches(monkeypatch):
     """Empty TF caches (tables, errors, device arrays): nothing is found made by an earlier test."""
     for name in ("_TF_ARRAYS", "_TABLE_ERRORS", "_TABLE_PROBES"):
-        monkeypatch.setattr(engine, name, OrderedDict())
+        monkeypatch.setattr(engine, name, OrderedDict(), raising=False)
 
 
 def test_what_a_scene_does_not_use_is_never_tabulated(device, monkeypatch, fresh_tf_caches):
@@ -138,7 +138,9 @@ def test_auto_evaluates_the_tf_at_the_table_probes_once(device, monkeypatch, fre
         h = vh.visibility_histogram(vol, TF, step=step, device=device, **VH)
         assert h.settings["table_form"] == "step" and 0 < h.settings["table_error"] < engine.TABLE_RTOL
     assert calls[0] == 1
-    monkeypatch.setattr(engine, "_TABLE_PROBES", OrderedDict())  # the errors do not depend on the sharing
+    monkeypatch.setattr(
+        engine, "_TABLE_PROBES", OrderedDict(), raising=False
+    )  # the errors do not depend on the sharing
     for step in (None, engine.step_world(vol, vh.MarchSettings()) / min(vol.spacing)):
         measured = engine._TABLE_ERRORS.pop((TF.digest, engine.TABLE_SIZE, step))
         assert engine.table_error(TF, engine.TABLE_SIZE, step) == measured
@@ -147,6 +149,7 @@ def test_auto_evaluates_the_tf_at_the_table_probes_once(device, monkeypatch, fre
 def test_the_voxel_edges_are_made_once_per_volume(device, monkeypatch):
     """The undersampling report is made per TF from the voxel edges, which depend only on the volume and the value
     range: made once for a sweep of TFs (per TF, they had cost ~5 ms of host time per call at 128^3)."""
+    monkeypatch.setattr(engine, "_EDGE_RATES", OrderedDict(), raising=False)
     calls = counting(monkeypatch, engine, "voxel_edges")
     vol, narrow = shells(), vh.gaussians([(1.0, 0.45, 1e-5)])
     reports = []
@@ -154,7 +157,8 @@ def test_the_voxel_edges_are_made_once_per_volume(device, monkeypatch):
         for tf in (vh.gaussians([(0.5, 0.5, 0.3)]), narrow, vh.gaussians([(1.0, 0.45, 1e-5), (0.5, 0.7, 0.3)])):
             reports.append(vh.visibility_histogram(vol, tf, device=device, **VH).settings["undersampled_features"])
     assert calls[0] == 1 and reports[0] == [] and len(reports[1]) == 1 and reports[2] == reports[1]
-    with pytest.warns(engine.UndersamplingWarning):  # a new volume: the same report made from scratch
+    monkeypatch.setattr(engine, "_EDGE_RATES", OrderedDict(), raising=False)
+    with pytest.warns(engine.UndersamplingWarning):  # made from scratch: the same report
         again = vh.visibility_histogram(shells(), narrow, device=device, **VH).settings["undersampled_features"]
     assert again == reports[1] and calls[0] == 2
 

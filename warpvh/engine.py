@@ -783,18 +783,21 @@ def voxel_edges(volume: Volume) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return lo, hi, length
 
 
-def _edge_rates(res, vol: Volume) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The `voxel_edges` in x (their ends, clamped to [0, 1], and the rate of x along them), cached per value range
-    for the last two: they do not depend on the TF (made per TF, they had been ~5 ms of host time per call at 128^3
-    when an optimiser or a sweep changes the TF every call)."""
+_EDGE_RATES: OrderedDict = OrderedDict()
+
+
+def _edge_rates(vol: Volume) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The `voxel_edges` in x (their ends, clamped to [0, 1], and the rate of x along them), on the host, cached for
+    the last two volumes and value ranges (~9 MB each, whatever the devices): they do not depend on the TF (made per
+    TF, they had cost ~3-4 ms of host time per call at 128^3 where an optimiser or a sweep changes the TF)."""
 
     def make():
         lo_v, scale = vol.value_range[0], vol.value_scale
-        lo, hi, length = voxel_edges(res.volume)
+        lo, hi, length = voxel_edges(vol)
         lo, hi = (np.clip((v - lo_v) * scale, 0.0, 1.0) for v in (lo, hi))
         return lo, hi, (hi - lo) / length
 
-    return cached(res._get("edge_rates", OrderedDict), vol.value_range, make, 2)
+    return cached(_EDGE_RATES, (vol.digest, vol.value_range), make, 2)
 
 
 def undersampling(res, vol: Volume, tf: TransferFunction, ds: float) -> dict:
@@ -810,7 +813,7 @@ def undersampling(res, vol: Volume, tf: TransferFunction, ds: float) -> dict:
     """
 
     def make() -> dict:
-        lo, hi, rate = _edge_rates(res, vol)
+        lo, hi, rate = _edge_rates(vol)
         found = []
         for x0, x1 in np.clip(tf.features(), 0.0, 1.0):
             reach = (lo <= x1) & (hi >= x0)
