@@ -5,7 +5,7 @@ from typing import Any
 import warp as wp
 
 #: Edge of an empty-space-skipping brick, in cells: a compile-time constant of the march kernels, whose brick index
-#: per sample is then a shift (as a launch parameter it had cost three integer divisions a sample: 53 of the 493 SASS
+#: per sample is then a shift (as a launch parameter it had cost three integer divisions a sample: 49 of the 493 SASS
 #: instructions of the skipping 1D VH's sample loop).
 BRICK = wp.constant(8)
 
