@@ -681,6 +681,7 @@ def read_tf(
         FileNotFoundError: no such file.
         TFFormatError: empty file, invalid JSON (with line and column), unknown structure, bad values.
         ValueError: a bad ``value_range`` argument (see `check_value_range`).
+        TypeError: ``name`` or ``paraview_units`` for a warpvh-tf file.
     """
     check_value_range(value_range)
     path = Path(path)
@@ -712,6 +713,11 @@ def read_tf(
             raise _err(src, f"no preset named {name!r}; the file holds {d.get('Name')!r}")
         return tf_from_paraview(d, paraview_units=paraview_units, value_range=value_range, source=src)
     if d.get("format") == _FORMAT or ("format" not in d and "opacity" in d):
+        other = [k for k, given in (("name", name is not None), ("paraview_units", paraview_units != "auto")) if given]
+        if other:  # had been ignored without a word
+            raise TypeError(
+                f"{', '.join(other)}: only for ParaView preset files, not for the warpvh-tf file {path.name}"
+            )
         return tf_from_dict(d, value_range=value_range, source=src)
     if "format" in d:
         raise _err(src, f"unknown format {d['format']!r}, expected {_FORMAT!r}")

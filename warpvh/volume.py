@@ -76,8 +76,9 @@ class Volume:
             if bad.any():
                 if nan_as is None:
                     raise ValueError(f"data holds {int(bad.sum())} NaN/Inf voxels; pass nan_as=<value> to replace them")
-                if not np.isfinite(nan_as):
-                    raise ValueError(f"nan_as must be finite, got {nan_as}")
+                big = float(np.finfo(self.data.dtype).max)  # 1e39 had become Inf voxels in float32 data
+                if not (np.isfinite(nan_as) and abs(nan_as) <= big):
+                    raise ValueError(f"nan_as must be finite and within {self.data.dtype} (+-{big:.3g}), got {nan_as}")
                 self.data = self.data.copy()
                 self.data[bad] = nan_as
         self.data = read_only(self.data)  # results are cached by the data's digest, made once

@@ -66,7 +66,7 @@ def _dtype_arg(dtype, where: str) -> np.dtype:
         return np.dtype(RAW_DTYPES[dtype.lower()])
     try:
         dt = np.dtype(dtype)
-    except TypeError:
+    except (TypeError, ValueError):  # ValueError: numpy's "format number 1 of '1/0' is not recognized"
         dt = None
     if dt is None or dt.kind not in "iuf" or dt.itemsize > 8:
         raise ValueError(f"unknown dtype {dtype!r} {where}; use one of {', '.join(RAW_DTYPES)}")
