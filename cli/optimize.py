@@ -7,14 +7,17 @@ from pathlib import Path
 
 import click
 from warpvh.cli.options import (
+    NUMBER,
     OMNI_KINDS,
     RADIAL_KINDS,
+    Real,
     camera_options,
     cb_positive,
     cb_size,
     cb_triple,
     device_opt,
     hemisphere_opt,
+    is_number,
     json_opt,
     output_opt,
     overwrite_opt,
@@ -41,13 +44,12 @@ PLOT_RENDER_SIZE = 512
 #: The library arguments of `warpvh.optimize.optimize` that its errors name, as this command's options.
 OPTIMIZE_HINTS = {"freeze": "--freeze", "boxes": "--box", "direction": "--refine", "weights": "--weights",
                   "tol": "--tol", "importance": "--importance", "satisfaction_bins": "--satisfaction-bins"}  # fmt: skip
-_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
 
 def cb_weights(ctx, param, value):
     parts = [p for p in re.split(r"[,\s]+", value.strip()) if p]
-    if len(parts) != 3 or not all(re.fullmatch(_NUM, p) for p in parts):
-        raise click.BadParameter(f"expected three comma-separated numbers b1,b2,b3, got {value!r}", param=param)
+    if len(parts) != 3 or not all(is_number(p) for p in parts):
+        raise click.BadParameter(f"expected three comma-separated finite numbers b1,b2,b3, got {value!r}", param=param)
     w = tuple(float(p) for p in parts)
     if min(w) < 0 or max(w) == 0:
         raise click.BadParameter(f"weights must be >= 0 and not all 0, got {value!r}", param=param)
@@ -58,8 +60,8 @@ def cb_intervals(ctx, param, values):
     out = []
     for v in values:
         parts = [p for p in re.split(r"[,\s]+", v.strip()) if p]
-        if len(parts) not in (2, 3) or not all(re.fullmatch(_NUM, p) for p in parts):
-            raise click.BadParameter(f"expected LO,HI[,WEIGHT] in data units, got {v!r}", param=param)
+        if len(parts) not in (2, 3) or not all(is_number(p) for p in parts):
+            raise click.BadParameter(f"expected LO,HI[,WEIGHT] (finite numbers) in data units, got {v!r}", param=param)
         out.append(tuple(float(p) for p in parts))
     return out
 
@@ -67,9 +69,11 @@ def cb_intervals(ctx, param, values):
 def cb_boxes(ctx, param, values):
     out = {}
     for v in values:
-        m = re.fullmatch(rf"\s*(\w+)\s*=\s*({_NUM})\s*,\s*({_NUM})\s*", v)
-        if not m:
-            raise click.BadParameter(f"expected NAME=LO,HI (e.g. a=0.05,1 or a2=0.1,0.5), got {v!r}", param=param)
+        m = re.fullmatch(rf"\s*(\w+)\s*=\s*({NUMBER})\s*,\s*({NUMBER})\s*", v)
+        if not (m and is_number(m[2]) and is_number(m[3])):
+            raise click.BadParameter(
+                f"expected NAME=LO,HI of finite numbers (e.g. a=0.05,1 or a2=0.1,0.5), got {v!r}", param=param
+            )
         out[m[1]] = (float(m[2]), float(m[3]))
     return out
 
@@ -80,8 +84,8 @@ def cb_direction(ctx, param, value):
         return value.strip() if value else value
     out = {}
     for part in value.split(","):
-        m = re.fullmatch(rf"\s*(\w+)\s*=\s*({_NUM})\s*", part)
-        if not m:
+        m = re.fullmatch(rf"\s*(\w+)\s*=\s*({NUMBER})\s*", part)
+        if not (m and is_number(m[2])):
             raise click.BadParameter(f"expected NAME or NAME=V[,NAME=V...] (e.g. a2 or a1=1,mu2=-0.5), got {value!r}",
                                      param=param)  # fmt: skip
         if m[1] in out:
@@ -120,10 +124,11 @@ def cb_direction(ctx, param, value):
 @click.option("--max-iter", type=click.IntRange(0, 100000), default=50, show_default=True, help="Iterations at most.")
 @click.option(
     "--tol",
-    type=click.FloatRange(0.0),
+    type=Real(0.0, 1.0, hi_open=True),
     default=1e-5,
     show_default=True,
-    help="Stop when the relative decrease per iteration stays below this.",
+    help="Stop when the relative decrease per iteration stays below this (0: only when it is 0; 1 or more would "
+    "stop any run after two iterations).",
 )
 @click.option(
     "--importance",

@@ -6,6 +6,7 @@ Nothing here imports warp or numpy, so ``warpvh --help`` stays instant. Choices 
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -24,15 +25,54 @@ GEN_DTYPES = ("float32", "uint16", "uint8", "int16")
 BACKGROUNDS = {"transparent": (0.0, 0.0, 0.0, 0.0), "black": (0.0, 0.0, 0.0, 1.0), "white": (1.0, 1.0, 1.0, 1.0)}
 
 _DEVICE_RE = re.compile(r"^(auto|cpu|cuda(:\d+|:all)?)$")
-_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+#: A decimal number as the list options write them (no nan or inf; 1e309, which float() makes inf, is refused by
+#: `is_number`).
+NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+#: Largest magnitude of an angle option, degrees: a thousand turns and more is a typo (at 1e17 float64 no longer
+#: holds whole degrees, and 1e300 had given a roll nobody asked for).
+MAX_ANGLE = 360.0e3
+#: Largest float32: values of float32 data (--nan-as) must stay below it.
+FLOAT32_MAX = 3.4028234663852886e38
+
+
+def is_number(text: str) -> bool:
+    """``text`` is a finite decimal number (`NUMBER`)."""
+    return re.fullmatch(NUMBER, text) is not None and math.isfinite(float(text))
 
 
 def _numbers(value: str, n: tuple[int, ...], what: str, param) -> tuple[float, ...]:
     parts = [p for p in re.split(r"[,\s]+", value.strip()) if p]
-    if len(parts) not in n or not all(re.fullmatch(_NUM, p) for p in parts):
+    if len(parts) not in n or not all(is_number(p) for p in parts):
         counts = " or ".join(str(k) for k in n)
-        raise click.BadParameter(f"expected {counts} comma-separated numbers ({what}), got {value!r}", param=param)
+        raise click.BadParameter(f"expected {counts} comma-separated finite numbers ({what}), got {value!r}",
+                                 param=param)  # fmt: skip
     return tuple(float(p) for p in parts)
+
+
+class Real(click.ParamType):
+    """A finite float within optional bounds (click's FloatRange lets NaN through: NaN compares False)."""
+
+    name = "float"
+
+    def __init__(self, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+                 hi_open: bool = False, what: str | None = None):  # fmt: skip
+        self.lo, self.hi, self.lo_open, self.hi_open = lo, hi, lo_open, hi_open
+        self.what = what or self._describe()
+
+    def _describe(self) -> str:
+        if self.lo is not None and self.hi is not None:
+            return f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+        if self.lo is not None:
+            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        return "" if self.hi is None else f"{'<' if self.hi_open else '<='} {self.hi:g}"
+
+    def convert(self, value, param, ctx):
+        x = value if isinstance(value, float) else click.FLOAT.convert(value, param, ctx)
+        low = self.lo is not None and (x <= self.lo if self.lo_open else x < self.lo)
+        high = self.hi is not None and (x >= self.hi if self.hi_open else x > self.hi)
+        if not math.isfinite(x) or low or high:
+            self.fail(f"must be a finite number{' ' * bool(self.what)}{self.what}, got {value!r}", param, ctx)
+        return x
 
 
 def cb_size(ctx, param, value):
@@ -121,6 +161,10 @@ def output_opt(help_text: str, required: bool = True, default=None):
                         show_default=default is not None, help=help_text)  # fmt: skip
 
 
+#: --nan-as: a value float32 data can hold (1e39 had become Inf voxels).
+NAN_AS = Real(-FLOAT32_MAX, FLOAT32_MAX, what=f"within float32 (+-{FLOAT32_MAX:.3g})")
+
+
 def volume_options(f):
     """How to read the VOLUME file (raw layout, geometry overrides, NaN handling)."""
     opts = [
@@ -133,7 +177,7 @@ def volume_options(f):
                      help="Voxel size in world units (overrides the file's)."),
         click.option("--origin", callback=cb_triple, metavar="X,Y,Z",
                      help="World position of the first voxel (overrides the file's)."),
-        click.option("--nan-as", type=float, metavar="VALUE",
+        click.option("--nan-as", type=NAN_AS, metavar="VALUE",
                      help="Replace NaN/Inf voxels by VALUE (without it such volumes are refused)."),
         click.option("--value-range", callback=cb_range, metavar="LO,HI",
                      help="Data values classified as 0 and 1 (default: the data's min and max)."),
@@ -160,19 +204,25 @@ def tf_options(f):
     return f
 
 
+#: Angles (degrees) of the camera options: any turn, within `MAX_ANGLE`.
+ANGLE = Real(-MAX_ANGLE, MAX_ANGLE)
+
+
 def camera_options(f):
     """Camera placement (see `warpvh.Camera`)."""
     opts = [
         click.option("--view", type=click.Choice(VIEWS), help="Look along an axis (ParaView's convention)."),
-        click.option("--azimuth", type=float, default=0.0, show_default=True,
+        click.option("--azimuth", type=ANGLE, default=0.0, show_default=True,
                      help="Degrees about the up axis (orbits from --view if given)."),
-        click.option("--elevation", type=float, default=0.0, show_default=True, help="Degrees towards the up axis."),
-        click.option("--distance", type=float, help="Eye to centre in world units [default: fit the volume]."),
+        click.option("--elevation", type=ANGLE, default=0.0, show_default=True, help="Degrees towards the up axis."),
+        click.option("--distance", type=Real(0.0, lo_open=True),
+                     help="Eye to centre in world units [default: fit the volume]; orthographic: outside the volume."),
         click.option("--orthographic/--perspective", default=False, show_default=True, help="Projection."),
-        click.option("--fov", type=float, default=30.0, show_default=True,
+        click.option("--fov", type=Real(0.0, 180.0, lo_open=True, hi_open=True), default=30.0, show_default=True,
                      help="Field of view, degrees (shorter side)."),
-        click.option("--zoom", type=float, default=1.0, show_default=True, help="Magnification (2 shows half)."),
-        click.option("--roll", type=float, default=0.0, show_default=True,
+        click.option("--zoom", type=Real(0.0, lo_open=True), default=1.0, show_default=True,
+                     help="Magnification (2 shows half)."),
+        click.option("--roll", type=ANGLE, default=0.0, show_default=True,
                      help="Degrees the image turns about the viewing direction (180: upside down)."),
     ]  # fmt: skip
     for opt in reversed(opts):
@@ -180,8 +230,9 @@ def camera_options(f):
     return f
 
 
-step_opt = click.option("--step", type=float, default=0.5, show_default=True,
-                        help="Sample spacing along rays, in units of the smallest voxel spacing.")  # fmt: skip
+step_opt = click.option("--step", type=Real(0.0, lo_open=True), default=0.5, show_default=True,
+                        help="Sample spacing along rays, in units of the smallest voxel spacing (at most the volume's "
+                             "diagonal).")  # fmt: skip
 #: `warpvh.engine.SAMPLING`, `warpvh.engine.TF_EVAL` and `warpvh.engine.TABLE_FORMS`.
 SAMPLING = ("auto", "array", "texture")
 TF_EVAL = ("auto", "analytic", "table")
@@ -237,6 +288,13 @@ def cb_shard(ctx, param, value):
     return int(m[1]), int(m[2])
 
 
+def cb_address(ctx, param, value):
+    """A non-empty address (an empty one had been taken as no --scheduler, the views then run here)."""
+    if value is not None and not value.strip():
+        raise click.BadParameter("expected an address such as tcp://host:8786, got ''", param=param)
+    return value if value is None else value.strip()
+
+
 def cb_positive(ctx, param, value):
     if value is not None and value < 1:
         raise click.BadParameter(f"must be a positive integer, got {value}", param=param)
@@ -268,7 +326,7 @@ def independent_options(f):
         click.option("--shard", callback=cb_shard, metavar="I/N",
                      help="--omni: compute shard I of N only and write a partial result (.npz) to -o; an -o of "
                           "the same job is kept (reruns resume). Merge with `warpvh merge`."),
-        click.option("--scheduler", metavar="ADDRESS",
+        click.option("--scheduler", callback=cb_address, metavar="ADDRESS",
                      help="--omni: run on a dask cluster (tcp://host:8786; needs warpvh[dask])."),
     ]  # fmt: skip
     for opt in reversed(opts):

@@ -172,11 +172,11 @@ def test_bad_numbers_in_tf_file_are_file_problems(run, data_dir, tmp_path, conte
     assert listing(tmp_path) == ["bad.json"]
 
 
-@pytest.mark.parametrize("tf_range", ["0,1e400", "0,1e39"])
-def test_bad_tf_range_with_a_file_is_a_usage_error(run, data_dir, tmp_path, tf_range):
+@pytest.mark.parametrize("tf_range, words", [("0,1e400", "finite numbers"), ("0,1e39", "value_range override")])
+def test_bad_tf_range_with_a_file_is_a_usage_error(run, data_dir, tmp_path, tf_range, words):
     r = run("histogram", data_dir / "head.npy", "-t", data_dir / "tf.json", "--tf-range", tf_range,
             "--rays", "8x8", "-o", tmp_path / "h.npz")  # fmt: skip
     assert r.exit_code == 2, r.output
     msg = one_line_error(r)
-    assert "--tf-range" in msg and "value_range override" in msg and "tf.json" not in msg
+    assert "--tf-range" in msg and words in msg and "tf.json" not in msg
     assert listing(tmp_path) == []

@@ -82,7 +82,7 @@ def test_optimize_plots(run, head, data_dir, tmp_path, views):
      (["--importance", "5,6"], "nothing to make visible"), (["--box", "a=0.6,0.5"], "infeasible"),
      (["--box", "a:1"], "NAME=LO,HI"), (["--freeze", "zz"], "--freeze: freeze: unknown parameter"),
      (["--satisfaction-bins", "1"], "satisfaction-bins"), (["-t", "ramp"], "pass --gaussians N"),
-     (["--weights", "1e308,1,1"], "at most 1e+300"), (["--tol", "inf"], "Invalid value for --tol"),
+     (["--weights", "1e308,1,1"], "at most 1e+300"), (["--tol", "inf"], "Invalid value for '--tol'"),
      (["--importance", "0.2,0.5,-1"], "must be >= 0"), (["--importance", "0,1,1e39"], "importance weights must be"),
      (["--importance", "0,1,1e-50"], "importance weights must be"),
      (["--omni", "sphere", "--views", "2", "--zoom", "1e-40"], "Invalid value for --zoom")],

@@ -60,6 +60,17 @@ def inputs(tmp_path_factory):
     return d
 
 
+@pytest.mark.parametrize("command", ["info", "render"])
+@pytest.mark.parametrize("value", ["1e39", "-1e300", "nan"])
+def test_nan_as_must_fit_float32(run, inputs, tmp_path, command, value):
+    """--nan-as 1e39 over a float32 volume's NaN had become Inf voxels: a traceback from info ("cannot convert float
+    NaN to integer"), an OverflowError from render; nan had been a file error (exit 1)."""
+    extra = ["-t", "ramp", "--size", "4", "-o", tmp_path / "r.png"] if command == "render" else []
+    r = run(command, inputs / "nan.npy", "--nan-as", value, *extra)
+    assert r.exit_code == 2 and "'--nan-as': must be a finite number within float32" in one_line_error(r)
+    assert listing(tmp_path) == []
+
+
 def test_nan_as_beyond_float32_is_refused_by_the_library():
     import warpvh
 
@@ -88,3 +99,13 @@ def test_a_raw_dtype_numpy_cannot_parse_names_dtype(inputs):
 
     with pytest.raises(ValueError, match=r"^unknown dtype '1/0'"):
         read_volume(inputs / "v_8x8x8_uint8.raw", dtype="1/0")
+
+
+@pytest.mark.parametrize("box", ["a=0,1e309", "mu0=-1e400,1"])
+def test_a_box_bound_must_be_finite(run, inputs, tmp_path, box):
+    """1e309 is inf to float(): --box a=0,1e309 had been taken (the other list options' numbers are checked by the
+    library)."""
+    r = run("optimize", inputs / "v.npy", "-t", "gaussians-4", "--rays", "4", "--max-iter", "1", "--box", box,
+            "-o", tmp_path / "t.json")  # fmt: skip
+    assert r.exit_code == 2 and "'--box': expected NAME=LO,HI of finite numbers" in one_line_error(r)
+    assert listing(tmp_path) == []
