@@ -151,13 +151,25 @@ def cli_words():
         raise
 
 
+#: The volume options whose value a reader's geometry check can refuse (the message starts with the argument).
+GEOMETRY_OVERRIDES = {"spacing": "'--spacing'", "origin": "'--origin'"}
+
+
 def read_volume(path: Path, opts: dict):
-    """Read the VOLUME argument with the shared volume options."""
+    """Read the VOLUME argument with the shared volume options. A --spacing or --origin that the file's grid
+    cannot take (a box beyond float32) is a usage error naming it, not a file problem."""
+    from warpvh.io import VolumeFormatError
     from warpvh.io import read_volume as _read
 
     with library_errors(), cli_words():
-        vol = _read(path, dims=opts["dims"], dtype=opts["dtype"], endian=opts["endian"], spacing=opts["spacing"],
-                    origin=opts["origin"], nan_as=opts["nan_as"], value_range=opts["value_range"])  # fmt: skip
+        try:
+            vol = _read(path, dims=opts["dims"], dtype=opts["dtype"], endian=opts["endian"], spacing=opts["spacing"],
+                        origin=opts["origin"], nan_as=opts["nan_as"], value_range=opts["value_range"])  # fmt: skip
+        except VolumeFormatError as e:
+            word = str(e).partition(": ")[2].split(" ", 1)[0]
+            if opts.get(word) is not None and word in GEOMETRY_OVERRIDES:
+                raise click.BadParameter(one_line(e), param_hint=GEOMETRY_OVERRIDES[word]) from None
+            raise
     warn_orientation(vol)
     return vol
 
@@ -173,6 +185,10 @@ def warn_orientation(vol) -> None:
                     "is not applied: views and centres are in the grid's own axes")  # fmt: skip
 
 
+#: `warpvh.tf_io.read_tf` arguments for ParaView files only, as the CLI options that set them.
+TF_FILE_OPTIONS = {"name": "--tf-name", "paraview_units": "--paraview-units"}
+
+
 def load_tf(opts: dict):
     """Read -t/--tf (preset or file) with the shared TF options; unknown preset names are usage errors."""
     from warpvh.tf_io import PRESETS, TFFormatError, check_value_range, get_tf
@@ -184,13 +200,17 @@ def load_tf(opts: dict):
     if spec not in PRESETS and not (p.exists() or p.suffix or len(p.parts) > 1):
         raise click.BadParameter(f"unknown preset {spec!r}; use one of {', '.join(PRESETS)} or a file path",
                                  param_hint="'--tf'")  # fmt: skip
-    kwargs = {"value_range": opts["tf_range"]}
-    if spec not in PRESETS:
-        kwargs |= {"paraview_units": opts["paraview_units"], "name": opts["tf_name"]}
+    kwargs = {"value_range": opts["tf_range"], "name": opts["tf_name"]}
+    if opts["paraview_units"] != "auto":  # the library refuses both for presets and warpvh-tf files
+        kwargs["paraview_units"] = opts["paraview_units"]
     try:
         with library_errors(param_hint="'--tf'"):
             tf = get_tf(spec, **kwargs)
-    except click.BadParameter:
+    except click.BadParameter as e:  # "name, paraview_units: only for ..." names the CLI options
+        names, _, rest = e.message.partition(": ")
+        given = [TF_FILE_OPTIONS.get(n) for n in names.split(", ")]
+        if rest and all(given):
+            raise click.BadParameter(rest, param_hint=" / ".join(f"'{g}'" for g in given)) from None
         raise
     except TFFormatError as e:  # pragma: no cover - translated above
         raise OutputError(one_line(e)) from None
@@ -206,18 +226,72 @@ def check_tf_fits(tf, volume):
         raise click.BadParameter(f"{msg}; pick a TF for this data or set --tf-range", param_hint="'--tf'")
 
 
-def read_inputs(path: Path, opts: dict, settings=None):
-    """The VOLUME argument and the -t TF, checked to fit each other: (volume, tf). With the march ``settings``, a
-    warning on stderr where --step is so small that the longest rays are marched with longer steps."""
+def read_inputs(path: Path, opts: dict, settings=None, camera=None):
+    """The VOLUME argument and the -t TF, checked to fit each other: (volume, tf). With the march ``settings``,
+    --step is checked against the volume (a warning on stderr where it is so small that the longest rays are
+    marched with longer steps); with the ``camera``, --distance (see `check_distance`)."""
     from warpvh.engine import MAX_STEPS, steps_capped
 
     vol = read_volume(path, opts)
     tf = load_tf(opts)
     check_tf_fits(tf, vol)
-    if settings is not None and steps_capped(vol, settings):
-        log.warning(f"--step {settings.step:g}: the longest rays need more than {MAX_STEPS} samples; they are "
-                    "marched with longer steps")  # fmt: skip
+    if settings is not None:
+        check_step(vol, settings)
+        if steps_capped(vol, settings):
+            log.warning(f"--step {settings.step:g}: the longest rays need more than {MAX_STEPS} samples; they are "
+                        "marched with longer steps")  # fmt: skip
+    if camera is not None:
+        check_distance(camera, vol)
     return vol, tf
+
+
+def check_step(vol, settings) -> None:
+    """A --step longer than the volume's diagonal is a usage error: every ray would take one sample at most (and
+    past float32, none: --step 1e39 had given an empty histogram)."""
+    import numpy as np
+
+    diagonal = 2.0 * vol.radius / float(np.min(vol.spacing))  # in voxels, as --step
+    if settings.step > diagonal:
+        raise click.BadParameter(f"{settings.step:g} voxels is longer than the volume's diagonal ({diagonal:.4g} "
+                                 "voxels): every ray would take one sample at most", param_hint="'--step'")  # fmt: skip
+
+
+def check_distance(camera, vol) -> None:
+    """An orthographic --distance must put the image plane in front of the whole volume: its rays start on it, so
+    one inside the volume had dropped what lies in front without a word."""
+    import numpy as np
+
+    from warpvh.camera import _CORNER_BITS
+
+    if not camera.orthographic or camera.distance is None:
+        return
+    with library_errors():
+        view = camera.place(vol, 1, 1)
+    lo, hi = vol.box
+    corners = np.where(_CORNER_BITS, hi, lo)
+    centre = view.eye + camera.distance * view.forward
+    need = float(np.max((centre - corners) @ view.forward))
+    if camera.distance < need:
+        raise click.BadParameter(f"{camera.distance:g} puts the orthographic image plane inside the volume (its rays "
+                                 f"start there and miss what lies in front); from this view it needs {need:.4g} "
+                                 "or more, or leave it out", param_hint="'--distance'")  # fmt: skip
+
+
+#: Host memory a render takes per pixel at its peak (image, depth and transmittance, the written file's buffers;
+#: measured on the CPU: 4096x4096 to EXR 1.0 GB, 2048x2048 0.43 GB).
+RENDER_BYTES_PER_PIXEL = 48
+
+
+def check_image_memory(size: tuple[int, int]) -> None:
+    """A --size whose image cannot fit this machine's memory is refused before any work (32768x32768, which the
+    library takes, needs ~48 GiB: past the memory the system kills the process without a message)."""
+    from warpvh.io._common import _memory_bytes
+
+    w, h = size
+    need, have = w * h * RENDER_BYTES_PER_PIXEL, _memory_bytes()
+    if need > have:
+        raise click.BadParameter(f"a {w}x{h} image needs about {need / 2**30:.3g} GiB of memory, more than this "
+                                 f"machine's {have / 2**30:.3g} GiB", param_hint="'--size'")  # fmt: skip
 
 
 def make_camera(opts: dict):
@@ -391,6 +465,7 @@ def render_sweep(ctx, volume: Path, output: Path, views: int, hemisphere: bool, 
     if output.exists() and not overwrite:
         raise OutputError(f"{output}: already exists; pass --overwrite to replace it")
     check_folder(output.parent)
+    check_image_memory(size)
     setup_warp(ctx)
     settings, dev = make_settings(step, jitter, opts), check_device(device)
     with library_errors():
@@ -399,7 +474,7 @@ def render_sweep(ctx, volume: Path, output: Path, views: int, hemisphere: bool, 
         vs = viewsets.sphere(views, hemisphere=hemisphere, orthographic=opts["orthographic"], fov=opts["fov"],
                              zoom=opts["zoom"])  # fmt: skip
     with Progress(ctx, 2, "render") as bar:
-        vol, tf = read_inputs(volume, opts)
+        vol, tf = read_inputs(volume, opts, settings)
         bar.step("read")
         from warpvh.cinema import render_sweep as sweep
 

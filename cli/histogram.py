@@ -141,7 +141,7 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
     # with --scheduler, --device names the workers' device (None: each worker picks its own), checked there
     dev = device if opts["scheduler"] else check_device(device, allow_all=kind == "omni" and not shard)
     with Progress(ctx, 4, "histogram") as bar:
-        vol, tf = read_inputs(volume, opts, settings)
+        vol, tf = read_inputs(volume, opts, settings, camera)
         bar.step("read")
         import warpvh
         from warpvh.histogram_io import write_histogram

@@ -331,7 +331,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
     check_not_inputs(list(zip(outputs, options, strict=True)), input_files(volume, opts, target_file))
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step, opts=opts), check_device(device)
-    vol, tf = read_inputs(volume, opts, settings)
+    vol, tf = read_inputs(volume, opts, settings, camera)
     with library_errors():
         views = None if radial else camera if viewset is None else viewset.views(vol, *rays)
     n_views = 1 if viewset is None else len(viewset)

@@ -85,6 +85,7 @@ def render(ctx, volume, output, size, step, shading, jitter, background, depth, 
         Progress,
         _given,
         check_device,
+        check_image_memory,
         emit,
         library_errors,
         make_camera,
@@ -121,10 +122,11 @@ def render(ctx, volume, output, size, step, shading, jitter, background, depth, 
     if _given(ctx, "image_format"):
         raise click.UsageError("--image-format needs --views (a single image's format is -o's extension)")
     check_output(output, overwrite, IMAGE_EXTENSIONS)
+    check_image_memory(size)
     setup_warp(ctx)
     camera, settings, dev = make_camera(opts), make_settings(step, jitter, opts), check_device(device)
     with Progress(ctx, 4, "render") as bar:
-        vol, tf = read_inputs(volume, opts, settings)
+        vol, tf = read_inputs(volume, opts, settings, camera)
         bar.step("read")
         import warpvh
         from warpvh.image_io import write_image

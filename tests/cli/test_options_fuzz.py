@@ -60,6 +60,44 @@ def inputs(tmp_path_factory):
     return d
 
 
+# --- values that had been taken as silent garbage (8^3 head phantom under ramp, 8x8 rays, 1D only) ---------------
+
+
+def vh_sum(run, inputs, tmp_path, *extra) -> tuple[int, float | None]:
+    out = tmp_path / "h.npz"
+    r = run("histogram", inputs / "v.npy", "-t", "ramp", "--rays", "8", "--no-2d", "-o", out, "--json", *extra)
+    if r.exit_code:
+        assert listing(tmp_path) == [] and one_line_error(r)
+        return r.exit_code, None
+    out.unlink()
+    return 0, json.loads(r.stdout)["vh_sum"]
+
+
+def test_a_step_longer_than_the_volume_is_refused(run, inputs, tmp_path):
+    """--step 1e39 had given an empty histogram (vh_sum 0 where 16 rays hit: the step left float32) and --step 20
+    one sample per ray (vh_sum 12.47 against 11.22); the diagonal of 8^3 is 12.1 voxels."""
+    for step in ("1e39", "20", "12.2"):
+        r = run("histogram", inputs / "v.npy", "-t", "ramp", "--rays", "8", "--step", step, "-o", tmp_path / "h.npz")
+        assert r.exit_code == 2 and "'--step'" in one_line_error(r) and "diagonal (12.12 voxels)" in r.stderr
+    assert vh_sum(run, inputs, tmp_path, "--step", "12")[0] == 0
+    assert listing(tmp_path) == []
+
+
+def test_an_orthographic_eye_inside_the_volume_is_refused(run, inputs, tmp_path):
+    """Orthographic rays start on the image plane: --distance 1 had dropped what lies in front of it without a word
+    (vh_sum 9.88 against 11.22). The box is 7 wide, so from the side it needs 3.5; a perspective eye inside is a
+    fly-through."""
+    code, default = vh_sum(run, inputs, tmp_path, "--orthographic")
+    assert code == 0
+    for distance in ("1", "3.49"):
+        r = run("histogram", inputs / "v.npy", "-t", "ramp", "--rays", "8", "--orthographic", "--distance", distance,
+                "-o", tmp_path / "h.npz")  # fmt: skip
+        assert r.exit_code == 2 and "needs 3.5 or more" in one_line_error(r) and "'--distance'" in r.stderr
+    assert vh_sum(run, inputs, tmp_path, "--orthographic", "--distance", "3.5") == (0, pytest.approx(default))
+    assert vh_sum(run, inputs, tmp_path, "--orthographic", "--distance", "5", "--elevation", "30")[0] == 0
+    assert vh_sum(run, inputs, tmp_path, "--distance", "1")[0] == 0  # perspective
+
+
 @pytest.mark.parametrize("command", ["info", "render"])
 @pytest.mark.parametrize("value", ["1e39", "-1e300", "nan"])
 def test_nan_as_must_fit_float32(run, inputs, tmp_path, command, value):
@@ -81,6 +119,59 @@ def test_nan_as_beyond_float32_is_refused_by_the_library():
     assert warpvh.Volume(data, nan_as=3e38).data_range == (0.0, pytest.approx(3e38))
 
 
+@pytest.mark.parametrize("option, value", [("--spacing", "1e40"), ("--spacing", "1e-40"), ("--origin", "1e40,0,0")])
+def test_geometry_overrides_beyond_float32_are_usage_errors(run, inputs, tmp_path, option, value):
+    """The reader's geometry check names the file (exit 1), but here the option is at fault: exit 2 naming it."""
+    r = run("info", inputs / "v.npy", option, value)
+    assert r.exit_code == 2 and one_line_error(r).startswith(f"Error: Invalid value for '{option}': v.npy: ")
+
+
+def test_a_files_own_geometry_stays_a_file_error(run, tmp_path):
+    np.savez(tmp_path / "far.npz", volume=np.zeros((2, 2, 2), np.float32), spacing=[1e40, 1, 1], origin=[0, 0, 0])
+    r = run("info", tmp_path / "far.npz")
+    assert r.exit_code == 1 and "far.npz: spacing" in one_line_error(r)
+    r = run("info", tmp_path / "far.npz", "--origin", "1,2,3")  # not the option at fault
+    assert r.exit_code == 1 and "far.npz: spacing" in one_line_error(r)
+
+
+@pytest.fixture
+def paraview(tmp_path):
+    path = tmp_path / "pv.json"
+    preset = {"Name": "one", "RGBPoints": [0, 1, 0, 0, 1, 0, 0, 1], "Points": [0, 0, 0.5, 0, 1, 1, 0.5, 0]}
+    path.write_text(json.dumps([preset]))
+    return path
+
+
+@pytest.mark.parametrize("extra, hint", [(["--tf-name", "zzz"], "'--tf-name'"),
+                                         (["--paraview-units", "data"], "'--paraview-units'"),
+                                         (["--tf-name", "a", "--paraview-units", "data"],
+                                          "'--tf-name' / '--paraview-units'")])  # fmt: skip
+@pytest.mark.parametrize("tf", ["ramp", "file"])
+def test_paraview_options_for_other_tfs_are_refused(run, inputs, tmp_path, tf, extra, hint):
+    """--tf-name and --paraview-units pick and read ParaView presets: with a built-in preset or a warpvh-tf file they
+    had been dropped without a word (the TF the user thought they had picked was not the one used)."""
+    spec = tf
+    if tf == "file":
+        spec = tmp_path / "tf.json"
+        spec.write_text(json.dumps({"format": "warpvh-tf", "opacity": {"type": "points", "points": [[0, 0], [1, 1]]}}))
+    out = tmp_path / "out"
+    out.mkdir()
+    r = run("histogram", inputs / "v.npy", "-t", spec, "--rays", "4", "-o", out / "h.npz", *extra)
+    assert r.exit_code == 2, r.output
+    line = one_line_error(r)
+    assert line.startswith(f"Error: Invalid value for {hint}: only for ") and listing(out) == []
+    assert ("tf.json" in line) == (tf == "file")
+
+
+def test_paraview_options_with_a_paraview_file_work(run, inputs, tmp_path, paraview):
+    out = tmp_path / "h.npz"
+    r = run("histogram", inputs / "v.npy", "-t", paraview, "--tf-name", "one", "--paraview-units", "normalized",
+            "--rays", "4", "-o", out)  # fmt: skip
+    assert r.exit_code == 0, r.output
+    r = run("histogram", inputs / "v.npy", "-t", paraview, "--tf-name", "two", "--rays", "4", "-o", tmp_path / "x.npz")
+    assert r.exit_code == 1 and "no preset named 'two'" in one_line_error(r)
+
+
 def test_read_tf_refuses_paraview_arguments_for_a_warpvh_tf(tmp_path):
     from warpvh.tf_io import read_tf
 
@@ -99,6 +190,23 @@ def test_a_raw_dtype_numpy_cannot_parse_names_dtype(inputs):
 
     with pytest.raises(ValueError, match=r"^unknown dtype '1/0'"):
         read_volume(inputs / "v_8x8x8_uint8.raw", dtype="1/0")
+
+
+def test_an_image_beyond_this_machines_memory_is_refused(run, inputs, tmp_path, monkeypatch):
+    """32768x32768, which the library takes, needs ~48 GiB: past the physical memory the system kills the process
+    without a message. Here the machine is made 1 MiB."""
+    from warpvh.io import _common
+
+    monkeypatch.setattr(_common, "_memory_bytes", lambda: 1 << 20)
+    for out in (tmp_path / "r.png", tmp_path / "r.cdb"):
+        sweep = ["--views", "2"] if out.suffix == ".cdb" else []
+        r = run("render", inputs / "v.npy", "-t", "ramp", "--size", "256", "-o", out, *sweep)
+        assert r.exit_code == 2 and one_line_error(r) == (
+            "Error: Invalid value for '--size': a 256x256 image needs about 0.00293 GiB of memory, more than this "
+            "machine's 0.000977 GiB"
+        )
+    assert listing(tmp_path) == []
+    assert run("render", inputs / "v.npy", "-t", "ramp", "--size", "128", "-o", tmp_path / "r.png").exit_code == 0
 
 
 @pytest.mark.parametrize("box", ["a=0,1e309", "mu0=-1e400,1"])
