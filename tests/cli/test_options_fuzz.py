@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import json
 
+import click
 import numpy as np
 import pytest
 from cli_util import listing, one_line_error
+from warpvh.cli.main import cli
 from warpvh.data_gen import make
 
 #: Nonsense for any option: zeros and signs, NaN and infinities (1e309 is inf to float()), extremes, empty, wrong
@@ -58,6 +60,60 @@ def inputs(tmp_path_factory):
     nan[2, 3, 4] = np.nan
     np.save(d / "nan.npy", nan)
     return d
+
+
+def base(command: str, volume, out) -> list:
+    """A cheap run of ``command`` that succeeds (8^3 volume, 4x4 rays, one iteration)."""
+    return {
+        "info": ["info", volume],
+        "render": ["render", volume, "-t", "ramp", "--size", "4", "-o", out / "r.png"],
+        "histogram": ["histogram", volume, "-t", "ramp", "--rays", "4", "--bins", "8", "--gradient-bins", "4",
+                      "-o", out / "h.npz"],
+        "gen": ["gen", "slab", "--size", "4", "-o", out / "g.npz"],
+        "demo": ["demo", "--size", "16", "-o", out / "demo"],
+        "merge": ["merge", volume, "-o", out / "m.npz"],
+        "optimize": ["optimize", volume, "-t", "gaussians-4", "--rays", "4", "--max-iter", "1", "-o", out / "t.json"],
+    }[command]  # fmt: skip
+
+
+def fuzzed_options():
+    for name, command in cli.commands.items():
+        for p in command.params:
+            if isinstance(p, click.Option) and not p.is_flag and p.opts[0] not in SKIP:
+                yield pytest.param(name, p.opts[0], id=f"{name}{p.opts[0]}")
+
+
+def invoke(run, args, out):
+    """Run; return (exit code, the error line or None); check what a failure must be."""
+    r = run(*args)
+    if r.exit_code == 0:
+        return 0, None
+    line = one_line_error(r)  # one "Error:" line at the end of stderr, no traceback
+    assert r.exit_code in (1, 2), r.output
+    assert listing(out) == [], f"{args}: a failed run left {listing(out)}"
+    return r.exit_code, line
+
+
+@pytest.mark.parametrize("command, option", list(fuzzed_options()))
+def test_every_option_refuses_nonsense(run, inputs, tmp_path, command, option):
+    volume = inputs / ("v_8x8x8_uint8.raw" if option in ("--dims", "--endian", "--dtype") else "v.npy")
+    accepted, wrong = set(), []
+    for i, value in enumerate(BATTERY):
+        out = tmp_path / str(i)
+        out.mkdir()
+        args = base(command, volume, out)
+        if command == "render" and option in RENDER_SWEEP:
+            args = [out / "r.cdb" if a == out / "r.png" else a for a in args] + RENDER_SWEEP[option]
+        else:
+            args += COMPANIONS.get(option, [])
+        code, line = invoke(run, [*args, option, value], out)
+        if code == 0:
+            accepted.add(value)
+        elif code == 2 and option not in line and NOTHING_SEEN not in line:
+            wrong.append((value, line))  # a usage error names the option
+    extra = accepted - ACCEPTED.get(option, set())
+    assert not extra, f"{command} {option} accepts {sorted(extra)}"
+    assert not wrong, wrong[:3]
 
 
 # --- values that had been taken as silent garbage (8^3 head phantom under ramp, 8x8 rays, 1D only) ---------------
