@@ -23,9 +23,10 @@ SCENE, PRESET = "head_phantom", "ct-skin-muscle-bone"
 CAMERA = {"azimuth": 35.0, "elevation": 25.0, "zoom": 1.4}
 IMAGE_SIZE, RAYS, BINS, GRADIENT_BINS = (256, 256), (128, 128), 128, 64
 BACKGROUND = (0.02, 0.02, 0.03, 1.0)
-#: Sample spacing in voxels: the TF's narrowest feature (x 0.258-0.264, the skin-muscle ramp's top) needs < 0.32 at
-#: the default 96^3 (`warpvh.engine.undersampling`); the library default, 0.5, hits or misses it at random.
-STEP = 0.25
+#: Sample spacing in voxels. On the default 96^3 phantom the TF's features need < 0.22 (`warpvh.engine.undersampling`):
+#: the bone peak (x 0.66-0.81) is met only across the skull's one-voxel jump in value, which changes x by ~0.68 a
+#: voxel; the library default, 0.5, hits or misses it and the skin-muscle ramp's top (x 0.258-0.264) at random.
+STEP = 0.2
 #: CT value intervals reported in the summary (the phantom's tissues, `warpvh.data_gen.STRUCTURE`).
 TISSUES = {"skin and muscle": (1000.0, 1250.0), "vessels": (1250.0, 1650.0), "bone": (1650.0, 4096.0)}
 

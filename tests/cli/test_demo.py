@@ -53,3 +53,11 @@ def test_a_warning_is_logged_once(run, tmp_path):
     assert r.exit_code == 0, r.output
     lines = [s for s in r.stderr.splitlines() if "narrower than the change of x over one step" in s]
     assert len(lines) == 1 and lines[0].startswith("warpvh: ")
+
+
+@pytest.mark.filterwarnings("always")
+def test_the_default_demo_resolves_its_tf(run, tmp_path):
+    """The README's first command: its step resolves every feature of its TF on the default phantom (no warning)."""
+    r = run("demo", "-o", tmp_path / "demo")
+    assert r.exit_code == 0, r.output
+    assert "narrower than the change of x" not in r.stderr
