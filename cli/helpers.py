@@ -246,8 +246,8 @@ def read_inputs(path: Path, opts: dict, settings=None, camera=None):
 
 
 def check_step(vol, settings) -> None:
-    """A --step longer than the volume's diagonal is a usage error: every ray would take one sample at most (and
-    past float32, none: --step 1e39 had given an empty histogram)."""
+    """A --step longer than the volume's diagonal is a usage error: the library marches it as one segment a ray (the
+    same for any longer step), which a user asking for it has mistaken for something else."""
     import numpy as np
 
     diagonal = 2.0 * vol.radius / float(np.min(vol.spacing))  # in voxels, as --step

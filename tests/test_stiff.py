@@ -37,17 +37,18 @@ def test_extreme_opacity_and_steps(device, a, step):
     assert img.rgba.min() >= 0 and img.rgba[..., 3].max() <= 1.0
 
 
-@pytest.mark.parametrize("step", [30.0, 1e3, 1e30])
+@pytest.mark.parametrize("step", [30.0, 1e3, 1e30, 1e39])
 def test_steps_longer_than_the_volume_match_the_reference(device, step):
-    """A step longer than a ray is one segment of the ray's length. A full step's transparency underflows the step
-    table there, and its partial segment (1 - T^f) had come out far too transparent (VH L1 0.2 to 1): auto takes the
-    opacity table instead."""
+    """A step longer than a ray is one segment of the ray's length. A full step's transparency had underflowed the
+    step table there, and its partial segment (1 - T^f) had come out far too transparent (VH L1 0.2 to 1); a step of
+    1e39 voxels had become Inf in float32 (an empty VH). A full step is now at most the diagonal (33 voxels here),
+    where the step table holds."""
     vol = vh.Volume(make("nested_shells", 20))
     tf, cam = vh.gaussians([(0.5, 0.5, 0.3)]), vh.Camera(azimuth=30, elevation=20)
     h = vh.visibility_histogram(vol, tf, cam, rays=12, bins=32, gradient_bins=None, step=step, device=device)
     ref = reference.march(vol, tf, cam.place(vol, 12, 12), 12, 12, step=step, bins=32)
     assert ref["vh"].sum() > 0.5 * h.rays_hit and l1(h.vh, ref["vh"]) < 1e-5
-    assert h.settings["table_form"] == ("step" if step < 100 else "opacity")
+    assert h.settings["table_form"] == "step" and h.settings["step_world"] <= 2.0 * vol.radius
 
 
 def test_tiny_steps_keep_their_absorption(device):

@@ -354,8 +354,12 @@ def shade_gradient(volume: Volume) -> float:
 
 def step_world(volume: Volume, settings: MarchSettings) -> float:
     """A full step in world units: ``settings.step`` smallest spacings, but no shorter than the diagonal over
-    `MAX_STEPS`, where the longest rays are stretched anyway (far below it 1 / step leaves float32)."""
-    return max(settings.step * float(np.min(volume.spacing)), 2.0 * volume.radius / MAX_STEPS)
+    `MAX_STEPS`, where the longest rays are stretched anyway (far below it 1 / step leaves float32), and no longer
+    than the diagonal: a longer step is one segment of each ray's length all the same (a step of 1e39 voxels had
+    become Inf in float32, an empty histogram without a word)."""
+    diagonal = 2.0 * volume.radius
+    full = settings.step * float(np.min(volume.spacing))
+    return max(min(full, diagonal), diagonal / MAX_STEPS) if diagonal > 0 else full
 
 
 class Marcher:
