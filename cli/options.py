@@ -28,9 +28,6 @@ _DEVICE_RE = re.compile(r"^(auto|cpu|cuda(:\d+|:all)?)$")
 #: A decimal number as the list options write them (no nan or inf; 1e309, which float() makes inf, is refused by
 #: `is_number`).
 NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-#: Largest magnitude of an angle option, degrees: a thousand turns and more is a typo (at 1e17 float64 no longer
-#: holds whole degrees, and 1e300 had given a roll nobody asked for).
-MAX_ANGLE = 360.0e3
 #: Largest float32: values of float32 data (--nan-as) must stay below it.
 FLOAT32_MAX = 3.4028234663852886e38
 
@@ -204,8 +201,21 @@ def tf_options(f):
     return f
 
 
-#: Angles (degrees) of the camera options: any turn, within `MAX_ANGLE`.
-ANGLE = Real(-MAX_ANGLE, MAX_ANGLE)
+class Angle(Real):
+    """Degrees within +-`warpvh.camera.MAX_ANGLE`, imported at the first conversion (the camera brings numpy, which
+    ``--help`` does not need)."""
+
+    def convert(self, value, param, ctx):
+        if self.hi is None:
+            from warpvh.camera import MAX_ANGLE
+
+            self.lo, self.hi = -MAX_ANGLE, MAX_ANGLE
+            self.what = self._describe()
+        return super().convert(value, param, ctx)
+
+
+#: Angles (degrees) of the camera options: any turn, within the library's bound.
+ANGLE = Angle()
 
 
 def camera_options(f):

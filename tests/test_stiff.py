@@ -149,6 +149,27 @@ def test_cameras_beyond_float32_are_refused():
     assert np.isfinite(img.depth).all() and np.isfinite(img.rgba).all() and img.rgba[..., 3].max() > 0.1
 
 
+def test_angles_beyond_the_bound_are_refused():
+    """cos / sin of a roll of 1e300 degrees had turned the image by an angle nobody asked for; the library refuses
+    angles beyond `MAX_ANGLE`, the CLI's bound too."""
+    import click
+    from warpvh.cli.options import ANGLE
+
+    from warpvh.camera import MAX_ANGLE
+
+    vol = vh.Volume(make("nested_shells", 8))
+    for name in ("azimuth", "elevation", "roll"):
+        for bad in (1e300, -MAX_ANGLE * (1 + 1e-9)):
+            with pytest.raises(ValueError, match=rf"^{name} must be within \+-360000 degrees, got"):
+                vh.Camera(**{name: bad})
+        vh.Camera(**{name: -MAX_ANGLE})
+    with pytest.raises(ValueError, match=r"^elevation must be within"):
+        vh.Camera().place_orbits(vol, 4, 4, [0.0, 1.0], [0.0, 1e300])
+    assert ANGLE.convert(str(MAX_ANGLE), None, None) == MAX_ANGLE
+    with pytest.raises(click.BadParameter, match=r"in \[-360000, 360000\]"):
+        ANGLE.convert(str(MAX_ANGLE * 1.001), None, None)
+
+
 def test_value_ranges_and_boxes_beyond_float_precision_are_refused():
     """A value range float32 cannot hold (0..1e-300, +-1e200) had classified every sample to 0 (an empty VH); a box
     1e16 voxels from the origin cannot be placed to a voxel in float64, nor one 1e38 wide in float32."""

@@ -20,6 +20,10 @@ AXIS_VIEWS = {
 }
 #: |forward x up| below this counts as a polar view: the up vector is replaced (see `_orbit`).
 POLAR_EPS = 1e-6
+#: Largest magnitude of an angle (azimuth, elevation, roll), degrees: a thousand turns and more is a typo (at 1e17
+#: float64 no longer holds whole degrees, and the cosine of 1e300 is that of an angle nobody asked for). The CLI's
+#: angle options share it.
+MAX_ANGLE = 360.0e3
 
 
 def _cross(a, b) -> np.ndarray:
@@ -131,6 +135,8 @@ class Camera:
     def __post_init__(self):
         for name in ("azimuth", "elevation", "fov", "zoom", "roll"):
             _real(getattr(self, name), name)
+        for name in ("azimuth", "elevation", "roll"):
+            _angles(getattr(self, name), name)
         if not 0.0 < self.fov < 180.0:
             raise ValueError(f"fov must be in (0, 180) degrees, got {self.fov}")
         if self.zoom <= 0:
@@ -201,13 +207,16 @@ class Camera:
 
 
 def _angles(a, name: str) -> np.ndarray:
-    """Finite angles (degrees) as a flat float64 array; TypeError / ValueError naming ``name``."""
+    """Finite angles (degrees) within +-`MAX_ANGLE` as a flat float64 array; TypeError / ValueError naming
+    ``name``."""
     try:
         out = np.asarray(a, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
         raise TypeError(f"{name} must be numbers (degrees), got {a!r}") from None
     if not np.isfinite(out).all():
         raise ValueError(f"{name} must be finite, got {a!r}")
+    if out.size and np.abs(out).max() > MAX_ANGLE:
+        raise ValueError(f"{name} must be within +-{MAX_ANGLE:g} degrees, got {a!r}")
     return out
 
 
