@@ -279,6 +279,28 @@ def test_voxel_bins_need_gradient_bins_for_a_gradient_tf():
         en.voxel_bins(warpvh.Volume(data), a0_forms()["widgets"], wp.array(data, device="cpu"), None, 16, 0, 1.0)
 
 
+def test_a_sweep_over_bins_keeps_a_bounded_cache():
+    """The data histograms of every (value range, bins, gradient max) had been kept on the volume for good: a sweep
+    over bins or gradient ranges grew its resources without bound. The last few are kept."""
+    from warpvh._resources import resolve_device, volume_resources
+
+    vol = warpvh.Volume(make("nested_shells", 8))
+    res = volume_resources(vol, resolve_device("cpu"))
+
+    def entries() -> int:  # every cached thing, nested caches counted by their entries
+        return sum(len(v) if isinstance(v, dict) else 1 for v in res._cache.values())
+
+    def sweep(bins):
+        for b in bins:
+            h = warpvh.visibility_histogram(vol, shells_tf(), warpvh.Camera(), rays=2, bins=b, device="cpu")
+            assert h.data_hist.sum() == vol.data.size
+
+    sweep(range(2, 14))
+    full = entries()
+    sweep(range(14, 26))
+    assert entries() == full
+
+
 @pytest.mark.parametrize("two_d", [False, True])
 def test_data_histograms_count_every_voxel(device, two_d):
     """The data histograms count every voxel once, in its float64 (value, g / g_max) bin, values and gradients

@@ -49,8 +49,8 @@ SCENES = {  # name: (call, TF, keyword arguments, the resources built besides RE
 
 
 def built(volume: vh.Volume, device) -> set:
-    """The named device resources of ``volume`` (the data histograms' keys are tuples: per binning)."""
-    return {k for k in volume_resources(volume, resolve_device(device))._cache if isinstance(k, str)}
+    """The named device resources of ``volume`` (the data histograms aside: host counts, per binning)."""
+    return set(volume_resources(volume, resolve_device(device))._cache) - {"data_histograms"}
 
 
 def shells() -> vh.Volume:

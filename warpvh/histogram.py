@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import numpy as np
 import warp as wp
 
 from warpvh._checks import is_int
-from warpvh._resources import add_rows, dummy, resolve_device, volume_resources
+from warpvh._resources import add_rows, cached, dummy, resolve_device, volume_resources
 from warpvh.camera import Camera, View
 from warpvh.engine import (
     FIXED_SCALE,
@@ -27,6 +29,9 @@ from warpvh.engine import (
 from warpvh.kernels import voxels as vk
 from warpvh.tf import TransferFunction
 from warpvh.volume import Volume
+
+#: Data histograms kept per volume and device (value range x binning x gradient maximum): the last few.
+DATA_HISTOGRAMS_CACHED = 8
 
 
 def check_bins(bins: int, gradient_bins: int | None, mode: str, gradient_range) -> tuple[int, int | None]:
@@ -120,11 +125,13 @@ def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, ex
     gmax = out.settings["gradient_max"]
     res = volume_resources(volume, resolve_device(device))
     gmag, gtop = (res.gradient_magnitude, gmax * res.gradient_scale) if gradient_bins else (None, gmax)
-    cached = res._get(  # a pass over every voxel on the device: once per value range and binning
-        ("data_histograms", vol.value_range, bins, gradient_bins, gmax),
+    counts = cached(  # a pass over every voxel on the device: once per value range and binning of the last few
+        res._get("data_histograms", OrderedDict),  # (a sweep over bins or gradient ranges would have kept them all)
+        (vol.value_range, bins, gradient_bins, gmax),
         lambda: data_histograms(vol, res.array, gmag, bins, gradient_bins, gtop),
+        DATA_HISTOGRAMS_CACHED,
     )
-    data_hist, data_hist2d = (None if h is None else h.copy() for h in cached)
+    data_hist, data_hist2d = (None if h is None else h.copy() for h in counts)
     hit, exit_t, dropped = int(out.tally[0]), out.tally[1] / float(FIXED_SCALE), out.tally[2] / float(FIXED_SCALE)
     return VisibilityHistogram(
         vh=out.vh,
