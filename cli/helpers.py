@@ -406,7 +406,9 @@ def independent_histogram(kind: str, vol, tf, opts: dict, *, rays, bins, gbins, 
 def make_viewset(opts: dict):
     from warpvh import viewsets
 
-    with library_errors():
+    # a cylinder holds --views x --heights views: too many is the fault of those given (it had blamed --views alone)
+    given = [f"--{n}" for n, on in (("views", opts["views"] is not None), ("heights", opts["heights"] > 1)) if on]
+    with library_errors(hints={"views": " / ".join(given)} if opts["omni"] == "cylinder" and given else None):
         if opts["omni"] == "cylinder":
             return viewsets.cylinder(opts["views"] or 64, opts["heights"], orthographic=opts["orthographic"],
                                      fov=opts["fov"], zoom=opts["zoom"])  # fmt: skip

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import re
 from pathlib import Path
 
@@ -44,6 +45,21 @@ PLOT_RENDER_SIZE = 512
 #: The library arguments of `warpvh.optimize.optimize` that its errors name, as this command's options.
 OPTIMIZE_HINTS = {"freeze": "--freeze", "boxes": "--box", "direction": "--refine", "weights": "--weights",
                   "tol": "--tol", "importance": "--importance", "satisfaction_bins": "--satisfaction-bins"}  # fmt: skip
+
+
+@contextlib.contextmanager
+def _nothing_seen():
+    """The energy's `NOTHING_SEEN` has three causes (importance, camera, rays): a usage error naming what to check,
+    not the one option that `library_errors` would find in it (it had blamed --importance, given or not)."""
+    try:
+        yield
+    except ValueError as e:
+        from warpvh.energy import NOTHING_SEEN
+
+        if not str(e).startswith(NOTHING_SEEN):
+            raise
+        raise click.UsageError(f"{NOTHING_SEEN}: check --importance, the camera (--view, --azimuth, --elevation, "
+                               "--distance, --zoom; --omni, --radial, --center) and --rays") from None  # fmt: skip
 
 
 def cb_weights(ctx, param, value):
@@ -345,7 +361,7 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
             bar.step(f"iteration {it.iteration}: E = {it.energy:.6g}")
 
         t0 = time.perf_counter()
-        with library_errors(hints=OPTIMIZE_HINTS), cli_words():
+        with library_errors(hints=OPTIMIZE_HINTS), cli_words(), _nothing_seen():
             r = run_optimize(vol, tf, views, rays=rays, weights=weights, method=method, scaling=scaling,
                              max_iter=max_iter, tol=tol, importance=importance or None,
                              visibility=None if target is not None else visibility,

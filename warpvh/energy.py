@@ -87,6 +87,9 @@ WIDGET_SIGMA_MIN = (2.0 / (WIDGET_TABLE[0] - 1), 2.0 / (WIDGET_TABLE[1] - 1))
 IMPORTANCE_SIZE = 1024
 #: Largest importance weight (and 1 / it the smallest non-zero one): weighted visibilities stay in float32.
 IMPORTANCE_MAX = 1e30
+#: The energy's error where the views' rays meet no important value: too narrow an importance, a camera that misses
+#: the volume or too few rays (the message names all three; the CLI, their options).
+NOTHING_SEEN = "no ray meets any important value from these views"
 #: Value (and gradient) bins of the data histogram that E_S sums over.
 SATISFACTION_BINS = 256
 SATISFACTION_GRADIENT_BINS = 16
@@ -582,7 +585,7 @@ class VisibilityEnergy:
         self._norm_d = raw[ak.COL_NORM] if raw[ak.COL_NORM] > 0 else 1.0
         self._norm_rays = raw[ak.COL_RAYS] if raw[ak.COL_RAYS] > 0 else 1.0
         if not raw[ak.COL_NORM] > 0:
-            raise ValueError("importance: no ray meets any important value from these views")
+            raise ValueError(f"{NOTHING_SEEN}: check the importance, the camera (or views) and the rays")
 
     def _setup_bricks(self):
         """The bricks' value ranges in x and where the importance is non-zero (fixed), for `_brick_mask`; with

@@ -104,7 +104,15 @@ def test_shard_merge_equals_single_run(run, data_dir, tmp_path):
         (["--radial", "spherical", "--zoom", "2"], "--zoom does not apply to --radial"),
         (["--hybrid", "8", "--orthographic"], "--orthographic/--perspective does not apply to --hybrid"),
         (["--radial", "cylindrical", "--fov", "20"], "--fov does not apply"),
-        (["--omni", "cylinder", "--views", "100", "--heights", "100000"], "--views: views x heights (100 x 100000)"),
+        (
+            ["--omni", "cylinder", "--views", "100", "--heights", "100000"],
+            "for --views / --heights: views x heights (100 x 100000)",
+        ),  # the product: both
+        (
+            ["--omni", "cylinder", "--heights", "1048577"],
+            "for --heights: views x heights (64 x 1048577)",
+        ),  # not --views
+        (["--omni", "cylinder", "--views", "1048577"], "for --views: views: a view set holds at most"),
         (["--omni", "sphere", "--views", "4", "--fov", "1e-36"], "Invalid value for --fov"),
         (["--omni", "sphere", "--scheduler", "garbage!!"], "Invalid value for --scheduler"),
         (["--tf-range", "0,1e-300"], "too narrow for float32"),

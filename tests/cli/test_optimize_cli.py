@@ -91,6 +91,17 @@ def test_bad_options_exit_2(run, head, data_dir, tmp_path, args, words):
     assert_refused(run, head, data_dir, tmp_path, args, words)
 
 
+def test_nothing_seen_names_what_to_check(run, head, data_dir, tmp_path):
+    """Rays that meet no important value (here: a far camera, 1x2 rays, no --importance given) had been blamed on
+    --importance alone; the message says to check the importance, the camera and the rays."""
+    out = tmp_path / "o.json"
+    r = run("optimize", head, "-t", data_dir / "tf.json", "-o", out, "--max-iter", 1, "--distance", 1e9, "--rays",
+            "1x2")  # fmt: skip
+    line = one_line_error(r)
+    assert r.exit_code == 2 and not out.exists()
+    assert "Invalid value" not in line and "check --importance, the camera (--view," in line and "--rays" in line
+
+
 def assert_refused(run, head, data_dir, tmp_path, args, words):
     """``optimize`` with ``args`` exits 2 with one error line holding ``words`` and writes no output."""
     out = tmp_path / "o.json"
