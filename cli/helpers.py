@@ -31,12 +31,14 @@ PARAM_HINTS = {
 }  # fmt: skip
 
 
-def _hint(msg: str, hints: dict[str, str] | None = None) -> str | None:
-    """The CLI option of the first library argument a message names (``hints``: a command's own names)."""
+def _hint(msg: str, hints: dict[str, str | tuple[str, ...]] | None = None) -> str | None:
+    """The CLI option(s) of the first library argument a message names (``hints``: a command's own names), quoted as
+    click quotes its own (``'--bins'``, ``'--views' / '--heights'``)."""
     names = PARAM_HINTS | (hints or {})
     for word in re.findall(r"\w+", msg):
         if word in names:
-            return names[word]
+            opts = names[word]
+            return " / ".join(f"'{o}'" for o in ((opts,) if isinstance(opts, str) else opts))
     return None
 
 
@@ -407,8 +409,8 @@ def make_viewset(opts: dict):
     from warpvh import viewsets
 
     # a cylinder holds --views x --heights views: too many is the fault of those given (it had blamed --views alone)
-    given = [f"--{n}" for n, on in (("views", opts["views"] is not None), ("heights", opts["heights"] > 1)) if on]
-    with library_errors(hints={"views": " / ".join(given)} if opts["omni"] == "cylinder" and given else None):
+    given = tuple(f"--{n}" for n, on in (("views", opts["views"] is not None), ("heights", opts["heights"] > 1)) if on)
+    with library_errors(hints={"views": given} if opts["omni"] == "cylinder" and given else None):
         if opts["omni"] == "cylinder":
             return viewsets.cylinder(opts["views"] or 64, opts["heights"], orthographic=opts["orthographic"],
                                      fov=opts["fov"], zoom=opts["zoom"])  # fmt: skip
@@ -461,7 +463,7 @@ def render_sweep(ctx, volume: Path, output: Path, views: int, hemisphere: bool, 
             raise click.UsageError(f"--{name} places one camera; --views renders a sphere of viewpoints")
     if output.suffix.lower() != ".cdb":
         raise click.BadParameter(f"{output}: with --views, -o names the Cinema database folder (NAME.cdb)",
-                                 param_hint="--output")  # fmt: skip
+                                 param_hint="'-o' / '--output'")  # fmt: skip
     if output.exists() and not output.is_dir():
         raise OutputError(f"{output}: exists and is not a directory")
     if output.exists() and not overwrite:

@@ -98,25 +98,20 @@ def test_shard_merge_equals_single_run(run, data_dir, tmp_path):
         (["--shard", "0/2"], "--shard needs --omni"),
         (["--omni", "sphere", "--shard", "2/2"], "I/N"),
         (["--omni", "sphere", "--views", "0"], "positive"),
-        (["--hybrid", "6"], "Invalid value for --hybrid"),
+        (["--hybrid", "6"], "Invalid value for '--hybrid'"),
         (["--hybrid", "1000000"], "up to 4096"),
         (["--omni", "sphere", "--roll", "30"], "--roll does not apply to --omni"),
         (["--radial", "spherical", "--zoom", "2"], "--zoom does not apply to --radial"),
         (["--hybrid", "8", "--orthographic"], "--orthographic/--perspective does not apply to --hybrid"),
         (["--radial", "cylindrical", "--fov", "20"], "--fov does not apply"),
-        (
-            ["--omni", "cylinder", "--views", "100", "--heights", "100000"],
-            "for --views / --heights: views x heights (100 x 100000)",
-        ),  # the product: both
-        (
-            ["--omni", "cylinder", "--heights", "1048577"],
-            "for --heights: views x heights (64 x 1048577)",
-        ),  # not --views
-        (["--omni", "cylinder", "--views", "1048577"], "for --views: views: a view set holds at most"),
-        (["--omni", "sphere", "--views", "4", "--fov", "1e-36"], "Invalid value for --fov"),
-        (["--omni", "sphere", "--scheduler", "garbage!!"], "Invalid value for --scheduler"),
+        # too many views of a cylinder: the fault of the options given (it had been --views always)
+        (["--omni", "cylinder", "--views", "100", "--heights", "100000"], "for '--views' / '--heights': views x"),
+        (["--omni", "cylinder", "--heights", "1048577"], "for '--heights': views x heights (64 x 1048577)"),
+        (["--omni", "cylinder", "--views", "1048577"], "for '--views': views: a view set holds at most"),
+        (["--omni", "sphere", "--views", "4", "--fov", "1e-36"], "Invalid value for '--fov'"),
+        (["--omni", "sphere", "--scheduler", "garbage!!"], "Invalid value for '--scheduler'"),
         (["--tf-range", "0,1e-300"], "too narrow for float32"),
-        (["--value-range", "-1e200,1e200"], "--value-range: value_range [-1e+200, 1e+200] lies beyond float32"),
+        (["--value-range", "-1e200,1e200"], "'--value-range': value_range [-1e+200, 1e+200] lies beyond float32"),
         (["--radial", "spherical", "--center", "1,2"], "x, y, z"),
         (["--radial", "spherical", "--device", "cuda:all"], "cuda:all"),
     ],

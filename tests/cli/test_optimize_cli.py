@@ -80,12 +80,12 @@ def test_optimize_plots(run, head, data_dir, tmp_path, views):
     "args, words",
     [(["--weights", "1,-1,1"], "weights"), (["--weights", "1,1"], "three"), (["--weights", "0,0,0"], "not all 0"),
      (["--importance", "5,6"], "nothing to make visible"), (["--box", "a=0.6,0.5"], "infeasible"),
-     (["--box", "a:1"], "NAME=LO,HI"), (["--freeze", "zz"], "--freeze: freeze: unknown parameter"),
+     (["--box", "a:1"], "NAME=LO,HI"), (["--freeze", "zz"], "'--freeze': freeze: unknown parameter"),
      (["--satisfaction-bins", "1"], "satisfaction-bins"), (["-t", "ramp"], "pass --gaussians N"),
      (["--weights", "1e308,1,1"], "at most 1e+300"), (["--tol", "inf"], "Invalid value for '--tol'"),
      (["--importance", "0.2,0.5,-1"], "must be >= 0"), (["--importance", "0,1,1e39"], "importance weights must be"),
      (["--importance", "0,1,1e-50"], "importance weights must be"),
-     (["--omni", "sphere", "--views", "2", "--zoom", "1e-40"], "Invalid value for --zoom")],
+     (["--omni", "sphere", "--views", "2", "--zoom", "1e-40"], "Invalid value for '--zoom'")],
 )  # fmt: skip
 def test_bad_options_exit_2(run, head, data_dir, tmp_path, args, words):
     assert_refused(run, head, data_dir, tmp_path, args, words)
@@ -285,8 +285,8 @@ def test_refine_along_one_parameter(run, head, tmp_path):
         (["--refine", "a1", "--method", "sd"], "drop --method"),
         (["--refine", "a1", "--max-iter", 3, "--tol", 0.1], "drop --max-iter, --tol"),
         (["--refine-steps", 3], "--refine-steps needs --refine"),
-        (["--refine", "a99"], "Invalid value for --refine: direction: unknown parameter 'a99'"),
-        (["--refine", "k"], "--refine: direction: parameter 'k' needs --gradient-modulation (global"),
+        (["--refine", "a99"], "Invalid value for '--refine': direction: unknown parameter 'a99'"),
+        (["--refine", "k"], "'--refine': direction: parameter 'k' needs --gradient-modulation (global"),
         (["--refine", "a1=up"], "expected NAME or NAME=V"),
         (["--refine", "a1=1,a1=2"], "a1 is given twice"),
         (["--refine", "a1=0"], "non-zero component"),
@@ -337,7 +337,7 @@ def test_widgets_are_optimised(run, head, data_dir, tmp_path):
     assert s["energy_final"] < s["energy_initial"] and s["problem"]["widgets_2d"] == 2
     assert any(line.startswith("warpvh: ParaView presets cannot hold widgets_2d: ") for line in r.stderr.splitlines())
     r = run("optimize", head, "-t", src, "-o", tmp_path / "p.json", "--rays", RAYS, "--freeze", "wq1")
-    assert r.exit_code == 2 and "--freeze: freeze: unknown parameter 'wq1'" in r.output
+    assert r.exit_code == 2 and "'--freeze': freeze: unknown parameter 'wq1'" in r.output
     r = run("optimize", head, "-t", src, "-o", tmp_path / "p.json", "--rays", RAYS, "--gradient-modulation",
             "per-gaussian")  # fmt: skip
     assert r.exit_code == 2 and "needs a Gaussian mixture" in r.output

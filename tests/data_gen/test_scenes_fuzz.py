@@ -103,7 +103,7 @@ def test_gen_refuses_a_size_beyond_memory_in_one_line(tmp_path):
     for size in ("100000", "2x2x100000000000"):
         r, lines = _gen("vortex", "--size", size, "-o", tmp_path / "v.nrrd")
         assert r.exit_code == 2, r.output
-        assert lines[-1].startswith("Error: Invalid value for --size: size ") and "GiB of memory" in lines[-1]
+        assert lines[-1].startswith("Error: Invalid value for '--size': size ") and "GiB of memory" in lines[-1]
     assert list(tmp_path.iterdir()) == []
 
 
