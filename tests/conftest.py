@@ -27,3 +27,15 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture(params=["fallback", "vtk"])
+def vtk_reader(request, monkeypatch):
+    """Both VTK readers: the built-in one, and VTK itself where installed."""
+    import warpvh.io as wio
+
+    if request.param == "vtk":
+        pytest.importorskip("vtk")
+    else:
+        monkeypatch.setattr(wio._vtk, "_import_vtk", lambda: None)
+    return request.param

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import refused
 
 import warpvh.io as wio
 from warpvh.io import VolumeFormatError, read_volume
@@ -23,28 +24,9 @@ SHARED = Path(os.environ.get("WARPVH_SHARED_DATA", HERE.parent.parent / "shared"
 RAMP = np.arange(24, dtype=np.uint8)  # a 4x3x2 volume, value = index
 
 
-def refused(path, message, **kwargs) -> str:
-    """Read ``path``, expect a one-line VolumeFormatError that names the file and matches ``message``."""
-    with pytest.raises(VolumeFormatError, match=message) as excinfo:
-        read_volume(path, **kwargs)
-    text = str(excinfo.value)
-    assert "\n" not in text and text.startswith(f"{Path(path).name}: "), text
-    return text
-
-
 @pytest.fixture
 def no_vtk(monkeypatch):
     monkeypatch.setattr(wio._vtk, "_import_vtk", lambda: None)
-
-
-@pytest.fixture(params=["fallback", "vtk"])
-def vtk_reader(request, monkeypatch):
-    """Both VTK readers: the built-in one, and VTK itself where installed."""
-    if request.param == "vtk":
-        pytest.importorskip("vtk")
-    else:
-        monkeypatch.setattr(wio._vtk, "_import_vtk", lambda: None)
-    return request.param
 
 
 # ------------------------------------------------------------------------------------------------ NRRD

@@ -8,10 +8,10 @@ import gzip
 import os
 import struct
 import zlib
-from pathlib import Path
 
 import numpy as np
 import pytest
+from support import refused
 
 import warpvh.io as wio
 from warpvh.io import VolumeFormatError, read_volume
@@ -19,25 +19,6 @@ from warpvh.io import VolumeFormatError, read_volume
 pytestmark = pytest.mark.filterwarnings("error")  # readers must be warning-free
 
 RAMP = np.arange(24, dtype=np.uint8)  # a 4x3x2 volume, value = index
-
-
-def refused(path, message, **kwargs) -> str:
-    """Read ``path``, expect a one-line VolumeFormatError that names the file and matches ``message``."""
-    with pytest.raises(VolumeFormatError, match=message) as excinfo:
-        read_volume(path, **kwargs)
-    text = str(excinfo.value)
-    assert "\n" not in text and text.startswith(f"{Path(path).name}: "), text
-    return text
-
-
-@pytest.fixture(params=["fallback", "vtk"])
-def vtk_reader(request, monkeypatch):
-    """Both VTK readers: the built-in one, and VTK itself where installed."""
-    if request.param == "vtk":
-        pytest.importorskip("vtk")
-    else:
-        monkeypatch.setattr(wio._vtk, "_import_vtk", lambda: None)
-    return request.param
 
 
 # ------------------------------------------------------------------------------------------------ NIfTI
