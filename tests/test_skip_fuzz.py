@@ -358,6 +358,24 @@ def test_mask_classifies_as_the_kernels_do(device):
     assert_same(on, off, device, "a Gaussian's cut at a plateau's value")
 
 
+def brick_face_scene(rng, **volume_kw):
+    """A volume of 0 up to a brick face (x = 8, 16 or 24 cells) and 255 beyond, at a random spacing and origin, a
+    step that puts a sample's midpoint on the face, and rays along +x through it: (volume, settings, view)."""
+    face = int(rng.choice([8, 16, 24]))
+    data = np.zeros((5, 5, 33), np.int16)
+    data[:, :, face + 1 :] = 255
+    spacing, origin = tuple(rng.uniform(0.3, 3, 3)), tuple(rng.uniform(-50, 50, 3))
+    vol = vh.Volume(data, spacing=spacing, origin=origin, **volume_kw)
+    lo, hi = vol.box
+    k = int(rng.integers(0, 12))
+    settings = MarchSettings(step=face / (k + 0.5) * spacing[0] / min(spacing), early_termination=0.0,
+                             tf_eval="analytic")  # fmt: skip
+    eye = np.array([lo[0] - 5, 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])])
+    view = View(eye, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]),
+                0.55 * (hi[1] - lo[1]), 0.55 * (hi[2] - lo[2]), True)  # fmt: skip
+    return vol, settings, view
+
+
 def test_skips_land_before_a_brick_exit(device):
     """A skip jumped to round((exit - start) / step + 0.5): a sample on the exit face was passed untested, and float32
     (positions in voxel units, the exit in world units) puts it a few ulps inside the next brick, where a TF step just
@@ -367,20 +385,9 @@ def test_skips_land_before_a_brick_exit(device):
     rng = np.random.default_rng(3)
     differs = 0
     for _ in range(240):
-        face = int(rng.choice([8, 16, 24]))
-        data = np.zeros((5, 5, 33), np.int16)
-        data[:, :, face + 1 :] = 255
-        spacing, origin = tuple(rng.uniform(0.3, 3, 3)), tuple(rng.uniform(-50, 50, 3))
-        vol = vh.Volume(data, spacing=spacing, origin=origin)
-        lo, hi = vol.box
-        k = int(rng.integers(0, 12))
-        settings = MarchSettings(step=face / (k + 0.5) * spacing[0] / min(spacing), early_termination=0.0,
-                                 tf_eval="analytic")  # fmt: skip
+        vol, settings, view = brick_face_scene(rng)
         thr = float(rng.choice([1.2e-6, 2e-6, 3e-6, 5e-6]))
         tf = vh.piecewise([(0.0, 0.0), (thr, 0.0), (thr, 0.3), (1.0, 0.3)])
-        eye = np.array([lo[0] - 5, 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])])
-        view = View(eye, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]),
-                    0.55 * (hi[1] - lo[1]), 0.55 * (hi[2] - lo[2]), True)  # fmt: skip
         on, off, skips = march_both(vol, tf, [view], 3, 3, settings, device, bins=8)
         assert skips
         differs += not (np.array_equal(on[0].transmittance, off[0].transmittance) and np.allclose(on[0].vh, off[0].vh))
@@ -406,18 +413,7 @@ def test_adjoint_skips_land_before_a_brick_exit(device):
     importance[0] = 0.0
     worst = 0.0
     for _ in range(100):
-        face = int(rng.choice([8, 16, 24]))
-        data = np.zeros((5, 5, 33), np.int16)
-        data[:, :, face + 1 :] = 255
-        spacing, origin = tuple(rng.uniform(0.3, 3, 3)), tuple(rng.uniform(-50, 50, 3))
-        vol = vh.Volume(data, spacing=spacing, origin=origin, value_range=(0.0, 255.0))
-        lo, hi = vol.box
-        k = int(rng.integers(0, 12))
-        settings = MarchSettings(step=face / (k + 0.5) * spacing[0] / min(spacing), early_termination=0.0,
-                                 tf_eval="analytic")  # fmt: skip
-        eye = np.array([lo[0] - 5, 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])])
-        view = View(eye, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]),
-                    0.55 * (hi[1] - lo[1]), 0.55 * (hi[2] - lo[2]), True)  # fmt: skip
+        vol, settings, view = brick_face_scene(rng, value_range=(0.0, 255.0))
         try:
             (e1, _), (e2, _), skips = energies(vol, vh.gaussians([(0.5, 0.6, 0.05)]), view, 3, 3, settings, device,
                                                importance=importance)  # fmt: skip
