@@ -263,14 +263,13 @@ def check_distance(camera, vol) -> None:
     one inside the volume had dropped what lies in front without a word."""
     import numpy as np
 
-    from warpvh.camera import _CORNER_BITS
+    from warpvh.camera import box_corners
 
     if not camera.orthographic or camera.distance is None:
         return
     with library_errors():
         view = camera.place(vol, 1, 1)
-    lo, hi = vol.box
-    corners = np.where(_CORNER_BITS, hi, lo)
+    corners = box_corners(vol)
     centre = view.eye + camera.distance * view.forward
     need = float(np.max((centre - corners) @ view.forward))
     if camera.distance < need:

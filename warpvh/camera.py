@@ -252,6 +252,12 @@ def _orbit(back: np.ndarray, up: np.ndarray, az: np.ndarray, el: np.ndarray) -> 
 _CORNER_BITS = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=bool)
 
 
+def box_corners(volume) -> np.ndarray:
+    """The 8 corners (8, 3) of the volume's box (the hull of the voxel centres), world units."""
+    lo, hi = volume.box
+    return np.where(_CORNER_BITS, hi, lo)
+
+
 def radial_frame(volume, kind: str, center=None, axis=(0.0, 0.0, 1.0)) -> View:
     """The frame of radial rays about ``center`` (default: the volume centre): a `View` whose eye is the centre,
     whose (right, forward, up) is an orthonormal frame with up = ``axis`` (polar axis of the sphere, axis of the
@@ -269,7 +275,7 @@ def radial_frame(volume, kind: str, center=None, axis=(0.0, 0.0, 1.0)) -> View:
     right = _cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
     right /= _norm(right)
     forward = _cross(up, right)
-    corners = np.where(_CORNER_BITS, hi, lo) - c
+    corners = box_corners(volume) - c
     along = corners @ up
     if kind == "spherical":
         radius = float(np.linalg.norm(corners, axis=1).max())
