@@ -153,8 +153,8 @@ def cli_words():
         raise
 
 
-#: The volume options whose value a reader's geometry check can refuse (the message starts with the argument).
-GEOMETRY_OVERRIDES = {"spacing": "'--spacing'", "origin": "'--origin'"}
+#: The volume arguments whose value a reader's geometry check can refuse (the message starts with the argument).
+GEOMETRY_OVERRIDES = ("spacing", "origin")
 
 
 def read_volume(path: Path, opts: dict):
@@ -170,7 +170,7 @@ def read_volume(path: Path, opts: dict):
         except VolumeFormatError as e:
             word = str(e).partition(": ")[2].split(" ", 1)[0]
             if opts.get(word) is not None and word in GEOMETRY_OVERRIDES:
-                raise click.BadParameter(one_line(e), param_hint=GEOMETRY_OVERRIDES[word]) from None
+                raise click.BadParameter(one_line(e), param_hint=_hint(word)) from None
             raise
     warn_orientation(vol)
     return vol
