@@ -196,12 +196,36 @@ def evaluate(e: VisibilityEnergy, theta: np.ndarray) -> list:
     return [np.float64(ev), g] + ([e.vh(theta)] if e.target is not None else [])
 
 
-def assert_same(on: list, off: list, device, where: str):
+def evaluate_unmasked(e: VisibilityEnergy, theta: np.ndarray) -> list:
+    """`evaluate` with the skipping kernel but a mask of ones (every brick marched)."""
+    mask = e._brick_mask
+    ones = wp.array(np.ones(e._mask.shape, np.uint8), dtype=wp.uint8, device=e.device)
+    e._brick_mask = lambda *args: ones
+    try:
+        return evaluate(e, theta)
+    finally:
+        e._brick_mask = mask
+
+
+def assert_same(on: list, off: list, where: str, rtol: float = 0.0):
+    """Bit-identical, or (on CUDA) within ``rtol`` and 1e-6 of the largest value."""
     for name, x, y in zip(("E_V", "dE_V/dtheta", "VH"), on, off):
-        if wp.get_device(device).is_cuda:  # float atomics add in no fixed order
-            np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6 * max(float(np.abs(y).max()), 1e-30), err_msg=where)
+        if rtol:
+            np.testing.assert_allclose(x, y, rtol=rtol, atol=1e-6 * max(float(np.abs(y).max()), 1e-30), err_msg=where)
         else:
             assert np.array_equal(x, y), f"{where}: {name} differs by up to {np.max(np.abs(x - y)):.3g}"
+
+
+def assert_skipping_same(on: VisibilityEnergy, off: VisibilityEnergy, theta: np.ndarray, where: str):
+    """On the CPU skipping on and off agree bitwise. On CUDA the skipping kernel with its mask agrees with itself
+    with every brick marched to float64 atomics' order (the accumulators; 1e-12), and with the kernel without brick
+    tests to 1e-4: NVRTC compiles the two kernels apart and contracts their float32 products into FMAs differently
+    (an H100: a gradient element 1.5e-5 apart with no brick skipped, the mask of ones giving the same 1.5e-5)."""
+    x = evaluate(on, theta)
+    if not wp.get_device(on.device).is_cuda:
+        return assert_same(x, evaluate(off, theta), where)
+    assert_same(x, evaluate_unmasked(on, theta), where + " (mask of ones)", rtol=1e-12)
+    assert_same(x, evaluate(off, theta), where, rtol=1e-4)
 
 
 def skips_any(e: VisibilityEnergy, theta) -> bool:
@@ -255,7 +279,7 @@ def test_energy_skipping_changes_nothing(device, monkeypatch, variant):
             assert "importance" in str(err)
             continue
         for i, theta in enumerate(random_thetas(rng, on, window, 2)):
-            assert_same(evaluate(on, theta), evaluate(off, theta), device, f"{variant} case {case} theta {i}")
+            assert_skipping_same(on, off, theta, f"{variant} case {case} theta {i}")
             skipped += skips_any(on, theta)
             compared += 1
     assert compared >= CASES and skipped >= 6  # most cases compared, and the mask did skip bricks in some

@@ -74,22 +74,37 @@ def test_opacity_kept_flags_the_transparent_optimum(head, device):
     assert e.important_opacity(e.theta0) is None and minimize(e, max_iter=1).opacity_kept is None
 
 
-def test_cg_beats_sd_on_iterations(head, device):
-    """On the analytic model (CG 15, SD 24 iterations to 1e-3 of their own final energy, on the CPU and on an H100).
-    The two end in different basins, so this is fragile: on the table model of the same tiny scene CG needed 26 and
-    SD 24 (see RESULTS.md)."""
+def test_cg_and_sd_converge(head, device):
+    """Both methods go far down (E0 < 0) and stop at a minimum: converged, or the line search flat to float
+    precision (SD on CUDA: 37 iterations, 2e-4 above the CPU's converged SD energy). Which needs fewer iterations
+    here depends on the basin each ends in (CG 15 and SD 16 to 1e-3 of their own final energy on the CPU, CG 19
+    and SD 16 on an H100): `test_cg_beats_sd_on_a_recovery` compares them where the minimum is known."""
     e = problem(head, device, visibility="contribution", weights=(1.0, 1.0, 1.0),
                 settings=MarchSettings(tf_eval="analytic"))  # fmt: skip
-    runs = {m: minimize(e, method=m, max_iter=60, tol=1e-7) for m in ("cg", "sd")}
+    runs = [minimize(e, method=m, max_iter=60, tol=1e-7) for m in ("cg", "sd")]
+    assert all(r.converged or "flat to float precision" in r.reason for r in runs)
+    assert all(r.energy < 10 * r.energies[0] for r in runs)
 
-    def reach(r):  # iterations to within 1e-3 of its own final energy (the methods may end in different basins)
-        return int(np.argmax(np.abs(r.energies - r.energy) <= 1e-3 * abs(r.energy)))
 
-    # both go far down (E0 < 0) and stop at a minimum: converged, or the line search flat to float precision (SD on
-    # CUDA: 37 iterations, 2e-4 above the CPU's converged SD energy)
-    done = [r.converged or "flat to float precision" in r.reason for r in runs.values()]
-    assert all(done) and all(r.energy < 10 * r.energies[0] for r in runs.values())
-    assert reach(runs["cg"]) <= reach(runs["sd"])
+def test_cg_beats_sd_on_a_recovery(head, device):
+    """Satisfaction alone from a perturbed TF: the minimum is the user's TF (E_S = 0), in one basin. CG reduces
+    E_S 1000-fold in 35 iterations on the CPU, SD in 186 (the Gaussians' centres, widths and amplitudes are
+    coupled: SD zigzags)."""
+    e = problem(head, device, visibility="contribution", weights=(1.0, 0.0, 0.0), satisfaction="uniform",
+                settings=MarchSettings(tf_eval="analytic"))  # fmt: skip
+    lay = e.layout
+    th = e.theta0.copy()
+    th[lay.group("a")] *= [0.8, 1.2, 0.9, 1.1]
+    th[lay.group("mu")] += [0.003, -0.003, 0.006, -0.012]
+    th[lay.group("sigma")] *= [1.2, 0.85, 1.15, 0.9]
+
+    def reach(method, max_iter):  # iterations to E_S <= 1e-3 E_S(start), or None
+        es = minimize(e, method=method, theta0=th, max_iter=max_iter, tol=0.0).energies
+        assert es[0] > 0 and np.all(np.diff(es) <= 0)
+        return int(np.argmax(es <= 1e-3 * es[0])) if (es <= 1e-3 * es[0]).any() else None
+
+    cg = reach("cg", 60)
+    assert cg is not None and reach("sd", 3 * cg) is None
 
 
 def test_raw_parameters_descend_too(head, device):
