@@ -242,8 +242,50 @@ def main(argv=None) -> int:
     md = markdown(result, cfg)
     out.with_suffix(".md").write_text(md)
     print(md)
-    print(f"wrote {out} and {out.with_suffix('.md')} ({time.perf_counter() - t0:.1f} s)")
+    drew = plot(result, out.with_suffix(".png"))
+    print(f"wrote {out}, {out.with_suffix('.md')}{' and the .png' if drew else ''} ({time.perf_counter() - t0:.1f} s)")
     return 0
+
+
+def plot(result: dict, path: Path) -> bool:
+    """Sweep A as error against time, one line a (sampling, step) over the ray grids, 1D and 2D side by side, with
+    the reference's floor (its step halving); False without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        import matplotlib.ticker
+    except ImportError:
+        return False
+    rows, ref, meta = result["rows"], result["reference"], result["meta"]
+    gpu = bool(rows) and rows[0]["kernel_ms"] is not None
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for ax, key, floor, what in (
+        (axes[0], "l1", "step_halving_l1", "1D"),
+        (axes[1], "l1_2d", "step_halving_l1_2d", "2D"),
+    ):
+        for i, (sampling, style) in enumerate((("array", "o-"), ("texture", "s--"))):
+            for j, step in enumerate(result["config"]["steps"]):
+                line = [r for r in rows if r["sweep"] == "A" and r["sampling"] == sampling and r["step"] == step]
+                line.sort(key=lambda r: r["rays"])
+                if line:
+                    t = [r["kernel_ms"] if gpu else r["ms"] for r in line]
+                    ax.loglog(t, [r[key] for r in line], style, ms=4, alpha=0.8, color=f"C{j + 5 * i}",
+                              label=f"{sampling}, step {step}")  # fmt: skip
+        ax.axhline(ref[floor], color="k", ls=":", lw=0.8, label="reference floor (step halving)")
+        ax.set_xlabel(f"{'march kernel' if gpu else 'wall'} time [ms], {meta['device_name']}")
+        ax.set_ylabel(f"{what} VH L1 vs float64 reference")
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=6, ncol=2, loc="lower left")
+    grids = result["config"]["grids"]
+    fig.suptitle(f"error_vs_time.py: {result['config']['scene']}, rays {grids[0]}^2..{grids[-1]}^2 along each line",
+                 fontsize=8)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
 
 
 def _cell(row, key="l1") -> str:
