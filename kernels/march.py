@@ -142,6 +142,7 @@ class MarchParams:
     inv_shade_gradient: float  # 1 / the gradient length (device units) over which shading fades in from none
     background: wp.vec4  # premultiplied RGBA composited behind each ray: rgba + T * background
     tex_offset: float  # last: inserted after tex_scale, it moved the other fields and the 2D VH's loop grew by one
+    hist_scale: float  # deterministic bins: a power of two scaling each contribution before its fixed-point rounding
 
 
 @wp.func
@@ -526,6 +527,9 @@ def march_kernel(flags: MarchFlags):
             if wp.static(RAYS != RAYS_CAMERA):  # histogram weight r^2 sin(phi) / R^2 or r / R
                 vis = vis * radial_weight(jac, tm, view.half_width, SPHERICAL)
             if wp.static(HIST):
+                hv = vis  # the histograms' share
+                if wp.static(flags.deterministic):  # exact in float32: a power of two (`engine.fixed_point_scale`)
+                    hv = vis * p.hist_scale
                 if wp.static(MODE == HIST_FRACTIONAL):
                     # split vis over the 8 voxels of the cell by their trilinear weights (pre-interpolation)
                     ci, ux = cell_axis(f[0], vol_array.shape[2])  # the cell and fractions `trilinear` takes
@@ -539,7 +543,7 @@ def march_kernel(flags: MarchFlags):
                         wx = wp.where(ox == 1, w[0], 1.0 - w[0])
                         wy = wp.where(oy == 1, w[1], 1.0 - w[1])
                         wz = wp.where(oz == 1, w[2], 1.0 - w[2])
-                        wc = wx * wy * wz * vis
+                        wc = wx * wy * wz * hv
                         if wc > 0.0:
                             vv = float(vol_array[ck + oz, cj + oy, ci + ox])
                             xb = value_bin(wp.clamp((vv - p.value_lo) * p.value_scale, 0.0, 1.0), p.nbins)
@@ -556,14 +560,14 @@ def march_kernel(flags: MarchFlags):
                             flush(out_hist, rep, run_bin, run_val)
                             run_bin = xb
                             run_val = float(0.0)
-                        run_val += vis
+                        run_val += hv
                     if wp.static(H2):
                         b2 = xb * p.gbins + value_bin(gn, p.gbins)
                         if b2 != run_bin2:
                             flush(out_hist2d, rep2, run_bin2, run_val2)
                             run_bin2 = b2
                             run_val2 = float(0.0)
-                        run_val2 += vis
+                        run_val2 += hv
             if wp.static(RENDER):
                 if wp.static(COLOR_ANALYTIC):  # color_table holds the colour's points, color_x their x
                     c = piecewise_linear(color_x, color_table, x)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import threading
 import warnings
@@ -81,7 +82,8 @@ class MarchSettings:
             banding of regular sampling for noise; 0 (default) samples every ray from its entry point.
         fast_math: compile with CUDA fast math (approximate transcendentals and division); no effect on CPU.
         deterministic: bit-identical histograms run to run on every device: bins accumulate in int64 fixed
-            point (2^-32 resolution), whose sums do not depend on the order of the atomic adds.
+            point (2^-32 of the most a ray can add, or finer: `fixed_point_scale`), whose sums do not depend on the
+            order of the atomic adds.
         shape_constants: compile the volume's shape into the march kernel (array sampling): the cell clamps and
             corner offsets become constants, at the cost of one kernel variant (a compile) per volume shape.
     """
@@ -362,6 +364,30 @@ def step_world(volume: Volume, settings: MarchSettings) -> float:
     return max(min(full, diagonal), diagonal / MAX_STEPS) if diagonal > 0 else full
 
 
+#: Most a deterministic march's fixed-point resolution (2^-32) is refined by (`fixed_point_scale`): down to 2^-72.
+MAX_FIXED_REFINE = 2.0**40
+
+
+def opacity_bound(tf: TransferFunction) -> float:
+    """An upper bound of the TF's opacity per unit distance anywhere (gradient modulation and 2D parts only lower it):
+    the largest knot of a piecewise TF, the sum of a mixture's peaks; at most 1."""
+    o = tf.opacity
+    peak = float(np.sum(o.a)) if isinstance(o, GaussianMixture) else float(np.max(o.ys))
+    return min(max(peak, 0.0), 1.0)
+
+
+def fixed_point_scale(volume: Volume, tf: TransferFunction, unit: float) -> float:
+    """Units per unit of visibility of deterministic bins: `FIXED_SCALE` (2^32) times the largest power of two (at most
+    `MAX_FIXED_REFINE`) by which the most visibility one ray can collect, ``1 - (1 - a)^(L / unit)`` for the opacity
+    bound a and the box diagonal L, stays within 1: so a ray still adds at most 2^32 units (`MAX_FIXED_RAYS` holds),
+    and a nearly transparent TF keeps its histogram (at 2^-32 a TF of opacity 1e-10 per voxel had lost 60% of its
+    visibility to rounding, one of 1e-11 all of it: an empty histogram without a word)."""
+    a = opacity_bound(tf)
+    most = -math.expm1(2.0 * volume.radius / unit * math.log1p(-a)) if a < 1.0 else 1.0
+    refine = MAX_FIXED_REFINE if not most > 1.0 / MAX_FIXED_REFINE else 2.0 ** math.floor(-math.log2(most))
+    return float(FIXED_SCALE) * max(refine, 1.0)
+
+
 class Marcher:
     """One march set up on the device: build once, `launch` any number of times, read back with `result`.
 
@@ -437,6 +463,8 @@ class Marcher:
         p.inv_unit = 1.0 / unit
         p.ert = settings.early_termination
         p.jitter = settings.jitter
+        fixed = fixed_point_scale(volume, tf, unit) if settings.deterministic else None
+        p.hist_scale = fixed / float(FIXED_SCALE) if fixed else 1.0
         p.max_steps = MAX_STEPS
         p.width, p.height = width, height
         p.nbins, p.gbins = max(bins, 1), max(gradient_bins, 1)
@@ -491,6 +519,7 @@ class Marcher:
                          "table_2d_error": table_2d_error(tf) if tf.widgets is not None else None,
                          "color_eval": color, "color_table_error": color_table_error(tf) if color == "table" else None,
                          **undersampling(res, vol, tf, ds),
+                         "fixed_point_scale": fixed,
                          "unit_distance": unit, "step_world": ds, "gradient_max": gmax, "device": str(dev),
                          "max_steps": MAX_STEPS, "steps_capped": steps_capped(volume, settings),
                          "warpvh": __version__}  # fmt: skip
@@ -534,7 +563,7 @@ class Marcher:
         if sums is None:
             return None, None
         if sums.dtype == np.int64:
-            sums = sums * (1.0 / float(FIXED_SCALE))
+            sums = sums * (1.0 / self.settings["fixed_point_scale"])
         n1 = p.nbins if self.out_hist is not None else 0
         h1 = sums[:n1] if self.out_hist is not None else None
         h2 = sums[n1:].reshape(p.nbins, p.gbins) if self.out_hist2d is not None else None

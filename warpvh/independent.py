@@ -15,8 +15,9 @@ original volume (a resampled copy would interpolate twice and alias near the cen
 shrink), no second copy of the volume lives on the device, every engine mode (post, fractional, nearest, 2D,
 gradient-modulated TFs, deterministic bins) works unchanged, and a centre anywhere costs the same.
 
-Totals are float64, or with ``MarchSettings(deterministic=True)`` int64 fixed point (2^-32) converted once at
-the end: exact sums, so any split of the views into launches, devices, shards or workers gives the same bits.
+Totals are float64, or with ``MarchSettings(deterministic=True)`` int64 fixed point (`engine.fixed_point_scale`)
+converted once at the end: exact sums, so any split of the views into launches, devices, shards or workers gives
+the same bits.
 
 The per-ray bookkeeping of a result (``rays_hit``, ``exit_transmittance``, ``dropped_visibility``) is summed
 over every view (in fixed point); ``vh.sum() + exit_transmittance + dropped_visibility == rays_hit`` holds for
@@ -76,7 +77,7 @@ class Partial:
     """Raw sums of a march over a set of views: what a launch group, a device, a shard or a worker returns.
 
     Attributes:
-        vh: (nbins,) float64, or int64 fixed point (value * 2^32) when ``fixed``; None without a 1D histogram.
+        vh: (nbins,) float64, or int64 fixed point (value * ``scale``) when ``fixed``; None without a 1D histogram.
         vh2d: (nbins * gbins,) like ``vh``, or None.
         tally: (3,) int64: rays that hit the box, fixed-point sums of the final T of the rays that left it and
             of the rays stopped by early termination.
@@ -98,6 +99,8 @@ class Partial:
     def __add__(self, other: Partial) -> Partial:
         if self.fixed != other.fixed or (self.vh is None) != (other.vh is None):
             raise ValueError("cannot add partial sums of different kinds (deterministic vs float, 1D vs 2D)")
+        if self.fixed and self.scale != other.scale:
+            raise ValueError(f"cannot add fixed-point sums of different scales ({self.scale:g} and {other.scale:g})")
 
         def add(a, b):
             return None if a is None else fixed_sum(a, b) if self.fixed else a + b
@@ -106,11 +109,16 @@ class Partial:
                                    tally=fixed_sum(self.tally, other.tally),
                                    n_views=self.n_views + other.n_views)  # fmt: skip
 
+    @property
+    def scale(self) -> float:
+        """Fixed-point units per unit of the bins' sums (`engine.fixed_point_scale`; 2^32 in shards of old)."""
+        return float(self.settings.get("fixed_point_scale") or _FIXED)
+
     def histograms(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The 1D and 2D sums as float64 (flat 2D)."""
 
         def conv(a):
-            return None if a is None else (a.astype(np.float64) / _FIXED if self.fixed else a.astype(np.float64))
+            return None if a is None else (a.astype(np.float64) / self.scale if self.fixed else a.astype(np.float64))
 
         return conv(self.vh), conv(self.vh2d)
 

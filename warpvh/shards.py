@@ -6,8 +6,8 @@ I, interleaved so that every shard samples the whole sphere and costs about the 
 
 A shard file (``.npz``, written atomically: a temporary file in the same folder, then a rename) holds
 
-- ``vh``, ``vh2d``: int64 fixed-point sums (value * 2^32) of the shard's views, ``tally``: (3,) int64 (rays
-  that hit, fixed-point exit transmittance, fixed-point dropped visibility);
+- ``vh``, ``vh2d``: int64 fixed-point sums (value * the ``fixed_point_scale`` of ``march``) of the shard's views,
+  ``tally``: (3,) int64 (rays that hit, fixed-point exit transmittance, fixed-point dropped visibility);
 - ``data_hist``, ``data_hist2d``, ``value_edges``, ``gradient_edges``: as in a histogram file, so a merge needs
   no volume;
 - ``meta``: JSON with the job (volume digest, value range, TF digest, view-set description, ray grid, bins,
@@ -407,7 +407,7 @@ def merge_shards(paths, *, allow_missing: bool = False) -> tuple[VisibilityHisto
              for k in ("vh", "vh2d", "tally") if k in first.arrays}  # fmt: skip
     meta = first.meta
     part = Partial(vh=total.get("vh"), vh2d=total.get("vh2d"), tally=total["tally"], n_views=0, fixed=True,
-                   settings={}, width=0, height=0)  # fmt: skip
+                   settings=meta["march"], width=0, height=0)  # fmt: skip
     vh, vh2d = part.histograms()
     bins, gbins = meta["bins"], meta["gradient_bins"]
     a = first.arrays
