@@ -233,7 +233,9 @@ def test_omni_matches_the_reference_sweep(device, variant):
 
 def test_any_batching_device_and_shard_split_gives_the_same_sums(device, tmp_path):
     """Fuzzed view sets with jitter on: deterministic sums are bit-identical in any batching into launches, split over
-    devices and into shards (merged in any order); float sums are the per-view VHs' sum within float32 atomics."""
+    devices and into shards (merged in any order); float sums are the per-view VHs' sum within float32 atomics. The
+    shard indices are NumPy integers: `compute_shard` had refused them ("shard index must be in [0, count) ..., got
+    np.int64(0)/2"), where every other count of the API takes them."""
     rng = np.random.default_rng([3, 0])
     for i in range(6):
         variant = list(VARIANTS)[i % len(VARIANTS)]
@@ -250,7 +252,7 @@ def test_any_batching_device_and_shard_split_gives_the_same_sums(device, tmp_pat
         kw = {k: case[k] for k in ("bins", "gradient_bins", "mode", "settings")}
         paths = [shards.write_shard(shards.compute_shard(case["vol"], case["tf"], case["views"], j, count,
                                                          rays=case["size"], device=device, **kw),
-                                    tmp_path / f"{i}-{j}.npz") for j in rng.permutation(count).tolist()]  # fmt: skip
+                                    tmp_path / f"{i}-{j}.npz") for j in rng.permutation(count)]  # fmt: skip
         runs.append(shards.merge_shards(paths)[0])
         for r in runs[1:]:
             for name in ("vh", "vh2d"):

@@ -39,10 +39,11 @@ from pathlib import Path
 import numpy as np
 
 from warpvh import __version__
+from warpvh._checks import is_int
 from warpvh.engine import MarchSettings, VisibilityHistogram
 from warpvh.histogram_io import to_jsonable
 from warpvh.independent import MAX_FIXED_RAYS, Partial, _common, finish, fixed_sum, march_views
-from warpvh.io import _atomic_write, _is_int
+from warpvh.io import _atomic_write
 from warpvh.tf import TransferFunction
 from warpvh.viewsets import MAX_VIEWS, ViewSet
 from warpvh.volume import Volume
@@ -92,8 +93,9 @@ def parse_shard(spec: str) -> tuple[int, int]:
 
 
 def check_shard(index: int, count: int) -> None:
-    """Refuse anything but ints with 0 <= index < count <= `MAX_SHARDS`."""
-    if not (_is_int(count) and 1 <= count <= MAX_SHARDS and _is_int(index) and 0 <= index < count):
+    """Refuse anything but integers (Python or NumPy, as the other counts of the API) with 0 <= index < count <=
+    `MAX_SHARDS`."""
+    if not (is_int(count) and 1 <= count <= MAX_SHARDS and is_int(index) and 0 <= index < count):
         raise ValueError(f"shard index must be in [0, count) with 1 <= count <= {MAX_SHARDS}, "
                          f"got {index!r}/{count!r}")  # fmt: skip
 
@@ -197,6 +199,7 @@ def compute_shard(
         settings=settings,
     )
     check_shard(index, count)
+    index, count = int(index), int(count)  # the meta is JSON
     idx = shard_indices(len(views), index, count)
     if len(idx) * width * height > MAX_FIXED_RAYS:  # a shard file holds int64 sums
         raise ValueError(f"shard {index}/{count} holds {len(idx)} views of {width}x{height} rays, more than the "
