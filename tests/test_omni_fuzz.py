@@ -198,7 +198,7 @@ def run_variant(variant: str, cases: int, seed: int, device) -> None:
         # the mass too: the histogram's sum within the same bound of the reference's
         assert abs(h.vh.sum() - ref.sum()) <= tol * ref.sum(), f"{where}: mass {h.vh.sum():.9g} vs {ref.sum():.9g}"
         if ref2 is not None and case["mode"] != "nearest":
-            err2 = l1(h.vh2d / h.vh2d.sum(), ref2 / ref2.sum())
+            err2 = l1(h.vh2d / max(h.vh2d.sum(), 1e-300), ref2 / ref2.sum())  # empty where a cut-off ties
             assert err2 <= tol + 2 * gradient_flips(case, h), f"{where}: 2D normalised L1 {err2:.3g}"
         errors.append(err)
     errors = np.asarray(errors)
