@@ -97,9 +97,13 @@ def march(
     shading: bool = False,
     depth_opacity: float = 0.5,
     dtype=np.float64,
+    rays: str = "camera",
 ) -> dict:
     """March every ray of ``view``; returns vh, vh2d, transmittance, state (and rgba, depth when rendering: depth is
-    the first sample's midpoint where the accumulated opacity reaches ``depth_opacity``, 0 where none does)."""
+    the first sample's midpoint where the accumulated opacity reaches ``depth_opacity``, 0 where none does).
+
+    ``rays="spherical"`` or ``"cylindrical"``: ``view`` is a `radial_frame` and its rays run inward (`view_rays`); the
+    histograms weight each sample by the Jacobian ``sin(phi) r^2 / R^2`` (``r / R``), r = R - t (paper eq. 7)."""
     vol = volume.with_value_range(tf.value_range) if tf.value_range is not None else volume
     data = volume.data.astype(dtype)
     (lo_v, hi_v), scale = vol.value_range, vol.value_scale
@@ -110,7 +114,7 @@ def march(
     grad = gradient(volume, dtype) if need_g else None
     gmag = np.linalg.norm(grad, axis=-1) if need_g else None
     box_lo, box_hi = volume.box
-    o, d, t0, t1, _ = view_rays(view, "camera", width, height, box_lo, box_hi)
+    o, d, t0, t1, jac = view_rays(view, rays, width, height, box_lo, box_hi)
     length = t1 - t0
     hit = length > 0
     n = np.where(hit, np.ceil(np.where(hit, length, 0) / ds), 0).astype(np.int64)
@@ -163,6 +167,10 @@ def march(
         lt = seg / unit * np.log1p(-a)
         alpha = -np.expm1(lt)
         vis = T[r] * alpha
+        hv = vis  # the histograms' weight: with the Jacobian's for radial rays (rgba and T are the ray's own)
+        if rays != "camera":
+            rr = 1.0 - tm / view.half_width
+            hv = vis * (jac[r] * rr**2 if rays == "spherical" else rr)
         if mode == "fractional":
             nvox = np.array(data.shape[::-1])
             g = np.clip(f, 0, nvox - 1)
@@ -171,7 +179,7 @@ def march(
             for corner in range(8):
                 oc = np.array([corner & 1, (corner >> 1) & 1, (corner >> 2) & 1])
                 idx = c + oc
-                wc = np.prod(np.where(oc == 1, w, 1 - w), axis=-1) * vis
+                wc = np.prod(np.where(oc == 1, w, 1 - w), axis=-1) * hv
                 xb = value_bin(data[idx[:, 2], idx[:, 1], idx[:, 0]])
                 np.add.at(vh, xb, wc)
                 if gradient_bins:
@@ -179,9 +187,9 @@ def march(
                     np.add.at(vh2d, (xb, gb), wc)
         else:
             xb = value_bin(val)
-            np.add.at(vh, xb, vis)
+            np.add.at(vh, xb, hv)
             if gradient_bins:
-                np.add.at(vh2d, (xb, gradient_bin(gm)), vis)
+                np.add.at(vh2d, (xb, gradient_bin(gm)), hv)
         if render:
             c = tf.color(x)
             if shading:
