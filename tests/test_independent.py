@@ -44,9 +44,12 @@ def radial_reference(volume, tf, frame, kind, width, height, step, bins):
     return vhist
 
 
-def box_histogram(volume, bins):
-    """Histogram of trilinear samples on a fine grid over the box (the T ~ 1 limit of any radial VH)."""
-    g = np.stack(np.meshgrid(*(np.linspace(0, n - 1, 3 * n) for n in volume.dims), indexing="ij"), axis=-1)
+def box_histogram(volume, bins, k=3):
+    """Histogram of trilinear samples at the midpoints of a k-times finer grid of cells over the box (the T ~ 1 limit
+    of any radial VH). The grid had run from face to face (np.linspace), weighting the faces' samples in full: 0.03
+    off the volume's histogram (L1, vortex 16^3; the midpoints: 0.003, as 3e6 random points)."""
+    g = np.stack(np.meshgrid(*((np.arange(k * n) + 0.5) / (k * n) * (n - 1) for n in volume.dims), indexing="ij"),
+                 axis=-1)  # fmt: skip
     vals = reference._trilinear(volume.data.astype(np.float64), g.reshape(-1, 3))
     x = np.clip((vals - volume.value_range[0]) * volume.value_scale, 0, 1)
     return np.bincount(np.minimum((x * bins).astype(int), bins - 1), minlength=bins).astype(np.float64)
@@ -192,8 +195,8 @@ def test_jacobian_off_centre_and_hybrid_give_the_data_histogram(device, kind):
     off = ind.radial_histogram(vol, GLASS, kind, c, **kw)
     mid = ind.radial_histogram(vol, GLASS, kind, **kw)
     hyb = ind.hybrid_histogram(vol, GLASS, kind=kind, **kw)
-    for h in (off, mid, hyb):
-        assert l1(h.vh / h.vh.sum(), expected / expected.sum()) < 0.03
+    for h in (off, mid, hyb):  # 0.006 at most (against a face-to-face grid it had passed at 0.03 by luck)
+        assert l1(h.vh / h.vh.sum(), expected / expected.sum()) < 0.012
     # a ray stands for d(theta) d(phi) with weight r^2 / R^2, or d(theta) * 2 H / height with weight r / R
     scale = [h.settings["radius"] ** 2 if kind == "spherical" else h.settings["radius"] * h.settings["half_height"]
              for h in (off, mid)]  # fmt: skip
