@@ -11,37 +11,11 @@ import warpvh as vh
 from warpvh import independent as ind
 from warpvh import reference, viewsets
 from warpvh.camera import radial_frame
-from warpvh.engine import EARLY_TERMINATION
 
 SHELLS = vh.Volume(make("nested_shells", 20))
 SHELLS_TF = scene_tf("nested_shells")
 #: Almost transparent: T stays ~1, so a Jacobian-weighted radial march measures volume.
 GLASS = vh.piecewise([(0.0, 1e-6), (1.0, 1e-6)])
-
-
-def radial_reference(volume, tf, frame, kind, width, height, step, bins):
-    """Float64 NumPy march of the radial rays of ``frame`` (independent of the kernels), 1D post VH."""
-    R = frame.half_width
-    o, d, t0, t1, jac = reference.view_rays(frame, kind, width, height, *volume.box)
-    ds = step * min(volume.spacing)
-    n = np.where(t1 > t0, np.ceil(np.maximum(t1 - t0, 0) / ds), 0).astype(int)
-    data = volume.data.astype(np.float64)
-    T = np.ones(len(o))
-    vhist = np.zeros(bins)
-    unit = min(volume.spacing)
-    for k in range(int(n.max())):
-        r = np.nonzero((k < n) & (T >= EARLY_TERMINATION))[0]
-        ta = t0[r] + k * ds
-        seg = np.minimum(ds, t1[r] - ta)
-        tm = ta + 0.5 * seg
-        f = (o[r] + tm[:, None] * d[r] - volume.origin) / np.asarray(volume.spacing)
-        x = np.clip((reference._trilinear(data, f) - volume.value_range[0]) * volume.value_scale, 0, 1)
-        a = np.clip(tf.opacity_at(x), 0, 1 - 2.0**-24)
-        alpha = -np.expm1(seg / unit * np.log1p(-a))
-        w = jac[r] * (1 - tm / R) ** 2 if kind == "spherical" else 1 - tm / R
-        np.add.at(vhist, np.minimum((x * bins).astype(int), bins - 1), T[r] * alpha * w)
-        T[r] *= 1 - alpha
-    return vhist
 
 
 def box_histogram(volume, bins, k=3):
@@ -171,7 +145,7 @@ def test_cylinder_omni_runs_in_2d(device):
 def test_radial_of_nested_shells_matches_the_float64_reference(device, kind):
     h = ind.radial_histogram(SHELLS, SHELLS_TF, kind, rays=(24, 12), bins=32, gradient_bins=None, device=device)
     frame = radial_frame(SHELLS, kind)
-    ref = radial_reference(SHELLS, SHELLS_TF, frame, kind, 24, 12, 0.5, 32)
+    ref = reference.march(SHELLS, SHELLS_TF, frame, 24, 12, bins=32, rays=kind)["vh"]
     assert h.settings["radius"] == frame.half_width and h.settings["histogram"] == "radial"
     np.testing.assert_allclose(h.vh, ref, rtol=2e-4, atol=2e-5 * ref.max())
 
@@ -180,7 +154,8 @@ def test_radial_about_an_off_centre_point_matches_the_reference(device):
     c = (6.0, 11.0, 8.0)
     h = ind.radial_histogram(SHELLS, SHELLS_TF, "spherical", c, rays=(24, 12), bins=32, gradient_bins=None,
                              device=device)  # fmt: skip
-    ref = radial_reference(SHELLS, SHELLS_TF, radial_frame(SHELLS, "spherical", c), "spherical", 24, 12, 0.5, 32)
+    frame = radial_frame(SHELLS, "spherical", c)
+    ref = reference.march(SHELLS, SHELLS_TF, frame, 24, 12, bins=32, rays="spherical")["vh"]
     np.testing.assert_allclose(h.vh, ref, rtol=2e-4, atol=2e-5 * ref.max())
 
 
