@@ -237,3 +237,17 @@ def test_cinema_launches_stay_within_the_int32_ray_index(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="rays_per_launch must be a positive integer"):
         cinema.render_sweep(vol, scene_tf("nested_shells"), viewsets.sphere(5), tmp_path / "b.cdb", size=4,
                             rays_per_launch=True, device="cpu")  # fmt: skip
+
+
+@pytest.mark.parametrize("camera", [vh.Camera(view="+z"), vh.Camera(view="-y", roll=180.0),
+                                    vh.Camera(azimuth=30.0, elevation=90.0)])  # fmt: skip
+def test_settings_record_the_image_up(camera):
+    """settings["camera"]["up"] had been the camera's world up (0, 0, 1) (its settings overwrote the placed view's):
+    a +z view (image up +y), a roll of 180 or a polar view recorded an up that was not the image's, along the
+    viewing direction at the pole. It is the view's up now; the camera's own is ``world_up``."""
+    placed = camera.place(SHELLS, 4, 4)
+    h = vh.visibility_histogram(SHELLS, SHELLS_TF, camera, rays=4, bins=8, gradient_bins=None, device="cpu")
+    img = vh.render(SHELLS, SHELLS_TF, camera, size=4, device="cpu")
+    for described in (h.settings["camera"], img.settings["camera"]):
+        assert np.allclose(described["up"], placed.up) and np.allclose(described["forward"], placed.forward)
+        assert abs(np.dot(described["up"], described["forward"])) < 1e-12 and described["world_up"] == camera.up

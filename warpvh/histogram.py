@@ -205,13 +205,17 @@ def data_histograms(vol: Volume, values: wp.array, gmag: wp.array | None, bins: 
 
 
 def _describe(camera, view: View) -> dict:
-    d = {
+    """The placed view (eye, forward, the image's up, ...) and a `Camera`'s settings; the camera's own ``up`` (the
+    world up it orbits about) is ``world_up``: it had overwritten the view's, so a +z view, a roll or an elevation
+    recorded an up that was not the image's."""
+    d = {}
+    if isinstance(camera, Camera):
+        d = {("world_up" if k == "up" else k): v for k, v in vars(camera).items() if v is not None}
+    d.update({
         "eye": np.asarray(view.eye, dtype=np.float64).tolist(),  # a hand-made View may hold lists
         "forward": np.asarray(view.forward, dtype=np.float64).tolist(),
         "up": np.asarray(view.up, dtype=np.float64).tolist(),
         "orthographic": bool(view.orthographic),
         "half_extent": [view.half_width, view.half_height],
-    }
-    if isinstance(camera, Camera):
-        d.update({k: v for k, v in camera.__dict__.items() if v is not None})
+    })  # fmt: skip
     return d
