@@ -228,6 +228,15 @@ def check_tf_fits(tf, volume):
         raise click.BadParameter(f"{msg}; pick a TF for this data or set --tf-range", param_hint="'--tf'")
 
 
+def check_value_range_used(tf, opts: dict) -> None:
+    """--value-range with a TF that spans data values of its own (a CT or 8-bit preset, a file's ``value_range``,
+    --tf-range) is a usage error: the TF's range classifies the data, so --value-range had changed nothing."""
+    if opts["value_range"] is not None and tf.value_range is not None:
+        lo, hi = tf.value_range
+        msg = f"this TF spans data values [{lo:g}, {hi:g}] of its own, which classify the data in its place"
+        raise click.BadParameter(f"{msg}; set the TF's with --tf-range", param_hint="'--value-range'")
+
+
 def read_inputs(path: Path, opts: dict, settings=None, camera=None):
     """The VOLUME argument and the -t TF, checked to fit each other: (volume, tf). With the march ``settings``,
     --step is checked against the volume (a warning on stderr where it is so small that the longest rays are
@@ -236,6 +245,7 @@ def read_inputs(path: Path, opts: dict, settings=None, camera=None):
 
     vol = read_volume(path, opts)
     tf = load_tf(opts)
+    check_value_range_used(tf, opts)
     check_tf_fits(tf, vol)
     if settings is not None:
         check_step(vol, settings)

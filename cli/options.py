@@ -177,7 +177,8 @@ def volume_options(f):
         click.option("--nan-as", type=NAN_AS, metavar="VALUE",
                      help="Replace NaN/Inf voxels by VALUE (without it such volumes are refused)."),
         click.option("--value-range", callback=cb_range, metavar="LO,HI",
-                     help="Data values classified as 0 and 1 (default: the data's min and max)."),
+                     help="Data values classified as 0 and 1 (default: the data's min and max); not with a TF of "
+                          "its own range (the CT and 8-bit presets, --tf-range), which sets them."),
     ]  # fmt: skip
     for opt in reversed(opts):
         f = opt(f)

@@ -133,3 +133,25 @@ def test_a_step_too_small_for_the_longest_rays_is_warned_about(run, data_dir, tm
     assert "longer steps" in r.stderr and "1048576" in r.stderr
     r = run(*args, "-o", tmp_path / "plain.png")
     assert r.exit_code == 0 and "longer steps" not in r.stderr
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["render", "--size", "8"],
+        ["histogram", "--rays", "4", "--bins", "8"],
+        ["optimize", "--rays", "4", "--max-iter", "1"],
+    ],
+)
+def test_value_range_with_a_tf_range_of_its_own_is_refused(run, data_dir, tmp_path, command):
+    """--value-range with a TF that spans data values of its own (--tf-range, a file's value_range, the CT and 8-bit
+    presets) had been ignored without a word: `-t ct-bone --value-range 5000,6000` rendered the CT head as without it.
+    Without a TF range it still sets the classification."""
+    out = tmp_path / ("t.json" if command[0] == "optimize" else "x.npz" if command[0] == "histogram" else "x.png")
+    args = [command[0], data_dir / "head.npy", "-t", data_dir / "tf.json", *command[1:], "-o", out, "--json"]
+    r = run(*args, "--tf-range", "0,1", "--value-range", "0,0.5")
+    assert r.exit_code == 2 and "'--value-range': this TF spans data values [0, 1] of its own" in one_line_error(r)
+    assert listing(tmp_path) == []
+    r = run(*args, "--value-range", "0,0.5")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["volume"]["value_range"] == [0.0, 0.5]
