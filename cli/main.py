@@ -84,3 +84,6 @@ cli.add_command(gen)
 cli.add_command(demo)
 cli.add_command(merge)
 cli.add_command(optimize)
+
+if __name__ == "__main__":  # python -m warpvh.cli.main, as the console script
+    cli()

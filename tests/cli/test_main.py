@@ -89,3 +89,13 @@ def test_parsers_refuse(cb, value):
 
     with pytest.raises(click.BadParameter):
         cb(None, None, value)
+
+
+def test_python_m_runs_the_group():
+    """`python -m warpvh.cli.main` had imported the group and exited 0 with no output (no __main__ guard)."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "warpvh.cli.main", "--version"], capture_output=True, text=True,
+                       timeout=120)  # fmt: skip
+    assert r.returncode == 0 and r.stdout.startswith("warpvh "), (r.stdout, r.stderr)
