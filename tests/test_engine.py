@@ -465,6 +465,33 @@ def test_plots_show_a_2d_tf(device):
     assert len(ax.collections) > 0
 
 
+def _plain_histogram(data_hist, vh_, vh2d=None, data_hist2d=None):
+    """What the plots read of a `VisibilityHistogram`, made by hand."""
+    from types import SimpleNamespace
+
+    n = len(data_hist)
+    return SimpleNamespace(vh=np.asarray(vh_, float), data_hist=np.asarray(data_hist, float), vh2d=vh2d,
+                           data_hist2d=data_hist2d, value_edges=np.linspace(0.0, 1.0, n + 1),
+                           gradient_edges=None if vh2d is None else np.linspace(0.0, 1.0, vh2d.shape[1] + 1),
+                           settings={}, rays_hit=10, exit_transmittance=5.0, dropped_visibility=0.0)  # fmt: skip
+
+
+def test_labels_of_clipped_bins_do_not_overlap():
+    """Two neighbouring data bins taller than the rest (hydrogen's and ironProt's zeros: 70% and 7%, 66% and 5%) are
+    both clipped; their labels had been drawn on top of each other ("↑ 77%0%")."""
+    pytest.importorskip("matplotlib")
+    from warpvh.plot import plot_vh
+
+    data = np.full(64, 1.0)
+    data[:2] = 700.0, 70.0
+    fig = plot_vh(_plain_histogram(data, np.linspace(1.0, 2.0, 64)))
+    fig.canvas.draw()
+    labels = [t for t in fig.axes[0].texts if t.get_text().startswith("↑")]
+    assert len(labels) == 2
+    a, b = (t.get_window_extent() for t in labels)
+    assert not a.overlaps(b), (a, b)
+
+
 @pytest.mark.parametrize("dtype", ["float32", "uint16"])
 def test_shape_constants_change_nothing(device, dtype):
     """The volume's shape compiled into the kernel gives the same histograms and image, bit for bit. Histograms

@@ -112,8 +112,8 @@ def plot_vh(h, tf=None, *, log: bool = False, title: str | None = None, value_la
         ref = max(vh.max(), np.sort(data)[-3] if data.size >= 3 else data.max(), 1e-12)
         top = max(ref, data.max()) * 1.1 if data.max() <= CLIP_FACTOR * ref else ref * 1.25
         ax.set_ylim(0.0, top)
-        for i in np.flatnonzero(data > top):
-            ax.annotate(f"↑ {data[i]:.0%}", (0.5 * (edges[i] + edges[i + 1]), top), xytext=(3, -12),
+        for k, i in enumerate(np.flatnonzero(data > top)):  # one row each: neighbouring bins' labels had overlapped
+            ax.annotate(f"↑ {data[i]:.0%}", (0.5 * (edges[i] + edges[i + 1]), top), xytext=(3, -12 - 10 * k),
                         textcoords="offset points", fontsize="x-small", color="#555555")  # fmt: skip
     ax.set_xlim(edges[0], edges[-1])
     ax.grid(True, which="major", alpha=0.25)
