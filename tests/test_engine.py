@@ -492,6 +492,20 @@ def test_labels_of_clipped_bins_do_not_overlap():
     assert not a.overlaps(b), (a, b)
 
 
+def test_2d_plot_leaves_cells_below_its_colour_bar_clear():
+    """Cells of the 2D VH below the colour bar's floor (a TF's float32 tail, 1e-10 of the total on the tooth) had
+    been painted at the floor's colour: solid rectangles over the data histogram, as visible as cells 1e5 times
+    larger."""
+    pytest.importorskip("matplotlib")
+    from warpvh.plot import LOG_DECADES, plot_vh2d
+
+    vh2d = np.zeros((8, 4))
+    vh2d[1, 1], vh2d[2, 1], vh2d[5, 2] = 1.0, 10.0 ** (-LOG_DECADES + 1), 10.0 ** (-LOG_DECADES - 5)
+    ax = plot_vh2d(_plain_histogram(np.ones(8), vh2d.sum(axis=1), vh2d, np.ones((8, 4)))).axes[0]
+    alpha = np.asarray(ax.images[1].get_array())[..., 3].T  # (value, gradient) as vh2d
+    assert alpha[1, 1] == 1.0 and alpha[2, 1] > 0.35 and alpha[5, 2] == 0.0 and alpha[vh2d == 0].max() == 0.0
+
+
 @pytest.mark.parametrize("dtype", ["float32", "uint16"])
 def test_shape_constants_change_nothing(device, dtype):
     """The volume's shape compiled into the kernel gives the same histograms and image, bit for bit. Histograms

@@ -186,7 +186,9 @@ def plot_vh2d(h, tf=None, *, log: bool = True, title: str | None = None, value_l
     heat, vnorm = matplotlib.colormaps["inferno"], norm(vh2d)
     level = np.clip(np.ma.filled(vnorm(np.ma.masked_less_equal(vh2d, 0.0)), 0.0), 0.0, 1.0)
     rgba = heat(0.15 + 0.85 * level)
-    rgba[..., 3] = np.where(vh2d > 0, 0.35 + 0.65 * level, 0.0)
+    # cells below the colour bar (a Gaussian's float32 tail, 1e-10 of the total) stay clear: painted at its floor,
+    # they had drawn solid rectangles over the data histogram
+    rgba[..., 3] = np.where(vh2d >= vnorm.vmin, 0.35 + 0.65 * level, 0.0) * (vh2d > 0)
     ax.imshow(rgba, origin="lower", extent=extent, aspect="auto", interpolation="nearest")
     im = ScalarMappable(norm=vnorm, cmap=ListedColormap(heat(np.linspace(0.15, 1.0, 256))))
     cb = fig.colorbar(im, ax=ax, pad=0.02)
