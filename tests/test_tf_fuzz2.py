@@ -4,6 +4,7 @@ caches depend on them), and ParaView export of points beyond [0, 1]."""
 from __future__ import annotations
 
 import dataclasses
+import re
 import warnings
 
 import numpy as np
@@ -362,3 +363,26 @@ def test_the_tabulated_per_interval_exponent_reports_its_error():
         h, _ = against_reference(SHELLS, tf, tf_eval="analytic")
         errors.append(h.settings["modulation_table_error"])
     assert errors[0] < 1e-6 and errors[1] > 0.3 and errors[2] is None
+
+
+def test_the_undersampling_warning_names_a_step_that_resolves_the_feature():
+    """The warning had said "a step ~0.84 times as long resolves it" (on the real data from ~0.33 to "~1 times as
+    long", a ratio rounded up to 1): it names the step now, in the smallest voxel spacings of MarchSettings.step and
+    --step, rounded down, and that step is reported no more. The spacing here is headsq's (3.2, 3.2, 1.5)."""
+    vol = vh.Volume(make("nested_shells", 16), spacing=(3.2, 3.2, 1.5))
+    tf = vh.gaussians([(1.0, 0.5, 0.02)])
+
+    def report(step):
+        settings = vh.MarchSettings(step=step)
+        return vh.visibility_histogram(vol, tf, CAM, rays=4, bins=8, gradient_bins=None, settings=settings,
+                                       device="cpu").settings["undersampled"]  # fmt: skip
+
+    with pytest.warns(engine.UndersamplingWarning, match=r"a step of ([0-9.]+) voxels resolves it, not 0\.5\)") as w:
+        assert report(0.5)
+    step = float(re.search(r"a step of ([0-9.]+) voxels", str(w[0].message)).group(1))
+    assert 0.1 < step < 0.5
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert not report(step)
+    with pytest.warns(engine.UndersamplingWarning):
+        assert report(step * 1.01)

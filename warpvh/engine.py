@@ -858,11 +858,18 @@ def undersampling(res, vol: Volume, tf: TransferFunction, ds: float) -> dict:
     report = cached(res._get("undersampling", OrderedDict), (tf.digest, vol.value_range, ds), make, 8)
     if report["undersampled"]:
         x0, x1, dx = min(report["undersampled_features"], key=lambda f: f[1] - f[0])
+        now = ds / float(np.min(vol.spacing))  # in smallest voxel spacings, as MarchSettings.step
         warnings.warn(f"the TF's opacity feature over x in [{x0:.6g}, {x1:.6g}] is narrower than the change of x over "
                       f"one step where the volume's values reach it ({dx:.3g}): samples hit or miss it at random "
-                      f"(settings['undersampled_features']; a step ~{(x1 - x0) / dx:.2g} times as long resolves it)",
-                      UndersamplingWarning, stacklevel=5)  # fmt: skip
+                      f"(settings['undersampled_features']; a step of {_floor3(now * (x1 - x0) / dx):g} voxels "
+                      f"resolves it, not {now:.3g})", UndersamplingWarning, stacklevel=5)  # fmt: skip
     return {**report, "undersampled_features": [list(f) for f in report["undersampled_features"]]}  # the caller's
+
+
+def _floor3(v: float) -> float:
+    """``v`` > 0 rounded down to 3 significant digits (a step printed rounded up may not resolve what it should)."""
+    scale = 10.0 ** (2 - np.floor(np.log10(v)))
+    return float(np.floor(v * scale) / scale)
 
 
 #: The step table keeps a full step's transparency at least this (float32 normal, so its log is finite).
