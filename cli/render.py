@@ -6,6 +6,7 @@ import click
 from warpvh.cli.options import (
     camera_options,
     cb_background,
+    cb_positive,
     cb_size,
     device_opt,
     hemisphere_opt,
@@ -14,7 +15,6 @@ from warpvh.cli.options import (
     output_opt,
     overwrite_opt,
     tf_options,
-    views_opt,
     volume_arg,
     volume_options,
 )
@@ -30,7 +30,8 @@ IMAGE_EXTENSIONS = (".exr", ".png")  # warpvh.image_io.IMAGE_EXTENSIONS
     "with --views, the Cinema database folder to create."
 )
 @camera_options
-@views_opt
+@click.option("--views", type=int, callback=cb_positive, metavar="N",
+              help="Render N viewpoints of a Fibonacci sphere into a Cinema database (-o NAME.cdb).")  # fmt: skip
 @hemisphere_opt
 @click.option(
     "--image-format",

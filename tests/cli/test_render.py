@@ -155,3 +155,11 @@ def test_value_range_with_a_tf_range_of_its_own_is_refused(run, data_dir, tmp_pa
     r = run(*args, "--value-range", "0,0.5")
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["volume"]["value_range"] == [0.0, 0.5]
+
+
+def test_render_help_describes_its_own_views(run):
+    """render's --views help was histogram's ("--omni sphere: N views; cylinder: N azimuths per height", "[default:
+    64]"): render has no --omni, and without --views it renders one image."""
+    text = " ".join(run("render", "--help").stdout.split())
+    views = text.partition("Options:")[2].partition("--views N")[2].partition("--hemisphere")[0]
+    assert "Cinema database" in views and "--omni" not in views and "default" not in views
