@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import logging
+import sys
 import warnings
 
 import click
@@ -41,6 +43,40 @@ def _warning_logger():
     return log
 
 
+#: click's "no arguments: show the help" (a usage error whose message is the help text; click >= 8.2).
+_NO_ARGS_HELP = getattr(click.exceptions, "NoArgsIsHelpError", ())
+
+
+class _OneLineErrors(click.Group):
+    """The group, with usage errors on one line: click prints the command's usage line and a help hint before a
+    usage error's message (four lines in all); here the hint ends the message's line. Other errors as click's."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, False, **extra)
+        code = 0
+        try:
+            code = super().main(args, prog_name, complete_var, False, **extra)  # an explicit exit's code, or None
+        except _NO_ARGS_HELP as e:  # bare `warpvh`: the help, exit 2 (click's)
+            e.show()
+            code = e.exit_code
+        except click.UsageError as e:
+            where = f" ('{e.ctx.command_path} -h' for help)" if e.ctx is not None else ""
+            click.echo(f"Error: {e.format_message()}{where}", err=True)
+            code = e.exit_code
+        except click.ClickException as e:
+            e.show()
+            code = e.exit_code
+        except click.Abort:
+            click.echo("Aborted!", err=True)
+            code = 1
+        except OSError as e:  # a closed pipe (``warpvh info x | head``) ends quietly, as in click
+            if e.errno != errno.EPIPE:
+                raise
+            code = 1
+        sys.exit(code if isinstance(code, int) else 0)
+
+
 def _version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -50,7 +86,7 @@ def _version() -> str:
         return "unknown"
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=_OneLineErrors, context_settings={"help_option_names": ["-h", "--help"]})
 @verbose_opt
 @quiet_opt
 @click.version_option(version=_version(), prog_name="warpvh", message="%(prog)s %(version)s")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 #: Small enough for a few kernel variants and a quick suite.
 N = 16
 RAYS = "16x16"
@@ -13,9 +15,10 @@ def listing(path) -> list[str]:
 
 
 def one_line_error(result) -> str:
-    """The error message of a failed run (click prints usage lines before it for usage errors)."""
+    """The error message of a failed run: its one line (after any ``warpvh:`` warnings; no usage lines), less a usage
+    error's closing help hint."""
     lines = [line for line in result.stderr.splitlines() if line.strip() and not line.startswith("Warp CUDA")]
     assert lines, result.output
-    assert lines[-1].startswith("Error:"), lines
+    assert lines[-1].startswith("Error:") and all(ln.startswith("warpvh:") for ln in lines[:-1]), lines
     assert "Traceback" not in result.output
-    return lines[-1]
+    return re.sub(r" \('[^']* -h' for help\)$", "", lines[-1])

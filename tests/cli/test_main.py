@@ -29,6 +29,27 @@ def test_unknown_command_is_usage_error(run):
     assert run("frobnicate").exit_code == 2
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [(["render"], "Missing argument 'VOLUME'."),
+     (["render", "v.npy", "--step", "-1"], "Invalid value for '--step': must be a finite number > 0, got '-1'"),
+     (["render", "--bogus"], "No such option '--bogus'."),
+     (["frobnicate"], "No such command 'frobnicate'.")],
+)  # fmt: skip
+def test_usage_errors_are_one_line(run, args, message):
+    """Click printed a usage line and a help hint before a usage error's message (four lines of stderr); the README
+    promises one line: the message, then the hint on the same line."""
+    r = run(*args)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("Warp CUDA")]
+    where = "cli" if args[0] == "frobnicate" else "cli render"
+    assert r.exit_code == 2 and lines == [f"Error: {message} ('{where} -h' for help)"]
+
+
+def test_no_command_shows_the_help(run):
+    r = run()
+    assert r.exit_code == 2 and "Commands:" in r.output and "Error" not in r.output
+
+
 def test_choices_match_library():
     from warpvh.cli import gen, histogram, render
 
