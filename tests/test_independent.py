@@ -231,3 +231,32 @@ def test_bad_arguments_name_themselves():
             ind.omni_histogram(SHELLS, SHELLS_TF, 2, device="cuda:all")
         else:
             raise ValueError("cuda:all present")
+
+
+def test_partials_of_different_bins_rays_or_kinds_are_not_added():
+    """Adding partial sums that do not match had been a numpy broadcast error (4 and 3 bins), silently garbage (a
+    1-bin side broadcast over 4 bins, a 2D sum on one side dropped, other rays per view) or a TypeError (None + 2D);
+    now a ValueError naming what differs, in either order and through `sum_partials`."""
+
+    def part(bins=4, bins2d=8, rays=(2, 3), fixed=False, scale=None):
+        dtype = np.int64 if fixed else np.float64
+        return ind.Partial(vh=np.ones(bins, dtype), vh2d=None if bins2d is None else np.ones(bins2d, dtype),
+                           tally=np.array([6, 0, 0], np.int64), n_views=1, fixed=fixed,
+                           settings={"fixed_point_scale": scale}, width=rays[0], height=rays[1])  # fmt: skip
+
+    cases = [(part(bins2d=None), r"vh2d bins \(none and 8\)"), (part(bins=1), r"vh bins \(1 and 4\)"),
+             (part(bins=3), r"vh bins \(3 and 4\)"), (part(bins2d=6), r"vh2d bins \(6 and 8\)"),
+             (part(rays=(3, 2)), r"rays per view \(3x2 and 2x3\)"), (part(fixed=True), r"kinds")]  # fmt: skip
+    for other, message in cases:
+        with pytest.raises(ValueError, match=rf"^cannot add partial sums of different {message}"):
+            other + part()
+        with pytest.raises(ValueError, match=r"^cannot add partial sums of different "):
+            part() + other
+        with pytest.raises(ValueError, match=rf"^cannot add partial sums of different {message}"):
+            ind.sum_partials([other, other, part()])
+    with pytest.raises(ValueError, match=r"fixed-point scales \(4.29497e\+09 and 8\)"):
+        part(fixed=True) + part(fixed=True, scale=8.0)
+    merged = part(rays=(0, 0))  # merged shards do not record their rays
+    total = ind.sum_partials([merged, part(), part()])
+    assert (total.width, total.height, total.n_views) == (2, 3, 3) and total.vh.tolist() == [3.0] * 4
+    assert total.vh2d.tolist() == [3.0] * 8 and total.tally.tolist() == [18, 0, 0]

@@ -60,7 +60,7 @@ def test_merged_shards_write_as_a_histogram(device, tmp_path):
 
 
 def test_mismatched_duplicate_and_missing_shards_are_refused(device, tmp_path):
-    for sub in "abc":
+    for sub in "abcd":
         (tmp_path / sub).mkdir()
     a = shards.run_shards(VOL, TF, VIEWS, 3, tmp_path / "a", device=device, **KW)
     other_tf = scene_tf("nested_hemispheres", unit_distance=2.0)
@@ -76,6 +76,9 @@ def test_mismatched_duplicate_and_missing_shards_are_refused(device, tmp_path):
     c = shards.run_shards(VOL, TF, viewsets.sphere(11), 3, tmp_path / "c", indices=[1], device=device, **KW)
     with pytest.raises(shards.ShardError, match="views"):
         shards.merge_shards([a[0][0], c[0][0], a[2][0]])
+    d = shards.run_shards(VOL, TF, VIEWS, 3, tmp_path / "d", indices=[1], device=device, **{**KW, "bins": 16})
+    with pytest.raises(shards.ShardError, match=r"different bins$"):  # not a broadcast error of 32 and 16 bins
+        shards.merge_shards([a[0][0], d[0][0], a[2][0]])
     junk = tmp_path / "junk.npz"
     np.savez(junk, x=np.zeros(3))
     with pytest.raises(shards.ShardError, match="not a warpvh shard"):

@@ -97,17 +97,34 @@ class Partial:
     height: int
 
     def __add__(self, other: Partial) -> Partial:
-        if self.fixed != other.fixed or (self.vh is None) != (other.vh is None):
-            raise ValueError("cannot add partial sums of different kinds (deterministic vs float, 1D vs 2D)")
-        if self.fixed and self.scale != other.scale:
-            raise ValueError(f"cannot add fixed-point sums of different scales ({self.scale:g} and {other.scale:g})")
+        if not isinstance(other, Partial):
+            return NotImplemented
+        if what := self._difference(other):
+            raise ValueError(f"cannot add partial sums of different {what}")
 
         def add(a, b):
             return None if a is None else fixed_sum(a, b) if self.fixed else a + b
 
         return dataclasses.replace(self, vh=add(self.vh, other.vh), vh2d=add(self.vh2d, other.vh2d),
-                                   tally=fixed_sum(self.tally, other.tally),
-                                   n_views=self.n_views + other.n_views)  # fmt: skip
+                                   tally=fixed_sum(self.tally, other.tally), n_views=self.n_views + other.n_views,
+                                   width=self.width or other.width, height=self.height or other.height)  # fmt: skip
+
+    def _difference(self, other: Partial) -> str | None:
+        """What differs between two partial sums that must agree to be added, or None: a 2D histogram on one side
+        only had been dropped or a TypeError, bins of different sizes a broadcast error or silently garbage (a
+        single-bin side broadcasts). Rays per view are compared where both record them (merged shards: 0)."""
+        if self.fixed != other.fixed:
+            return "kinds (deterministic and float)"
+        for name in ("vh", "vh2d"):
+            a, b = getattr(self, name), getattr(other, name)
+            if (a is None) != (b is None) or (a is not None and a.shape != b.shape):
+                sizes = ["none" if x is None else "x".join(map(str, x.shape)) for x in (a, b)]
+                return f"{name} bins ({sizes[0]} and {sizes[1]})"
+        if self.width and other.width and (self.width, self.height) != (other.width, other.height):
+            return f"rays per view ({self.width}x{self.height} and {other.width}x{other.height})"
+        if self.fixed and self.scale != other.scale:
+            return f"fixed-point scales ({self.scale:g} and {other.scale:g})"
+        return None
 
     @property
     def scale(self) -> float:
