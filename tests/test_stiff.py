@@ -189,6 +189,29 @@ def test_value_ranges_and_boxes_beyond_float_precision_are_refused():
     vh.Volume(data, origin=(1e9, 0.0, 0.0), spacing=1e-3)  # 1e12 voxels out: still resolved
 
 
+def test_spacings_too_anisotropic_for_float32_positions_are_refused_or_warned_about():
+    """The kernels' float32 positions (relative to the volume centre) are off by ~radius / min(spacing) * 2^-24
+    smallest spacings: spacing (1e-3, 1, 1e3) at 16^3 is 0.45 of a voxel, whose VH had been 0.44-1.1 off the float64
+    reference (L1) without a word. Refused from 1/16 of a voxel, naming the spacing (at (1e-6, 1, 1e6) the message had
+    blamed the origin (0, 0, 0)), warned about from 2^-12; uniform scales and mild anisotropy pass quietly."""
+    data = make("nested_shells", 16)
+    for spacing in ((1e-3, 1.0, 1e3), (1e-6, 1.0, 1e6), (1.0, 1e-5, 1.0), (1.0, 1.0, 5e-6)):
+        with pytest.raises(ValueError, match=r"^spacing .* float32 positions are off by ~[\d.e+]+ of a voxel \(at "
+                                             r"most 0.0625; VHs would be garbage\)"):  # fmt: skip
+            vh.Volume(data, spacing=spacing)
+    from warpvh.volume import PrecisionWarning
+
+    with pytest.warns(PrecisionWarning, match=r"^spacing \(0.01, 1.0, 100.0\) puts the box's corners 7.5e\+04 "
+                                              r"smallest spacings from its centre, .* ~0.0045 of a voxel"):  # fmt: skip
+        assert vh.Volume(data, spacing=(1e-2, 1.0, 1e2)).position_error == pytest.approx(0.0045, rel=0.01)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for spacing in (1e-30, 1e30, (0.1, 1.0, 10.0), (1e-2, 1.0, 1.0)):
+            assert vh.Volume(data, spacing=spacing).position_error < 2.0**-12
+    with pytest.raises(ValueError, match=r"^origin .* voxels from 0"):  # the origin's doing: named
+        vh.Volume(data, spacing=(1e-2, 1.0, 1.0), origin=(0.0, 0.0, 1e11))
+
+
 def test_grazing_rays_along_box_faces(device):
     """Orthographic rays exactly on the faces of the box (direction components exactly zero)."""
     vol = vh.Volume(np.ones((3, 3, 3), np.float32))

@@ -23,6 +23,8 @@ Conventions (followed everywhere):
   (``settings["undersampled"]``, with a warning): samples hit or miss them at random.
 - A ray takes at most ``max_steps`` (2^20) samples; a longer one is marched with longer steps, and results say
   where that can happen (``settings["steps_capped"]``).
+- Sample positions are float32, relative to the volume centre: spacings so anisotropic that they would be off by
+  1/16 of a voxel or more are refused by `Volume`, from 2^-12 of a voxel warned about (``Volume.position_error``).
 - Named views give the viewing direction (ParaView's convention: "+z" looks along +z).
 - ``device=None`` picks CUDA when present, else the CPU.
 """

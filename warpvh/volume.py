@@ -15,9 +15,25 @@ from warpvh.tf import FLOAT32_MIN_LEVELS, float32_levels, float32_range_problem,
 MIN_SPACING = 1e-35
 #: Largest |box coordinate| in smallest spacings: float64 positions then resolve a voxel to 2^-12 of it.
 MAX_OFFSET_VOXELS = 2.0**40
+#: The kernels hold positions in float32 relative to the volume centre, rounded to 2^-24 of their distance from it:
+#: at the box's corners ``radius / min(spacing) * 2^-24`` smallest spacings (`Volume.position_error`), which only
+#: strongly anisotropic spacings make large (a box of n voxels a side: n * 5e-8). Measured (VH L1 against the float64
+#: `reference.march`, 64 bins, needle-shaped boxes of 8^3-48^3 voxels, two scenes, orthographic rays across the thin
+#: axis): at most 0.002 below 2^-12 of a voxel, up to 0.006 at 2^-11..2^-10, 0.02-0.14 at 1/16, 0.06-0.24 at 1/8, up
+#: to 1.1 at 1/2 (spacing (1e-3, 1, 1e3) at 16^3: 0.45 of a voxel, L1 0.44); about 2-12 times the error.
+POSITION_ROUNDING = 2.0**-24
+#: Position error (smallest spacings) from which a Volume is refused: its VHs would be several % off and worse.
+MAX_POSITION_ERROR = 2.0**-4
+#: Position error from which a Volume warns (`PrecisionWarning`): its VHs may be more than the engine's accuracy off.
+WARN_POSITION_ERROR = 2.0**-12
 
 #: dtypes kept on the device as they are; anything else is converted (see `Volume`).
 NATIVE_DTYPES = (np.uint8, np.uint16, np.int16, np.float32)
+
+
+class PrecisionWarning(UserWarning):
+    """The kernels' float32 positions place this volume's samples only to a visible fraction of a voxel (see
+    `Volume.position_error`)."""
 
 
 def _triple(value, name: str, positive: bool) -> tuple[float, float, float]:
@@ -46,7 +62,9 @@ class Volume:
             data's range (a range far from 0) warns. ``volume.data`` is a read-only view, shared with ``data``
             where no conversion was needed: results are cached by a digest of the data made once, so do not
             change ``data`` afterwards (build a new Volume).
-        spacing: voxel size ``(sx, sy, sz)`` in world units, or one number.
+        spacing: voxel size ``(sx, sy, sz)`` in world units, or one number. Spacings so unlike each other that the
+            kernels' float32 positions would be off by `MAX_POSITION_ERROR` (1/16) of a voxel or more raise
+            ValueError, from `WARN_POSITION_ERROR` (2^-12) they warn (`position_error`, `PrecisionWarning`).
         origin: world position ``(x, y, z)`` of voxel ``[0, 0, 0]``.
         value_range: ``(lo, hi)`` data values mapped to 0 and 1; default: the data's finite min and max.
             A zero-width range maps every value to 0.
@@ -101,10 +119,35 @@ class Volume:
         if not np.all(hi - lo <= MAX_EXTENT):  # the kernels hold positions in float32, as cameras'
             raise ValueError(f"spacing {self.spacing} makes the box {float((hi - lo).max()):.3g} world units wide, "
                              f"beyond {MAX_EXTENT:g} (the kernels' float32)")  # fmt: skip
+        # first: the box's own extent is then < 2^21 smallest spacings, so an offset beyond MAX_OFFSET_VOXELS is the
+        # origin's doing (spacing (1e-6, 1, 1e6) at the origin 0 had been blamed on the origin)
+        self._check_position_error()
         offset = float(np.maximum(np.abs(lo), np.abs(hi)).max()) / min(self.spacing)
         if not offset <= MAX_OFFSET_VOXELS:
             raise ValueError(f"origin {self.origin} puts the box {offset:.3g} voxels from 0, beyond "
                              f"{MAX_OFFSET_VOXELS:.3g} (float64 no longer resolves a voxel's position)")  # fmt: skip
+
+    def _check_position_error(self) -> None:
+        """Refuse spacings whose anisotropy makes the kernels' float32 sample positions garbage, warn where they are
+        visibly off (`MAX_POSITION_ERROR`, `WARN_POSITION_ERROR`): spacing (1e-3, 1, 1e3) at 16^3 had given a VH 0.44
+        off the float64 reference (L1) without a word. Made here, before any march, radial march or adjoint, and
+        before the CLI's step warnings."""
+        error = self.position_error
+        reach = f"spacing {self.spacing} puts the box's corners {error / POSITION_ROUNDING:.3g} smallest spacings from "
+        if not error < MAX_POSITION_ERROR:
+            raise ValueError(f"{reach}its centre, where the kernels' float32 positions are off by ~{error:.2g} of a "
+                             f"voxel (at most {MAX_POSITION_ERROR:g}; VHs would be garbage): give the spacings in one "
+                             "unit, or resample the data to spacings closer to each other")  # fmt: skip
+        if error >= WARN_POSITION_ERROR:
+            warnings.warn(f"{reach}its centre, where the kernels' float32 positions are off by ~{error:.2g} of a "
+                          "voxel, which moves VHs by up to ~10 times as much (L1)", PrecisionWarning,
+                          stacklevel=4)  # fmt: skip
+
+    @property
+    def position_error(self) -> float:
+        """How far the kernels' float32 sample positions may be off, in smallest spacings: ``radius / min(spacing) *
+        2^-24`` (positions are relative to the volume centre; see `POSITION_ROUNDING`)."""
+        return self.radius / min(self.spacing) * POSITION_ROUNDING
 
     @staticmethod
     def _check_range(value_range) -> tuple[float, float]:

@@ -190,6 +190,21 @@ def test_a_files_own_geometry_stays_a_file_error(run, tmp_path):
     assert r.exit_code == 1 and "far.npz: spacing" in one_line_error(r)
 
 
+def test_spacings_too_anisotropic_for_the_kernels_name_the_spacing(run, inputs, tmp_path):
+    """A spacing whose anisotropy leaves the kernels' float32 positions garbage is refused naming it: --spacing (exit
+    2), or the file's own (exit 1) even with --origin given (its message had blamed the origin: exit 2 naming
+    --origin); one that leaves them visibly off is warned about before anything else (the step cap's warning)."""
+    r = run("info", inputs / "v.npy", "--spacing", "1e-6,1,1e6")
+    assert r.exit_code == 2 and one_line_error(r).startswith("Error: Invalid value for '--spacing': v.npy: spacing ")
+    np.savez(tmp_path / "needle.npz", volume=make("head_phantom", 8, dtype="float32"), spacing=[1e-6, 1, 1e6])
+    r = run("info", tmp_path / "needle.npz", "--origin", "0,0,0")
+    assert r.exit_code == 1 and "needle.npz: spacing (1e-06, 1.0, 1000000.0) puts" in one_line_error(r)
+    r = run("render", inputs / "v.npy", "--spacing", "1e-5,1,1", "-t", "ramp", "--size", "4", "-o", tmp_path / "a.png")
+    warned = [line for line in r.stderr.splitlines() if line.startswith("warpvh: ")]
+    assert r.exit_code == 0 and len(warned) == 2, r.output
+    assert "float32 positions are off by ~0.03 of a voxel" in warned[0] and "longer steps" in warned[1]
+
+
 @pytest.fixture
 def paraview(tmp_path):
     path = tmp_path / "pv.json"
