@@ -251,3 +251,4 @@ def test_settings_record_the_image_up(camera):
     for described in (h.settings["camera"], img.settings["camera"]):
         assert np.allclose(described["up"], placed.up) and np.allclose(described["forward"], placed.forward)
         assert abs(np.dot(described["up"], described["forward"])) < 1e-12 and described["world_up"] == camera.up
+    assert h.settings["histogram"] == "view"  # its kind, as omni, radial and hybrid histograms say theirs

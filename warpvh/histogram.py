@@ -113,7 +113,8 @@ def visibility_histogram(
         device=device,
         per_ray=False,
     )
-    return assemble(volume, tf, out, bins, gradient_bins, mode, device, extra={"camera": _describe(camera, view)})
+    extra = {"histogram": "view", "camera": _describe(camera, view)}  # the kind, as omni / radial / hybrid say theirs
+    return assemble(volume, tf, out, bins, gradient_bins, mode, device, extra=extra)
 
 
 def assemble(volume, tf, out: MarchResult, bins, gradient_bins, mode, device, extra: dict) -> VisibilityHistogram:
