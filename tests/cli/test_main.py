@@ -112,11 +112,12 @@ def test_parsers_refuse(cb, value):
         cb(None, None, value)
 
 
-def test_python_m_runs_the_group():
-    """`python -m warpvh.cli.main` had imported the group and exited 0 with no output (no __main__ guard)."""
+def test_python_m_runs_the_group(tmp_path):
+    """`python -m warpvh.cli.main` had imported the group and exited 0 with no output (no __main__ guard). Run outside
+    the source tree: there `-m` finds its `warpvh/`, which holds no `cli` (the package maps it from `cli/`)."""
     import subprocess
     import sys
 
     r = subprocess.run([sys.executable, "-m", "warpvh.cli.main", "--version"], capture_output=True, text=True,
-                       timeout=120)  # fmt: skip
+                       timeout=120, cwd=tmp_path)  # fmt: skip
     assert r.returncode == 0 and r.stdout.startswith("warpvh "), (r.stdout, r.stderr)
