@@ -58,6 +58,38 @@ def test_jitter_does_not_depend_on_how_the_views_are_split():
     assert not np.array_equal(one.vh, single().vh)  # the jitter is on
 
 
+def test_the_caches_are_thread_safe():
+    """`_resources.cached` (view tables, TF tables, brick masks, table errors) is shared by the host threads of a
+    multi-device march. Unlocked, one thread's eviction removed a key that another had just found or stored and was
+    about to return: a KeyError once a store was full (8 threads on a store of 3: 7 of them failed)."""
+    import sys
+    from collections import OrderedDict
+
+    from warpvh._resources import cached
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads often, so that the race shows
+    store, errors = OrderedDict(), []
+
+    def work(t):
+        try:
+            for i in range(20000):
+                key = (t, i % 5)
+                assert cached(store, key, lambda key=key: key, 3) == key
+        except Exception as e:  # any failure counts
+            errors.append(repr(e))
+
+    try:
+        threads = [threading.Thread(target=work, args=(t,)) for t in range(8)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert not errors and len(store) <= 3, errors[:3]
+
+
 # --- shards ----------------------------------------------------------------------------------------------------
 
 

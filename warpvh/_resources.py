@@ -67,9 +67,9 @@ class VolumeResources:
         self.device = device
         self._cache: dict = {}
 
-    def _get(self, key, make):
+    def _get(self, key, make):  # where two threads miss at once, both use the first value stored
         if key not in self._cache:
-            self._cache[key] = make()
+            self._cache.setdefault(key, make())
         return self._cache[key]
 
     @property
@@ -208,18 +208,29 @@ def _texture(data: np.ndarray | wp.array, device) -> wp.Texture3D:
 
 def volume_resources(volume, device) -> VolumeResources:
     key = str(device)
-    if key not in volume._device_cache:
-        volume._device_cache[key] = VolumeResources(volume, device)
+    if key not in volume._device_cache:  # two threads missing at once both use the first one stored
+        volume._device_cache.setdefault(key, VolumeResources(volume, device))
     return volume._device_cache[key]
 
 
+#: Guards the `cached` stores: host threads (`distributed.multi_device`, one per device) share them.
+_CACHE_LOCK = threading.Lock()
+
+
 def cached(store: OrderedDict, key, make, size: int):
-    """``store[key]``, made by ``make()`` on a miss; beyond ``size`` entries the oldest goes."""
-    if key not in store:
-        store[key] = make()
-        if len(store) > size:
+    """``store[key]``, made by ``make()`` on a miss (outside the lock: it may launch kernels; where two threads miss
+    at once, the first value stored is kept); beyond ``size`` entries the oldest goes. Thread-safe: unlocked, one
+    thread's eviction had removed the key another was about to return (a KeyError, e.g. in the view tables of a
+    multi-device omni histogram once the store was full)."""
+    with _CACHE_LOCK:
+        if key in store:
+            return store[key]
+    value = make()
+    with _CACHE_LOCK:
+        value = store.setdefault(key, value)
+        while len(store) > size:
             store.popitem(last=False)
-    return store[key]
+    return value
 
 
 _STAGING = threading.local()
