@@ -335,8 +335,8 @@ def check_device(device, allow_all: bool = False):
 
     if device == "cuda:all":
         if not allow_all:
-            raise click.BadParameter("cuda:all spreads the views of --omni over every GPU; name one device here",
-                                     param_hint="'--device'")  # fmt: skip
+            raise click.BadParameter("cuda:all spreads the views of `warpvh histogram --omni` (not --shard) over every "
+                                     "GPU; name one device here", param_hint="'--device'")  # fmt: skip
         from warpvh.distributed import resolve_devices
 
         with library_errors(param_hint="'--device'"):

@@ -9,7 +9,7 @@ from warpvh.cli.options import (
     MODES,
     camera_options,
     cb_size,
-    device_opt,
+    device_option,
     independent_options,
     json_opt,
     march_options,
@@ -61,7 +61,7 @@ FIGURE_EXTENSIONS = (".png", ".pdf", ".svg")  # warpvh.plot.FIGURE_EXTENSIONS
 )
 @click.option("--log/--linear", "log_scale", default=False, show_default=True, help="Log scale of the 1D plot.")
 @volume_options
-@device_opt
+@device_option(all_gpus=True)
 @overwrite_opt
 @json_opt
 @click.pass_context

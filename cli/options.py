@@ -138,15 +138,22 @@ def cb_device(ctx, param, value):
 
 volume_arg = click.argument("volume", type=click.Path(path_type=Path))  # a folder: the reader's file error (exit 1)
 
-device_opt = click.option(
-    "--device",
-    default="auto",
-    show_default=True,
-    callback=cb_device,
-    metavar="auto|cpu|cuda[:N]|cuda:all",
-    help="Where the kernels run (auto: the first CUDA device if present, else the CPU; cuda:all: every GPU, "
-    "for --omni).",
-)
+
+def device_option(all_gpus: bool = False):
+    """--device; ``all_gpus``: the command spreads views over every GPU with cuda:all (`warpvh histogram --omni`).
+    Elsewhere cuda:all is not offered, and `check_device` refuses it with a message."""
+    every = "; cuda:all: every GPU, for --omni (not --shard)" if all_gpus else ""
+    return click.option(
+        "--device",
+        default="auto",
+        show_default=True,
+        callback=cb_device,
+        metavar="auto|cpu|cuda[:N]" + "|cuda:all" * all_gpus,
+        help=f"Where the kernels run (auto: the first CUDA device if present, else the CPU{every}).",
+    )
+
+
+device_opt = device_option()
 json_opt = click.option("--json", "as_json", is_flag=True, help="Print a machine-readable JSON summary on stdout.")
 overwrite_opt = click.option("--overwrite", is_flag=True, help="Replace output files that already exist.")
 verbose_opt = click.option("--verbose", "-v", count=True, help="More log output on stderr (repeatable).")

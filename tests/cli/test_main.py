@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from cli_util import one_line_error
 from warpvh.cli import options
 
 
@@ -80,6 +81,19 @@ def _tf_help() -> str:
         pass
 
     return " ".join(p.help or "" for p in f.params)
+
+
+@pytest.mark.parametrize("cmd", ["render", "optimize", "demo", "histogram"])
+def test_device_help_offers_cuda_all_only_where_it_is_taken(run, data_dir, tmp_path, cmd):
+    """Every --device help had offered cuda:all "for --omni", which only histogram takes: optimize --omni refused it."""
+    offered = "cuda:all" in run(cmd, "--help").stdout
+    args = {"render": ["-t", "ramp", "-o", tmp_path / "a.png"], "demo": ["-o", tmp_path / "d"],
+            "optimize": ["-t", "gaussians-4", "-o", tmp_path / "a.json", "--omni", "sphere"],
+            "histogram": ["-t", "ramp", "-o", tmp_path / "a.npz", "--radial", "spherical"]}[cmd]  # fmt: skip
+    volume = [] if cmd == "demo" else [data_dir / "head.npy"]
+    refused = run(cmd, *volume, *args, "--device", "cuda:all")
+    assert refused.exit_code == 2 and "cuda:all" in one_line_error(refused)
+    assert offered == (cmd == "histogram")
 
 
 @pytest.mark.parametrize(
