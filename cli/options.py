@@ -272,14 +272,14 @@ def march_options(f):
         step_opt,
         click.option("--sampling", type=click.Choice(SAMPLING), default="auto", show_default=True,
                      help="array (what auto takes): trilinear in float32 on every device; texture: hardware "
-                          "filtering on CUDA, ~2x faster, 8-bit weights (see benchmarks/RESULTS.md)."),
+                          "filtering on CUDA, ~1.4x faster, 8-bit weights (see benchmarks/RESULTS.md)."),
         tf_eval_opt,
         click.option("--table-form", type=click.Choice(TABLE_FORMS), default="auto", show_default=True,
                      help="What a TF table holds: opacity, or step (a full step's opacity and transparency: no "
                           "log or exp per sample; TFs without gradient modulation only); auto: step where it is "
                           "as accurate."),
         click.option("--shape-constants/--no-shape-constants", default=False, show_default=True,
-                     help="Compile the volume's shape into the march kernel: 3-10% less kernel time (H100), one "
+                     help="Compile the volume's shape into the march kernel: 1-12% less kernel time (H100), one "
                           "more compile (~0.35 s on CUDA, cached on disk) per volume shape."),
     ]  # fmt: skip
     for opt in reversed(opts):
