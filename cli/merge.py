@@ -21,7 +21,7 @@ def merge(ctx, parts, output, allow_missing, overwrite, as_json):
     """Add the shard files PARTS (from `warpvh histogram --omni ... --shard I/N`) into -o.
 
     Shards of different jobs (volume, TF, views, rays, bins, settings), the same shard twice and missing
-    shards are refused. The merge of a complete set is bit-identical to one uninterrupted run.
+    shards are refused. The merge of a complete set is bit-identical to one uninterrupted --deterministic run.
 
     \b
     Example:
