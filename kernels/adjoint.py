@@ -48,10 +48,10 @@ met some importance.
 """
 
 from dataclasses import dataclass
-from functools import cache
 
 import warp as wp
 
+from . import variant_cache
 from .march import (
     RAYS_CAMERA,
     RAYS_CYLINDRICAL,
@@ -156,7 +156,7 @@ def add_node_quad(out: wp.array2d(dtype=wp.float64), row: int, k: int, ng: int, 
     wp.atomic_add(out, row, k + ng + 1, wp.float64(d[3]))
 
 
-@cache
+@variant_cache
 def adjoint_kernel(flags: AdjointFlags):
     """The energy/adjoint kernel specialised for ``flags``. One thread marches one ray (both passes)."""
     NMAX = flags.n_max

@@ -12,11 +12,11 @@ bounding sphere or cylinder of a `radial_frame` and end at its centre or axis.
 """
 
 from dataclasses import dataclass
-from functools import cache
 from typing import Any
 
 import warp as wp
 
+from . import variant_cache
 from .numerics import GAUSS_CUTOFF, accumulate, log_transparency, segment_opacity, step_log_transparency, value_bin
 from .prep import BRICK
 from .sampling import cell_axis, lerp_at, nearest, texture_value, trilinear, trilinear_fixed
@@ -341,7 +341,7 @@ def radial_weight(jac: float, tm: float, radius: float, spherical: int) -> float
     return rr
 
 
-@cache
+@variant_cache
 def march_kernel(flags: MarchFlags):
     """The march kernel specialised for ``flags``. One thread marches one ray."""
     PAIR = flags.pair

@@ -3,10 +3,11 @@
 Positions are continuous voxel indices ``f = (x, y, z)``: voxel centre ``[k, j, i]`` is at ``f = (i, j, k)``.
 """
 
-from functools import cache
 from typing import Any
 
 import warp as wp
+
+from . import variant_cache
 
 
 @wp.func
@@ -105,7 +106,7 @@ _DTYPE_NAMES = {wp.float32: "f32", wp.uint8: "u8", wp.uint16: "u16", wp.int16: "
 _AT_OF = {wp.vec2: _AT_VEC2, wp.vec3: _AT_VEC3}
 
 
-@cache
+@variant_cache
 def trilinear_fixed(dtype, shape: tuple[int, int, int]):
     """`trilinear` for contiguous arrays of one ``shape`` (nz, ny, nx), known at compile time: the cell clamps and
     the corner offsets become constants (immediate operands; one kernel variant per shape)."""

@@ -9,9 +9,10 @@ widgets clipped to 1), times the gradient modulation ``g^k`` (``k`` global or ``
 """
 
 from dataclasses import dataclass
-from functools import cache
 
 import warp as wp
+
+from . import variant_cache
 
 A1_LUT, A1_PIECEWISE, A1_GAUSSIANS = 0, 1, 2
 TWO_D_NONE, TWO_D_TABLE, TWO_D_WIDGETS = 0, 1, 2
@@ -96,7 +97,7 @@ def exact_bin(d: wp.float64, width: wp.float64, n: int) -> int:
     return wp.min(int(q), n - 1)
 
 
-@cache
+@variant_cache
 def voxel_bins_kernel(flags: VoxelFlags):
     """The voxel-bin kernel specialised for ``flags``."""
     A0 = flags.a0

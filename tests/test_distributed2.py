@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import sys
 import threading
 import time
 
@@ -58,36 +59,63 @@ def test_jitter_does_not_depend_on_how_the_views_are_split():
     assert not np.array_equal(one.vh, single().vh)  # the jitter is on
 
 
-def test_the_caches_are_thread_safe():
-    """`_resources.cached` (view tables, TF tables, brick masks, table errors) is shared by the host threads of a
-    multi-device march. Unlocked, one thread's eviction removed a key that another had just found or stored and was
-    about to return: a KeyError once a store was full (8 threads on a store of 3: 7 of them failed)."""
-    import sys
-    from collections import OrderedDict
+def racing(work, n: int = 8) -> list[str]:
+    """Run ``work(t)`` in ``n`` threads released together, switching threads often (so that races show); the errors."""
+    interval, errors = sys.getswitchinterval(), []
+    barrier = threading.Barrier(n)
 
-    from warpvh._resources import cached
-
-    interval = sys.getswitchinterval()
-    sys.setswitchinterval(1e-6)  # switch threads often, so that the race shows
-    store, errors = OrderedDict(), []
-
-    def work(t):
+    def body(t):
+        barrier.wait()
         try:
-            for i in range(20000):
-                key = (t, i % 5)
-                assert cached(store, key, lambda key=key: key, 3) == key
+            work(t)
         except Exception as e:  # any failure counts
             errors.append(repr(e))
 
+    sys.setswitchinterval(1e-6)
     try:
-        threads = [threading.Thread(target=work, args=(t,)) for t in range(8)]
+        threads = [threading.Thread(target=body, args=(t,)) for t in range(n)]
         for th in threads:
             th.start()
         for th in threads:
             th.join()
     finally:
         sys.setswitchinterval(interval)
+    return errors
+
+
+def test_the_caches_are_thread_safe():
+    """`_resources.cached` (view tables, TF tables, brick masks, table errors) is shared by the host threads of a
+    multi-device march. Unlocked, one thread's eviction removed a key that another had just found or stored and was
+    about to return: a KeyError once a store was full (8 threads on a store of 3: 7 of them failed)."""
+    from collections import OrderedDict
+
+    from warpvh._resources import cached
+
+    store = OrderedDict()
+
+    def work(t):
+        for i in range(20000):
+            key = (t, i % 5)
+            assert cached(store, key, lambda key=key: key, 3) == key
+
+    errors = racing(work)
     assert not errors and len(store) <= 3, errors[:3]
+
+
+def test_threads_making_one_kernel_variant_get_one_kernel():
+    """Kernel factories are `variant_cache`d under a lock: with `functools.cache`, threads that missed at once each
+    made a kernel (a module to load each) for one variant (in 7-20 of 60 variants, 8 threads each), and on CPython
+    3.11 threads making march kernels at once could fail in Warp's parse of the source (SystemError: AST
+    constructor recursion depth mismatch)."""
+    import warp as wp
+    from warpvh.kernels import voxels as vk
+
+    base = 1000  # variants no other test makes
+    for r in range(60):
+        flags = vk.VoxelFlags(vol_dtype=wp.float32, a0=True, n_gaussians=base + r)
+        got = [None] * 8
+        errors = racing(lambda t, got=got, flags=flags: got.__setitem__(t, vk.voxel_bins_kernel(flags)))
+        assert not errors and len({id(k) for k in got}) == 1, (r, errors[:2])
 
 
 # --- shards ----------------------------------------------------------------------------------------------------
