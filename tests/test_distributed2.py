@@ -118,6 +118,73 @@ def test_threads_making_one_kernel_variant_get_one_kernel():
         assert not errors and len({id(k) for k in got}) == 1, (r, errors[:2])
 
 
+def _device_threads(monkeypatch, on_launch=None, fail_first_block=False) -> tuple[list, threading.Semaphore]:
+    """Count the launches of `multi_device`'s threads (``on_launch(count)`` after each), and release the semaphore
+    as each thread's march ends; optionally fail the thread of the first block of views at its start."""
+    from warpvh import engine
+
+    launched, ended = [], threading.Semaphore(0)
+    real_launch, real_views = engine.Marcher.launch, distributed.march_views
+
+    def launch(self):
+        real_launch(self)
+        if threading.current_thread().name.startswith("warpvh-"):
+            launched.append(1)
+            if on_launch is not None:
+                on_launch(len(launched))
+
+    def march_views(volume, tf, views, *args, **kwargs):
+        if not threading.current_thread().name.startswith("warpvh-"):  # the warm-up
+            return real_views(volume, tf, views, *args, **kwargs)
+        try:
+            if fail_first_block and views[0] is PLACED[0]:
+                raise RuntimeError("device 0 failed")
+            return real_views(volume, tf, views, *args, **kwargs)
+        finally:
+            ended.release()
+
+    monkeypatch.setattr(engine.Marcher, "launch", launch)
+    monkeypatch.setattr(distributed, "march_views", march_views)
+    return launched, ended
+
+
+PLACED = viewsets.sphere(200).views(VOL, 8, 8)
+
+
+def two_devices(**kw):
+    """100 views a device, one launch each (after the warm-up)."""
+    return omni_histogram(VOL, TF, PLACED, device=["cpu", "cpu"], rays=8, bins=16, rays_per_launch=64, **kw)
+
+
+def test_a_failed_device_stops_the_others(monkeypatch):
+    """The first error of a multi-device march stops the other devices at their next launch (`run_threads` sets
+    ``stop``, `march_views` tests it): they had marched all their views (100 of 100) before the error came back."""
+    launched, _ = _device_threads(monkeypatch, fail_first_block=True)
+    with pytest.raises(RuntimeError, match="device 0 failed"):
+        two_devices()
+    assert len(launched) < 100
+
+
+def test_ctrl_c_stops_the_device_threads(monkeypatch):
+    """Ctrl-C in the wait for a multi-device march comes back at once and stops its threads at their next launch:
+    they had gone on with every view (200 of 200) in the background, and the process had waited for them at exit."""
+    import signal
+
+    def interrupt(count):
+        if count == 2:  # Ctrl-C while the caller waits
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+
+    launched, ended = _device_threads(monkeypatch, on_launch=interrupt)
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            two_devices()
+    finally:
+        signal.signal(signal.SIGINT, handler)
+        assert all(ended.acquire(timeout=60) for _ in range(2))  # both threads' marches have ended
+    assert len(launched) < len(PLACED)
+
+
 # --- shards ----------------------------------------------------------------------------------------------------
 
 

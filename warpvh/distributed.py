@@ -107,13 +107,14 @@ def multi_device(
     for d in {str(d): d for d in devs}.values():  # warm-up: compile/load and upload outside the threads
         march_views(volume, tf, list(views[:1]), 1, 1, device=d, **kw)
     parts: list[Partial | None] = [None] * len(devs)
+    stop = threading.Event()  # a failed device, or Ctrl-C, stops the others at their next launch
 
     def run(i: int) -> None:
         if len(blocks[i]):
             sub = [views[j] for j in blocks[i]]
-            parts[i] = march_views(volume, tf, sub, width, height, device=devs[i], **kw)
+            parts[i] = march_views(volume, tf, sub, width, height, device=devs[i], stop=stop, **kw)
 
-    run_threads(run, len(devs), names=[f"warpvh-{d}" for d in devs])
+    run_threads(run, len(devs), names=[f"warpvh-{d}" for d in devs], stop=stop)
     return sum_partials([p for p in parts if p is not None]), devs
 
 

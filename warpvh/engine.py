@@ -602,9 +602,22 @@ class Marcher:
         return out
 
 
-def run_threads(fn, n: int, names: Sequence[str] | None = None) -> None:
+class Stopped(Exception):
+    """Raised in a `run_threads` thread that stops early: another thread failed, or the caller was interrupted."""
+
+
+def stop_point(stop: threading.Event | None) -> None:
+    """Where a thread of `run_threads` may stop early (between launches): raises `Stopped` once ``stop`` is set."""
+    if stop is not None and stop.is_set():
+        raise Stopped("stopped: another thread failed or the caller was interrupted")
+
+
+def run_threads(fn, n: int, names: Sequence[str] | None = None, stop: threading.Event | None = None) -> None:
     """Run ``fn(i)`` for i in range(n), one host thread each (named by ``names``), and wait for all; the first
-    error is re-raised in the caller's thread."""
+    error is re-raised in the caller's thread. The first error, or one that ends the caller's wait (Ctrl-C), sets
+    ``stop``, so that threads that test it (`stop_point`, between launches) end early: they had gone on with every
+    launch (the views of a multi-device march), in the background once Ctrl-C had come back, and the process had
+    waited for them at exit."""
     errors: list[BaseException] = []
 
     def body(i: int) -> None:
@@ -612,12 +625,19 @@ def run_threads(fn, n: int, names: Sequence[str] | None = None) -> None:
             fn(i)
         except BaseException as e:  # re-raised in the caller's thread
             errors.append(e)
+            if stop is not None:
+                stop.set()
 
     threads = [threading.Thread(target=body, args=(i,), name=None if names is None else names[i]) for i in range(n)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    try:
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    except BaseException:
+        if stop is not None:
+            stop.set()
+        raise
     if errors:
         raise errors[0]
 

@@ -27,6 +27,7 @@ omni-directional histograms but not for radial ones, whose samples carry the Jac
 from __future__ import annotations
 
 import dataclasses
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -44,6 +45,7 @@ from warpvh.engine import (
     _check_inputs,
     _check_size,
     resolve_settings,
+    stop_point,
     vh_from_2d,
     view_table,
 )
@@ -174,11 +176,13 @@ def march_views(
     rays: str = "camera",
     device=None,
     rays_per_launch: int = RAYS_PER_LAUNCH,
+    stop: threading.Event | None = None,
 ) -> Partial:
     """Core (trusts its inputs): march placed ``views`` in launches of whole views, sum on the device, read back
     once.
 
-    Consecutive launches of the same size reuse one `Marcher` (only the view table changes).
+    Consecutive launches of the same size reuse one `Marcher` (only the view table changes). ``stop``: a
+    `run_threads` event, tested before each launch (`stop_point`).
     """
     dev = resolve_device(device)
     npix = max(width * height, 1)
@@ -205,6 +209,7 @@ def march_views(
                 for i, (a, b) in enumerate(zip(sums, got))]  # fmt: skip
 
     for start in range(0, len(views), per_launch):
+        stop_point(stop)
         chunk = list(views[start : start + per_launch])
         if (on_device + len(chunk)) * npix > MAX_FIXED_RAYS:
             sums, on_device = drain(), 0
