@@ -185,6 +185,24 @@ def test_ctrl_c_stops_the_device_threads(monkeypatch):
     assert len(launched) < len(PLACED)
 
 
+def test_a_multi_device_warning_comes_once_from_the_callers_line():
+    """A warning of a multi-device march comes once, naming the caller's line, as a single device's: the warm-up had
+    raised it naming a line of `independent`, then each device thread again, naming `run_threads` (4 warnings on 3
+    devices under the "always" filter)."""
+    import warnings
+
+    from warpvh.engine import UndersamplingWarning
+
+    data = np.zeros((8, 8, 8), np.uint8)
+    data[2:6, 2:6, 2:6] = 200
+    narrow = vh.gaussians([(1.0, 0.45, 1e-6)])  # far narrower than the change of x over one step
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("always")
+        omni_histogram(vh.Volume(data), narrow, 3, device=["cpu"] * 3, rays=4, bins=8)
+        line = sys._getframe().f_lineno - 1
+    assert [(w.category, w.filename, w.lineno) for w in got] == [(UndersamplingWarning, __file__, line)]
+
+
 # --- shards ----------------------------------------------------------------------------------------------------
 
 

@@ -36,7 +36,7 @@ from functools import lru_cache
 import numpy as np
 import warp as wp
 
-from warpvh._checks import is_int
+from warpvh._checks import is_int, quiet_thread
 from warpvh._resources import resolve_device, volume_resources
 from warpvh.camera import View
 from warpvh.engine import MarchSettings, VisibilityHistogram, run_threads
@@ -110,6 +110,7 @@ def multi_device(
     stop = threading.Event()  # a failed device, or Ctrl-C, stops the others at their next launch
 
     def run(i: int) -> None:
+        quiet_thread()  # the warm-up has raised the warnings of these marches
         if len(blocks[i]):
             sub = [views[j] for j in blocks[i]]
             parts[i] = march_views(volume, tf, sub, width, height, device=devs[i], stop=stop, **kw)

@@ -6,7 +6,6 @@ import dataclasses
 import math
 import os
 import threading
-import warnings
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -17,7 +16,7 @@ import numpy as np
 import warp as wp
 
 from warpvh import __version__
-from warpvh._checks import is_real
+from warpvh._checks import is_real, warn
 from warpvh._resources import add_rows, cached, dummy, read_back, resolve_device, volume_resources, wp_dtype
 from warpvh.camera import MAX_EXTENT, Camera, View
 from warpvh.kernels import march as mk
@@ -879,10 +878,10 @@ def undersampling(res, vol: Volume, tf: TransferFunction, ds: float) -> dict:
     if report["undersampled"]:
         x0, x1, dx = min(report["undersampled_features"], key=lambda f: f[1] - f[0])
         now = ds / float(np.min(vol.spacing))  # in smallest voxel spacings, as MarchSettings.step
-        warnings.warn(f"the TF's opacity feature over x in [{x0:.6g}, {x1:.6g}] is narrower than the change of x over "
+        warn(f"the TF's opacity feature over x in [{x0:.6g}, {x1:.6g}] is narrower than the change of x over "
                       f"one step where the volume's values reach it ({dx:.3g}): samples hit or miss it at random "
                       f"(settings['undersampled_features']; a step of {_floor3(now * (x1 - x0) / dx):g} voxels "
-                      f"resolves it, not {now:.3g})", UndersamplingWarning, stacklevel=5)  # fmt: skip
+                      f"resolves it, not {now:.3g})", UndersamplingWarning)  # fmt: skip
     return {**report, "undersampled_features": [list(f) for f in report["undersampled_features"]]}  # the caller's
 
 

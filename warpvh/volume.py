@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from warpvh._checks import warn
 from warpvh.camera import MAX_EXTENT
 from warpvh.tf import FLOAT32_MIN_LEVELS, float32_levels, float32_range_problem, read_only
 
@@ -175,9 +176,10 @@ class Volume:
         lo, hi = self.value_range
         levels = float32_levels(lo, hi)
         if self.data.dtype == np.float32 and 0 < levels < FLOAT32_MIN_LEVELS:
-            warnings.warn(f"value_range [{lo:.9g}, {hi:.9g}] holds only ~{levels:.0f} float32 values, in which the "
-                          "kernels interpolate float32 data: subtract an offset from the data first",
-                          stacklevel=3)  # fmt: skip
+            warn(
+                f"value_range [{lo:.9g}, {hi:.9g}] holds only ~{levels:.0f} float32 values, in which the kernels "
+                "interpolate float32 data: subtract an offset from the data first"
+            )
 
     @property
     def shape(self) -> tuple[int, int, int]:
