@@ -86,7 +86,7 @@ def histogram(ctx, volume, output, rays, bins, gradient_bins, no_2d, mode, step,
       warpvh histogram ../shared/data/tooth.nrrd -t tooth --omni sphere --views 256 -o tooth-ovh.npz
       warpvh histogram ../shared/data/tooth.nrrd -t tooth --hybrid 8 -o tooth-hybrid.npz
       warpvh histogram ../shared/data/tooth.nrrd -t tooth --omni sphere --views 4096 \\
-          --shard $SLURM_ARRAY_TASK_ID/64 -o parts/tooth.$SLURM_ARRAY_TASK_ID.npz
+          --shard $SLURM_ARRAY_TASK_ID/64 -o parts/tooth.$SLURM_ARRAY_TASK_ID.npz   # after mkdir -p parts
     """
     import time
 

@@ -280,7 +280,8 @@ def optimize(ctx, volume, output, weights, method, scaling, max_iter, tol, impor
     \b
     Examples:
       warpvh optimize head.npy -t gaussians-4 -o head-opt.json --importance 0.5,0.7 --visibility contribution
-      warpvh optimize ct.raw -t ct-skin-muscle-bone -o o.json --gaussians 16 --importance 1900,2600 --weights 1000,1,1
+      warpvh optimize ../shared/data/cthead_256x256x113_uint16_be.raw -t ct-skin-muscle-bone -o o.json \\
+          --gaussians 16 --importance 1900,2600 --weights 1000,1,1
       warpvh optimize head.npy -t gaussians-4 -o head-omni.json --omni sphere --views 16 --visibility contribution
       warpvh optimize head.npy -t gaussians-4 -o head-flat.json --target uniform --target-bins 32
       warpvh optimize head.npy -t gaussians-4 -o head-kl.json --target wanted.csv --radial spherical
