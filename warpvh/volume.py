@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -140,9 +139,8 @@ class Volume:
                              f"voxel (at most {MAX_POSITION_ERROR:g}; VHs would be garbage): give the spacings in one "
                              "unit, or resample the data to spacings closer to each other")  # fmt: skip
         if error >= WARN_POSITION_ERROR:
-            warnings.warn(f"{reach}its centre, where the kernels' float32 positions are off by ~{error:.2g} of a "
-                          "voxel, which moves VHs by up to ~10 times as much (L1)", PrecisionWarning,
-                          stacklevel=4)  # fmt: skip
+            warn(f"{reach}its centre, where the kernels' float32 positions are off by ~{error:.2g} of a voxel, which "
+                 "moves VHs by up to ~10 times as much (L1)", PrecisionWarning)  # fmt: skip
 
     @property
     def position_error(self) -> float:
@@ -259,6 +257,5 @@ def _native(data: np.ndarray) -> np.ndarray:
         levels = float32_levels(lo, hi)
         if 0 < levels < FLOAT32_MIN_LEVELS:
             kept = f"keeps ~{levels:.0f} distinct values over its range [{lo:.9g}, {hi:.9g}]"
-            warnings.warn(f"{dt} data stored as float32 {kept}, which lies far from 0: subtract an offset first",
-                          stacklevel=4)  # fmt: skip
+            warn(f"{dt} data stored as float32 {kept}, which lies far from 0: subtract an offset first")
     return data.astype(np.float32)
