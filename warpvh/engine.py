@@ -879,9 +879,9 @@ def undersampling(res, vol: Volume, tf: TransferFunction, ds: float) -> dict:
         x0, x1, dx = min(report["undersampled_features"], key=lambda f: f[1] - f[0])
         now = ds / float(np.min(vol.spacing))  # in smallest voxel spacings, as MarchSettings.step
         warn(f"the TF's opacity feature over x in [{x0:.6g}, {x1:.6g}] is narrower than the change of x over "
-                      f"one step where the volume's values reach it ({dx:.3g}): samples hit or miss it at random "
-                      f"(settings['undersampled_features']; a step of {_floor3(now * (x1 - x0) / dx):g} voxels "
-                      f"resolves it, not {now:.3g})", UndersamplingWarning)  # fmt: skip
+             f"one step where the volume's values reach it ({dx:.3g}): samples hit or miss it at random "
+             f"(settings['undersampled_features']; a step of {_floor3(now * (x1 - x0) / dx):g} voxels "
+             f"resolves it, not {now:.3g})", UndersamplingWarning)  # fmt: skip
     return {**report, "undersampled_features": [list(f) for f in report["undersampled_features"]]}  # the caller's
 
 
